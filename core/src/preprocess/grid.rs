@@ -1,0 +1,115 @@
+//! The binary occupancy grid the networks read.
+
+/// Largest grid side supported (cells per axis).
+pub const MAX_GRID_SIDE: usize = 64;
+const WORDS: usize = MAX_GRID_SIDE * MAX_GRID_SIDE / 64;
+
+/// A binarised grid, row-major, row 0 at the top of the image, bit 1 = line.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub struct Grid {
+    width: u8,
+    height: u8,
+    bits: [u64; WORDS],
+}
+
+impl Grid {
+    /// An all-zero grid; sides are clamped to `1..=MAX_GRID_SIDE`.
+    pub const fn new(width: usize, height: usize) -> Grid {
+        const fn clamp(v: usize) -> u8 {
+            if v == 0 {
+                1
+            } else if v > MAX_GRID_SIDE {
+                MAX_GRID_SIDE as u8
+            } else {
+                v as u8
+            }
+        }
+        Grid {
+            width: clamp(width),
+            height: clamp(height),
+            bits: [0; WORDS],
+        }
+    }
+
+    /// Cells per row.
+    pub const fn width(&self) -> usize {
+        self.width as usize
+    }
+
+    /// Rows.
+    pub const fn height(&self) -> usize {
+        self.height as usize
+    }
+
+    /// Number of cells (`width * height`).
+    pub const fn len(&self) -> usize {
+        self.width() * self.height()
+    }
+
+    /// Always false: a grid has at least one cell.
+    pub const fn is_empty(&self) -> bool {
+        false
+    }
+
+    /// Cell at column `x`, row `y`; `false` outside the grid.
+    pub fn get(&self, x: usize, y: usize) -> bool {
+        x < self.width() && y < self.height() && self.bit(y * self.width() + x)
+    }
+
+    /// Cell number `i` in row-major order; `false` past the end.
+    pub fn bit(&self, i: usize) -> bool {
+        i < self.len() && (self.bits[i / 64] >> (i % 64)) & 1 == 1
+    }
+
+    /// Sets cell number `i` (row-major); ignored past the end.
+    pub fn set_bit(&mut self, i: usize, value: bool) {
+        if i < self.len() {
+            let mask = 1u64 << (i % 64);
+            if value {
+                self.bits[i / 64] |= mask;
+            } else {
+                self.bits[i / 64] &= !mask;
+            }
+        }
+    }
+
+    /// Number of cells set.
+    pub fn count_ones(&self) -> u32 {
+        self.bits.iter().map(|w| w.count_ones()).sum()
+    }
+
+    /// All cells in row-major order.
+    pub fn iter(&self) -> impl Iterator<Item = bool> + '_ {
+        (0..self.len()).map(|i| self.bit(i))
+    }
+
+    /// The packed words, cell `i` at bit `i % 64` of word `i / 64`; unused bits are zero.
+    pub fn words(&self) -> &[u64] {
+        &self.bits[..self.len().div_ceil(64)]
+    }
+
+    pub(crate) fn clear(&mut self, width: usize, height: usize) {
+        *self = Grid::new(width, height);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn set_get_and_count() {
+        let mut g = Grid::new(32, 32);
+        g.set_bit(0, true);
+        g.set_bit(33, true);
+        g.set_bit(1023, true);
+        g.set_bit(1024, true); // past the end: ignored
+        assert!(g.get(0, 0) && g.get(1, 1) && g.get(31, 31));
+        assert!(!g.get(32, 0));
+        assert_eq!(g.count_ones(), 3);
+        assert_eq!(g.iter().filter(|&b| b).count(), 3);
+        g.set_bit(33, false);
+        assert_eq!(g.count_ones(), 2);
+        assert_eq!(g.words().len(), 16);
+    }
+}

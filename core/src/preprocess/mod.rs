@@ -1,0 +1,610 @@
+//! Frame → binary grid, in one streaming pass that is bit-identical to OpenCV.
+//!
+//! For each row of the region of interest, [`Preprocessor::process`]:
+//!
+//! 1. converts the source rows the blur needs into a ring of `k` RGB rows ([`color::yuv_to_rgb`]
+//!    for YUYV; a copy or channel swap for RGB / BGR);
+//! 2. blurs vertically into a row of `u16` sums, then horizontally ([`blur`]);
+//! 3. converts each pixel to HSV ([`color::rgb_to_hsv`]) and runs every colour tree on it;
+//! 4. feeds the mask row to each colour's area accumulator ([`area`]), which emits a grid row of
+//!    [`Grid`] bits (`cell > threshold`) as soon as its last source row has been seen.
+//!
+//! No full-frame intermediate exists: the state is a few rows of the region's width, sized by
+//! the const generic `MAX_W`.
+
+mod area;
+pub mod blur;
+pub mod color;
+mod grid;
+
+use core::fmt;
+
+pub use blur::Blur;
+pub use grid::{Grid, MAX_GRID_SIDE};
+
+use crate::frame::{Frame, PixelFormat};
+use crate::tree::Tree;
+use area::Span;
+
+/// Largest kernel size supported (7).
+const MAX_KERNEL: usize = 7;
+
+/// A rectangle of the frame, in pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Roi {
+    /// Left column.
+    pub x: usize,
+    /// Top row.
+    pub y: usize,
+    /// Width.
+    pub width: usize,
+    /// Height.
+    pub height: usize,
+}
+
+/// Preprocessing settings: the same values must be used when recording data, training and
+/// driving (model files carry them).
+///
+/// The region of interest is cut out first and then treated as the whole image: the blur
+/// reflects at the region's border, as `cv2.GaussianBlur(frame[y:y+h, x:x+w].copy(), ...)` does.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub struct Config {
+    /// Gaussian blur before HSV conversion (default k = 5).
+    pub blur: Blur,
+    /// A grid cell is 1 when its 8-bit area mean is greater than this (default 127).
+    pub threshold: u8,
+    /// Grid cells per row (default 32, at most [`MAX_GRID_SIDE`]).
+    pub grid_width: usize,
+    /// Grid rows (default 32, at most [`MAX_GRID_SIDE`]).
+    pub grid_height: usize,
+    /// Part of the frame to use (default: all of it).
+    pub roi: Option<Roi>,
+}
+
+impl Default for Config {
+    fn default() -> Config {
+        Config::new()
+    }
+}
+
+impl Config {
+    /// The defaults: blur 5, threshold 127, 32x32 grid, whole frame.
+    pub const fn new() -> Config {
+        Config {
+            blur: Blur::K5,
+            threshold: 127,
+            grid_width: 32,
+            grid_height: 32,
+            roi: None,
+        }
+    }
+
+    /// With another blur.
+    pub const fn with_blur(mut self, blur: Blur) -> Config {
+        self.blur = blur;
+        self
+    }
+
+    /// With another binarisation threshold.
+    pub const fn with_threshold(mut self, threshold: u8) -> Config {
+        self.threshold = threshold;
+        self
+    }
+
+    /// With another grid size.
+    pub const fn with_grid(mut self, width: usize, height: usize) -> Config {
+        self.grid_width = width;
+        self.grid_height = height;
+        self
+    }
+
+    /// With a region of interest.
+    pub const fn with_roi(mut self, roi: Option<Roi>) -> Config {
+        self.roi = roi;
+        self
+    }
+}
+
+/// Why a frame could not be preprocessed with the given settings.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum PreprocessError {
+    /// The (region's) width exceeds the preprocessor's compile-time capacity.
+    TooWide {
+        /// Width asked for.
+        width: usize,
+        /// `MAX_W` of this preprocessor.
+        max: usize,
+    },
+    /// The region is no larger than the blur radius in one dimension.
+    TooSmallForBlur {
+        /// Region width.
+        width: usize,
+        /// Region height.
+        height: usize,
+        /// Kernel size.
+        kernel: usize,
+    },
+    /// A grid side is zero or above [`MAX_GRID_SIDE`].
+    BadGrid {
+        /// Cells per row asked for.
+        width: usize,
+        /// Rows asked for.
+        height: usize,
+    },
+    /// The region is smaller than the grid (area downsampling only shrinks).
+    SmallerThanGrid {
+        /// Region width.
+        width: usize,
+        /// Region height.
+        height: usize,
+    },
+    /// The region of interest is empty or reaches outside the frame.
+    RoiOutsideFrame {
+        /// The region asked for.
+        roi: Roi,
+        /// Frame width.
+        width: usize,
+        /// Frame height.
+        height: usize,
+    },
+    /// No colour tree was given.
+    NoTrees,
+    /// More trees than the preprocessor's `MAX_COLORS`.
+    TooManyTrees {
+        /// Trees given.
+        given: usize,
+        /// `MAX_COLORS`.
+        max: usize,
+    },
+}
+
+impl fmt::Display for PreprocessError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            PreprocessError::TooWide { width, max } => write!(
+                f,
+                "frame width {width} exceeds this preprocessor's maximum of {max}"
+            ),
+            PreprocessError::TooSmallForBlur {
+                width,
+                height,
+                kernel,
+            } => write!(
+                f,
+                "a {width}x{height} image is too small for a {kernel}x{kernel} blur"
+            ),
+            PreprocessError::BadGrid { width, height } => write!(
+                f,
+                "grid {width}x{height} is invalid (each side 1..={MAX_GRID_SIDE})"
+            ),
+            PreprocessError::SmallerThanGrid { width, height } => {
+                write!(f, "a {width}x{height} image is smaller than the grid")
+            }
+            PreprocessError::RoiOutsideFrame { roi, width, height } => write!(
+                f,
+                "region {}x{} at ({}, {}) is empty or outside the {width}x{height} frame",
+                roi.width, roi.height, roi.x, roi.y
+            ),
+            PreprocessError::NoTrees => write!(f, "no colour tree given"),
+            PreprocessError::TooManyTrees { given, max } => {
+                write!(
+                    f,
+                    "{given} colour trees given, this preprocessor holds at most {max}"
+                )
+            }
+        }
+    }
+}
+
+impl core::error::Error for PreprocessError {}
+
+/// Per-colour accumulator state.
+#[derive(Clone, Copy)]
+struct Accumulator {
+    /// Integer path: line pixels per cell of the current band. Float path: unused.
+    counts: [u32; MAX_GRID_SIDE],
+    /// Float path: OpenCV's running `sum` per cell of the current grid row.
+    sums: [f32; MAX_GRID_SIDE],
+    grid: Grid,
+    line_pixels: u32,
+}
+
+impl Accumulator {
+    const fn new() -> Accumulator {
+        Accumulator {
+            counts: [0; MAX_GRID_SIDE],
+            sums: [0.0; MAX_GRID_SIDE],
+            grid: Grid::new(32, 32),
+            line_pixels: 0,
+        }
+    }
+}
+
+/// The geometry of one frame's downsampling.
+#[derive(Clone, Copy)]
+struct Plan {
+    width: usize,
+    height: usize,
+    grid_w: usize,
+    grid_h: usize,
+    /// `Some((block_w, block_h, 1 / area))` when OpenCV takes its integer path.
+    integer: Option<(usize, usize, f32)>,
+    xs: [Span; MAX_GRID_SIDE],
+    ys: [Span; MAX_GRID_SIDE],
+}
+
+/// Streaming preprocessor with room for regions up to `MAX_W` pixels wide and up to `MAX_COLORS`
+/// colour trees evaluated per pixel.
+///
+/// Memory: about `26 * MAX_W + 1.4 KiB * MAX_COLORS + 2.6 KiB` bytes, all inside the value
+/// (no allocation), so it can live in a `static`. `Preprocessor::<640, 1>` is about 19 KiB.
+pub struct Preprocessor<const MAX_W: usize = 640, const MAX_COLORS: usize = 4> {
+    ring: [[[u8; 3]; MAX_W]; MAX_KERNEL],
+    vsum: [[u16; 3]; MAX_W],
+    blurred: [[u8; 3]; MAX_W],
+    mask: [u8; MAX_W],
+    plan: Plan,
+    acc: [Accumulator; MAX_COLORS],
+    colors: usize,
+}
+
+/// The result of one frame: a grid and a line-pixel count per colour tree, in the order given.
+pub struct Processed<'p> {
+    acc: &'p [Accumulator],
+}
+
+impl Processed<'_> {
+    /// Number of colours processed.
+    pub fn len(&self) -> usize {
+        self.acc.len()
+    }
+
+    /// Whether no colour was processed (never true for a successful call).
+    pub fn is_empty(&self) -> bool {
+        self.acc.is_empty()
+    }
+
+    /// The grid of colour `i` (the `i`-th tree given), if there is one.
+    pub fn grid(&self, i: usize) -> Option<&Grid> {
+        self.acc.get(i).map(|a| &a.grid)
+    }
+
+    /// Line pixels of colour `i` in the region, at full resolution.
+    pub fn line_pixels(&self, i: usize) -> u32 {
+        self.acc.get(i).map_or(0, |a| a.line_pixels)
+    }
+
+    /// Line-pixel counts of all colours, for [`ColorSelector::select`](crate::tree::ColorSelector::select).
+    pub fn line_pixel_counts<const N: usize>(&self) -> [u32; N] {
+        core::array::from_fn(|i| self.line_pixels(i))
+    }
+}
+
+impl<const MAX_W: usize, const MAX_COLORS: usize> Default for Preprocessor<MAX_W, MAX_COLORS> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS> {
+    const CAPACITY_OK: () = assert!(
+        MAX_W >= 1 && MAX_W <= u16::MAX as usize && MAX_COLORS >= 1 && MAX_COLORS <= 8,
+        "MAX_W must be 1..=65535 and MAX_COLORS 1..=8 (one mask bit per colour)"
+    );
+
+    /// A preprocessor in its initial state; `const`, so it can initialise a `static`.
+    pub const fn new() -> Self {
+        let () = Self::CAPACITY_OK;
+        Preprocessor {
+            ring: [[[0; 3]; MAX_W]; MAX_KERNEL],
+            vsum: [[0; 3]; MAX_W],
+            blurred: [[0; 3]; MAX_W],
+            mask: [0; MAX_W],
+            plan: Plan {
+                width: 0,
+                height: 0,
+                grid_w: 0,
+                grid_h: 0,
+                integer: None,
+                xs: [Span::ZERO; MAX_GRID_SIDE],
+                ys: [Span::ZERO; MAX_GRID_SIDE],
+            },
+            acc: [Accumulator::new(); MAX_COLORS],
+            colors: 0,
+        }
+    }
+
+    /// Runs the whole preprocessing of `frame` with every tree in `trees` (one grid per tree).
+    pub fn process(
+        &mut self,
+        frame: &Frame<'_>,
+        trees: &[Tree],
+        config: &Config,
+    ) -> Result<Processed<'_>, PreprocessError> {
+        let roi = self.check(frame, trees, config)?;
+        self.plan_frame(roi.width, roi.height, config);
+        self.colors = trees.len();
+        for acc in &mut self.acc[..trees.len()] {
+            acc.counts = [0; MAX_GRID_SIDE];
+            acc.sums = [0.0; MAX_GRID_SIDE];
+            acc.grid.clear(config.grid_width, config.grid_height);
+            acc.line_pixels = 0;
+        }
+        let k = config.blur.size();
+        let r = config.blur.radius();
+        let (w, h) = (roi.width, roi.height);
+        let mut loaded = 0;
+        let mut cursor = [0usize; MAX_COLORS];
+        for y in 0..h {
+            while loaded <= (y + r).min(h - 1) {
+                self.load_row(frame, roi, loaded, loaded % k);
+                loaded += 1;
+            }
+            self.blur_row(y, h, w, config.blur);
+            self.classify_row(w, trees);
+            for (c, cur) in cursor.iter_mut().enumerate().take(trees.len()) {
+                self.downsample_row(c, y, cur, config.threshold);
+            }
+        }
+        Ok(Processed {
+            acc: &self.acc[..self.colors],
+        })
+    }
+
+    fn check(
+        &self,
+        frame: &Frame<'_>,
+        trees: &[Tree],
+        config: &Config,
+    ) -> Result<Roi, PreprocessError> {
+        let roi = config.roi.unwrap_or(Roi {
+            x: 0,
+            y: 0,
+            width: frame.width(),
+            height: frame.height(),
+        });
+        let outside = roi.width == 0
+            || roi.height == 0
+            || roi
+                .x
+                .checked_add(roi.width)
+                .is_none_or(|e| e > frame.width())
+            || roi
+                .y
+                .checked_add(roi.height)
+                .is_none_or(|e| e > frame.height());
+        if outside {
+            return Err(PreprocessError::RoiOutsideFrame {
+                roi,
+                width: frame.width(),
+                height: frame.height(),
+            });
+        }
+        if roi.width > MAX_W {
+            return Err(PreprocessError::TooWide {
+                width: roi.width,
+                max: MAX_W,
+            });
+        }
+        let (gw, gh) = (config.grid_width, config.grid_height);
+        if gw == 0 || gh == 0 || gw > MAX_GRID_SIDE || gh > MAX_GRID_SIDE {
+            return Err(PreprocessError::BadGrid {
+                width: gw,
+                height: gh,
+            });
+        }
+        let r = config.blur.radius();
+        if roi.width <= r || roi.height <= r {
+            return Err(PreprocessError::TooSmallForBlur {
+                width: roi.width,
+                height: roi.height,
+                kernel: config.blur.size(),
+            });
+        }
+        if roi.width < gw || roi.height < gh {
+            return Err(PreprocessError::SmallerThanGrid {
+                width: roi.width,
+                height: roi.height,
+            });
+        }
+        if trees.is_empty() {
+            return Err(PreprocessError::NoTrees);
+        }
+        if trees.len() > MAX_COLORS {
+            return Err(PreprocessError::TooManyTrees {
+                given: trees.len(),
+                max: MAX_COLORS,
+            });
+        }
+        Ok(roi)
+    }
+
+    fn plan_frame(&mut self, width: usize, height: usize, config: &Config) {
+        let (gw, gh) = (config.grid_width, config.grid_height);
+        let p = &mut self.plan;
+        if p.width == width && p.height == height && p.grid_w == gw && p.grid_h == gh {
+            return;
+        }
+        p.width = width;
+        p.height = height;
+        p.grid_w = gw;
+        p.grid_h = gh;
+        p.integer = if area::is_integer_ratio(width, gw) && area::is_integer_ratio(height, gh) {
+            let (bw, bh) = (width / gw, height / gh);
+            Some((bw, bh, 1.0f32 / (bw * bh) as f32))
+        } else {
+            None
+        };
+        area::spans(width, gw, &mut p.xs);
+        area::spans(height, gh, &mut p.ys);
+    }
+
+    /// Converts region row `y` into ring slot `slot` as RGB.
+    fn load_row(&mut self, frame: &Frame<'_>, roi: Roi, y: usize, slot: usize) {
+        let Some(src) = frame.row(roi.y + y) else {
+            return;
+        };
+        let dst = &mut self.ring[slot][..roi.width];
+        match frame.format() {
+            PixelFormat::Rgb888 => {
+                for (d, s) in dst.iter_mut().zip(src[roi.x * 3..].chunks_exact(3)) {
+                    *d = [s[0], s[1], s[2]];
+                }
+            }
+            PixelFormat::Bgr888 => {
+                for (d, s) in dst.iter_mut().zip(src[roi.x * 3..].chunks_exact(3)) {
+                    *d = [s[2], s[1], s[0]];
+                }
+            }
+            PixelFormat::Yuyv422 => {
+                let mut x = roi.x;
+                let mut out = dst.iter_mut();
+                if x % 2 == 1 {
+                    if let Some(d) = out.next() {
+                        let m = &src[(x - 1) * 2..(x + 1) * 2];
+                        *d = color::yuv_to_rgb(m[2], m[1], m[3]);
+                    }
+                    x += 1;
+                }
+                for m in src[x * 2..].chunks_exact(4) {
+                    let Some(d0) = out.next() else { break };
+                    *d0 = color::yuv_to_rgb(m[0], m[1], m[3]);
+                    let Some(d1) = out.next() else { break };
+                    *d1 = color::yuv_to_rgb(m[2], m[1], m[3]);
+                }
+            }
+        }
+    }
+
+    /// Blurs region row `y` from the ring into `self.blurred`.
+    fn blur_row(&mut self, y: usize, h: usize, w: usize, blur: Blur) {
+        let k = blur.size();
+        let r = blur.radius();
+        if k == 1 {
+            self.blurred[..w].copy_from_slice(&self.ring[y % k][..w]);
+            return;
+        }
+        let weights = blur.weights();
+        let vsum = self.vsum[..w].as_flattened_mut();
+        vsum.fill(0);
+        for (i, &wt) in weights.iter().enumerate() {
+            let src_row = blur::reflect101(y as isize + i as isize - r as isize, h);
+            let row = self.ring[src_row % k][..w].as_flattened();
+            for (s, &p) in vsum.iter_mut().zip(row) {
+                *s += wt * p as u16;
+            }
+        }
+        let out = self.blurred[..w].as_flattened_mut();
+        match blur {
+            Blur::K3 => hblur::<3>(vsum, out, [1, 2, 1], 4),
+            Blur::K5 => hblur::<5>(vsum, out, [1, 4, 6, 4, 1], 8),
+            Blur::K7 => hblur::<7>(vsum, out, [4, 14, 28, 36, 28, 14, 4], 14),
+            Blur::None => {}
+        }
+    }
+
+    /// Runs every tree on each blurred pixel; bit `c` of `mask[x]` is colour `c`'s verdict.
+    fn classify_row(&mut self, w: usize, trees: &[Tree]) {
+        for (m, &rgb) in self.mask[..w].iter_mut().zip(&self.blurred[..w]) {
+            let hsv = color::rgb_to_hsv(rgb);
+            let mut bits = 0u8;
+            for (c, t) in trees.iter().enumerate() {
+                bits |= (t.classify(hsv) as u8) << c;
+            }
+            *m = bits;
+        }
+    }
+
+    /// Adds mask row `y` to colour `c`'s accumulator, emitting finished grid rows.
+    fn downsample_row(&mut self, c: usize, y: usize, cursor: &mut usize, threshold: u8) {
+        let p = &self.plan;
+        let bit = 1u8 << c;
+        let row = &self.mask[..p.width];
+        let acc = &mut self.acc[c];
+        let on = |x: usize| row.get(x).is_some_and(|&m| m & bit != 0);
+        let count = |a: usize, b: usize| row[a..b].iter().filter(|&&m| m & bit != 0).count() as u32;
+        let line = count(0, p.width);
+        acc.line_pixels += line;
+        if let Some((bw, bh, inv_area)) = p.integer {
+            if line > 0 {
+                for (dx, n) in acc.counts[..p.grid_w].iter_mut().enumerate() {
+                    *n += count(dx * bw, dx * bw + bw);
+                }
+            }
+            if (y + 1) % bh == 0 {
+                let dy = y / bh;
+                for dx in 0..p.grid_w {
+                    let v = area::round_to_u8((255 * acc.counts[dx]) as f32 * inv_area);
+                    acc.grid.set_bit(dy * p.grid_w + dx, v > threshold);
+                }
+                acc.counts = [0; MAX_GRID_SIDE];
+            }
+            return;
+        }
+        // Float path: OpenCV's row sum per cell, then `sum += beta * buf` per (cell row, weight).
+        let mut buf = [0.0f32; MAX_GRID_SIDE];
+        if line > 0 {
+            for (b, s) in buf.iter_mut().zip(&p.xs[..p.grid_w]) {
+                let left = s.has_left && on(s.start as usize - 1);
+                let right = s.has_right && on(s.end as usize);
+                *b = area::row_sum(s, left, count(s.start as usize, s.end as usize), right);
+            }
+        }
+        while *cursor < p.grid_h {
+            let dy = *cursor;
+            let span = &p.ys[dy];
+            let Some(beta) = span.weight(y) else { break };
+            for (s, &b) in acc.sums[..p.grid_w].iter_mut().zip(&buf) {
+                *s += beta * b;
+            }
+            if y < span.last() {
+                break;
+            }
+            for dx in 0..p.grid_w {
+                let v = area::round_to_u8(acc.sums[dx]);
+                acc.grid.set_bit(dy * p.grid_w + dx, v > threshold);
+            }
+            acc.sums = [0.0; MAX_GRID_SIDE];
+            *cursor += 1;
+        }
+    }
+}
+
+/// Horizontal blur of one row of vertical sums (interleaved RGB) into bytes, `BORDER_REFLECT_101`.
+#[inline(always)]
+fn hblur<const K: usize>(vsum: &[u16], out: &mut [u8], weights: [u32; K], shift: u32) {
+    let r = K / 2;
+    let n = vsum.len() / 3;
+    let half = 1u32 << (shift - 1);
+    let px = |x: usize, c: usize| -> u8 {
+        let mut acc = 0u32;
+        for (j, &wt) in weights.iter().enumerate() {
+            let sx = blur::reflect101(x as isize + j as isize - r as isize, n);
+            acc += wt * vsum[sx * 3 + c] as u32;
+        }
+        ((acc + half) >> shift) as u8
+    };
+    let edge = r.min(n);
+    for x in (0..edge).chain(n.saturating_sub(r).max(edge)..n) {
+        for c in 0..3 {
+            out[x * 3 + c] = px(x, c);
+        }
+    }
+    if n > 2 * r {
+        // Interior: no reflection, a plain sliding weighted sum over the flat channel array.
+        let lo = r * 3;
+        let hi = (n - r) * 3;
+        for (i, o) in out[lo..hi].iter_mut().enumerate() {
+            let base = i;
+            let mut acc = 0u32;
+            for (j, &wt) in weights.iter().enumerate() {
+                acc += wt * vsum[base + j * 3] as u32;
+            }
+            *o = ((acc + half) >> shift) as u8;
+        }
+    }
+}
