@@ -479,7 +479,7 @@ class Builder:
         line_pixels = int(np.count_nonzero(mask))
         if check_mixed:
             frac = line_pixels / mask.size
-            if not (0.03 <= frac <= 0.97):
+            if not (0.03 <= frac <= 0.97) or bits.all() or not bits.any():
                 return None
         # cross-check the vectorised tree with a per-pixel walk on a sample
         ys = self.pix_rng.integers(0, mask.shape[0], 300)
@@ -512,7 +512,13 @@ class Builder:
         tie = (510 * s) % (2 * n) == n
         st["ties"] += int(np.count_nonzero(tie))
         exact_half_up = (510 * s + n) // (2 * n)
+        exact_half_even = np.where(tie & (exact_half_up % 2 == 1), exact_half_up - 1, exact_half_up)
         dev = int(np.count_nonzero(exact_half_up != small))
+        dev_even = exact_half_even != small
+        st["dev_even_tie"] = st.get("dev_even_tie", 0) + int(np.count_nonzero(dev_even & tie))
+        st["dev_even_nontie"] = st.get("dev_even_nontie", 0) + int(np.count_nonzero(dev_even & ~tie))
+        st["dev_even_fast"] = st.get("dev_even_fast", 0) + (int(np.count_nonzero(dev_even)) if (
+            mask.shape[1] % gw == 0 and mask.shape[0] % gh == 0) else 0)
         hh, ww = mask.shape
         fast = ww % gw == 0 and hh % gh == 0
         if fast:
@@ -592,8 +598,8 @@ def make_frames(data_dir):
     add_png("pattern_px_96x40", pattern(rng, 96, 40, 1, 1, p=0.4))
     add_png("greymix_80x60", greymix(rng, 80, 60))
     # smooth scenes
-    add_png("scene_blue_320x240", scene(rng, 320, 240, (150, 118, 88), (40, 85, 205), 14, 7.0, (0.62, 0.45, 0.18)))
-    add_png("scene_magenta_200x150", scene(rng, 200, 150, (128, 128, 124), (215, 40, 170), 9, 10.0, (0.3, 0.7, -0.25)))
+    add_png("scene_blue_240x180", scene(rng, 240, 180, (150, 118, 88), (40, 85, 205), 11, 5.0, (0.62, 0.45, 0.18)))
+    add_png("scene_magenta_200x150", scene(rng, 200, 150, (128, 128, 124), (215, 40, 170), 9, 6.0, (0.3, 0.7, -0.25)))
     add_png("scene_blue_161x121", scene(rng, 161, 121, (140, 120, 95), (30, 70, 190), 5, 12.0, (0.5, 0.35, 0.3)))
 
     # YUYV
@@ -723,6 +729,8 @@ def main():
     thresholds = (127, 0, 60, 128, 200, 254, 127, 127)
     grids_all = ((32, 32), (16, 12), (24, 24), (40, 30), (31, 17))
 
+    cursor = [0]
+
     def synth_cases(f, n, tree_pool, allow_roi=True, odd_roi=False, forced=()):
         made = 0
         for extra in forced:
@@ -733,7 +741,11 @@ def main():
         while made < n:
             attempts += 1
             assert attempts < 200, f.name
-            tname = tree_pool[int(crng.integers(len(tree_pool)))]
+            # round-robin over the trees so that all of them are used; skip a tree that
+            # gives a trivial mask on this frame after a few tries
+            tname = tree_pool[cursor[0] % len(tree_pool)]
+            if attempts % 4 == 0:
+                cursor[0] += 1
             k = int(blurs[crng.integers(4)])
             t = int(thresholds[crng.integers(len(thresholds))])
             fits = [g for g in grids_all if g[0] <= f.width and g[1] <= f.height]
@@ -754,6 +766,7 @@ def main():
                 continue
             if b.add(name, f, tname, blur=k, threshold=t, grid=g, roi=roi, check_mixed=True) is not None:
                 made += 1
+                cursor[0] += 1
 
     for nm in ("noise_32x32", "noise_33x47", "noise_45x37", "noise_100x90", "noise_161x121",
                "noise_641x97", "noise_64x45", "noise_96x96", "noise_160x64", "noise_64x160",
@@ -784,14 +797,16 @@ def main():
         b.add(f"{nm}_b3", f, "pattern_hue", blur=3, threshold=76)
     b.add("pattern_px_160x64_roi_odd", syn["pattern_px_160x64"], "pattern_hue", blur=1, threshold=76,
           roi=(1, 0, 159, 64))
-    b.add("pattern_px_160x64_rand_d4_full", syn["pattern_px_160x64"], "rand_d4_full", blur=1)
+    for tname in random_names:  # first random tree that separates the two colours
+        if b.add(f"pattern_px_160x64_{tname}", syn["pattern_px_160x64"], tname, blur=1, check_mixed=True):
+            break
 
     # scenes
-    sb = syn["scene_blue_320x240"]
+    sb = syn["scene_blue_240x180"]
     for k, t, g, roi in ((5, 127, (32, 32), None), (1, 60, (32, 32), None), (3, 200, (40, 30), None),
-                         (7, 127, (24, 24), (13, 100, 307, 140)), (5, 254, (16, 12), None),
-                         (5, 0, (32, 32), (0, 0, 160, 240))):
-        b.add(f"scene_blue_320x240_b{k}_t{t}_g{g[0]}x{g[1]}" + ("_roi" if roi else ""), sb, "blue",
+                         (7, 127, (24, 24), (13, 70, 217, 110)), (5, 254, (16, 12), None),
+                         (5, 0, (32, 32), (0, 0, 120, 180))):
+        b.add(f"scene_blue_240x180_b{k}_t{t}_g{g[0]}x{g[1]}" + ("_roi" if roi else ""), sb, "blue",
               blur=k, threshold=t, grid=g, roi=roi)
     sm = syn["scene_magenta_200x150"]
     for k, t, g, roi in ((5, 127, (32, 32), None), (1, 127, (32, 32), None), (7, 60, (40, 30), None),
@@ -844,7 +859,9 @@ def main():
     print(f"grid cells {st['cells']}: strictly between 0 and 255: {st['mid']}, exact .5 ties: {st['ties']}")
     print(f"cells where OpenCV != round-half-up(exact mean): integer-ratio (fast) path {st['fast_dev']}, "
           f"general path {st['gen_dev']} of {st['gen_cells']}")
-    for k, v in sorted(st["tie_rounding"].items()):
+    print(f"cells where OpenCV != round-half-even(exact mean): at exact ties {st['dev_even_tie']}, "
+          f"elsewhere {st['dev_even_nontie']}; of these on the integer-ratio path {st['dev_even_fast']}")
+    for k, v in sorted(st["tie_rounding"].items(), key=lambda kv: (float(kv[0].split('.')[0]), kv[0])):
         print(f"  tie {k}: {v}")
     print("firmware grid (rr_line, blur 5, T 127, 32x32), line_pixels", fw_case["line_pixels"])
     for r in range(32):

@@ -1,1 +1,130 @@
-fn main() {}
+//! `trajguide`: the command-line tool. Argument parsing only; the work is in
+//! `trajguide_tools::commands`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use trajguide_hal_linux::files::RawSpec;
+use trajguide_tools::commands::preprocess;
+
+#[derive(Parser)]
+#[command(name = "trajguide", version, about = "Camera-only line following: tools")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Frames → binary grids (CSV or PNG), with pictures of every stage.
+    ///
+    /// Without --input and --tree it runs on the bundled sample frame and tree and writes the
+    /// stage pictures to ./trajguide-demo/.
+    Preprocess {
+        /// Colour tree JSON (one tree or {"colors": [...]}); default: the bundled sample tree.
+        #[arg(long)]
+        tree: Option<PathBuf>,
+        /// Colour to follow: a name from the tree file, or `auto` (most line pixels, with
+        /// hysteresis across frames). Default: the first colour.
+        #[arg(long)]
+        color: Option<String>,
+        /// With --color auto: frames a new colour must lead before it is followed.
+        #[arg(long, default_value_t = 3)]
+        switch_after: u16,
+        /// Gaussian blur kernel size: 1 (none), 3, 5 or 7.
+        #[arg(long, default_value_t = 5)]
+        blur: usize,
+        /// A cell is 1 when its 8-bit area mean is greater than this.
+        #[arg(long, default_value_t = 127)]
+        binarize: u8,
+        /// Grid size, WxH.
+        #[arg(long, default_value = "32x32")]
+        grid: String,
+        /// Region of interest, x,y,w,h in pixels.
+        #[arg(long)]
+        roi: Option<String>,
+        /// Frame file (.png, .jpg, .yuyv, .rgb, .bgr) or a directory of them; default: the
+        /// bundled sample frame.
+        #[arg(long)]
+        input: Option<PathBuf>,
+        /// Raw frame width in pixels.
+        #[arg(long)]
+        width: Option<usize>,
+        /// Raw frame height in pixels.
+        #[arg(long)]
+        height: Option<usize>,
+        /// Raw frame format (yuyv, rgb, bgr); default: from the file extension.
+        #[arg(long)]
+        format: Option<String>,
+        /// Output: .csv (header p0,...,pN-1 and one row per frame) or .png (the grid, enlarged).
+        #[arg(long)]
+        output: Option<PathBuf>,
+        /// Directory for stage pictures (frame, blur, HSV, mask, grid, overview).
+        #[arg(long)]
+        stages: Option<PathBuf>,
+    },
+}
+
+fn run(cli: Cli) -> Result<String> {
+    match cli.command {
+        Command::Preprocess {
+            tree,
+            color,
+            switch_after,
+            blur,
+            binarize,
+            grid,
+            roi,
+            input,
+            width,
+            height,
+            format,
+            output,
+            stages,
+        } => {
+            let (gw, gh) = preprocess::parse_grid(&grid)?;
+            let config = trajguide_core::Config::new()
+                .with_blur(preprocess::parse_blur(blur)?)
+                .with_threshold(binarize)
+                .with_grid(gw, gh)
+                .with_roi(roi.as_deref().map(preprocess::parse_roi).transpose()?);
+            let format = format.as_deref().map(preprocess::parse_format).transpose()?;
+            let raw = match (width, height) {
+                (Some(width), Some(height)) => Some(RawSpec {
+                    width,
+                    height,
+                    format,
+                }),
+                (None, None) => None,
+                _ => anyhow::bail!("--width and --height go together"),
+            };
+            let demo = input.is_none() && tree.is_none();
+            let stages = stages.or_else(|| demo.then(|| PathBuf::from("trajguide-demo")));
+            preprocess::run(&preprocess::Options {
+                tree,
+                color,
+                switch_after,
+                config,
+                input,
+                raw,
+                output,
+                stages,
+            })
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(text) => {
+            print!("{text}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

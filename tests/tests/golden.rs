@@ -1,0 +1,56 @@
+//! The fused streaming pass and the stage-by-stage reference, each against OpenCV 5.1's own
+//! outputs (`tests/fixtures/golden.json`, made by `tools/scripts/golden.py`): real frames from two
+//! public robots and synthetic frames, every blur size, several grids, thresholds and regions.
+
+use trajguide_core::Preprocessor;
+use trajguide_tests::{crc32, golden_cases};
+use trajguide_tools::stages;
+
+#[test]
+fn fused_pass_is_bit_identical_to_opencv() {
+    let cases = golden_cases();
+    assert!(cases.len() > 100, "only {} golden cases", cases.len());
+    let mut pre: Box<Preprocessor<1024, 1>> = Box::default();
+    let mut failures = Vec::new();
+    for c in &cases {
+        let frame = c.frame.frame().unwrap();
+        let out = pre
+            .process(&frame, std::slice::from_ref(&c.tree), &c.config)
+            .unwrap_or_else(|e| panic!("{}: {e}", c.name));
+        let grid = out.grid(0).unwrap();
+        let bits: Vec<bool> = grid.iter().collect();
+        if bits != c.grid_bits || out.line_pixels(0) != c.line_pixels {
+            failures.push(format!(
+                "{}: {} of {} cells differ, line pixels {} vs OpenCV {}",
+                c.name,
+                bits.iter().zip(&c.grid_bits).filter(|(a, b)| a != b).count(),
+                bits.len(),
+                out.line_pixels(0),
+                c.line_pixels
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+fn every_reference_stage_matches_opencv() {
+    let mut failures = Vec::new();
+    for c in golden_cases() {
+        let frame = c.frame.frame().unwrap();
+        let s = stages::run(&frame, &c.tree, &c.config);
+        let got = [&s.rgb, &s.blurred, &s.hsv, &s.mask].map(|i| crc32(&i.data));
+        for (stage, (g, want)) in ["rgb", "blur", "hsv", "mask"].iter().zip(got.iter().zip(c.crc)) {
+            if *g != want {
+                failures.push(format!("{}: stage {stage} differs", c.name));
+            }
+        }
+        if s.small.data != c.small {
+            failures.push(format!("{}: INTER_AREA values differ", c.name));
+        }
+        if s.grid.iter().collect::<Vec<_>>() != c.grid_bits {
+            failures.push(format!("{}: grid differs", c.name));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

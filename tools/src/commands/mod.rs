@@ -1,0 +1,3 @@
+//! The subcommands of `trajguide`, one module each; `main.rs` only parses arguments.
+
+pub mod preprocess;

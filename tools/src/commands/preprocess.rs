@@ -1,0 +1,273 @@
+//! `trajguide preprocess`: frames → 32x32 grids, with pictures of every stage.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use trajguide_core::preprocess::{Blur, Config, Grid, Roi};
+use trajguide_core::tree::{ColorSelector, Follow, TreeSet};
+use trajguide_core::{PixelFormat, Preprocessor};
+use trajguide_hal_linux::files::{self, OwnedFrame, RawSpec};
+
+use crate::{pictures, stages};
+
+/// The sample frame bundled into the binary: a real on-board frame (RacingRobot, MIT licence),
+/// decoded by OpenCV and stored losslessly.
+pub const SAMPLE_FRAME: &[u8] = include_bytes!("../../../assets/sample/frame.png");
+/// The colour tree for the sample frame's yellow-green line.
+pub const SAMPLE_TREE: &[u8] = include_bytes!("../../../assets/trees/sample.json");
+
+/// Widest frame the CLI accepts.
+pub const MAX_WIDTH: usize = 4096;
+
+/// Options of `trajguide preprocess`, already parsed.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Tree file; `None` uses the bundled sample tree.
+    pub tree: Option<PathBuf>,
+    /// Colour to follow: a name, `auto`, or `None` for the first in the file.
+    pub color: Option<String>,
+    /// Frames that a new colour must lead before `auto` switches to it.
+    pub switch_after: u16,
+    /// Preprocessing settings.
+    pub config: Config,
+    /// Frame file or directory; `None` uses the bundled sample frame.
+    pub input: Option<PathBuf>,
+    /// Raw frame size and format.
+    pub raw: Option<RawSpec>,
+    /// `.csv` or `.png` output.
+    pub output: Option<PathBuf>,
+    /// Directory for stage pictures.
+    pub stages: Option<PathBuf>,
+}
+
+/// Parses `WxH`.
+pub fn parse_grid(s: &str) -> Result<(usize, usize)> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .with_context(|| format!("grid `{s}` is not WxH, e.g. 32x32"))?;
+    Ok((
+        w.trim().parse().with_context(|| format!("grid width `{w}` is not a number"))?,
+        h.trim().parse().with_context(|| format!("grid height `{h}` is not a number"))?,
+    ))
+}
+
+/// Parses `x,y,w,h`.
+pub fn parse_roi(s: &str) -> Result<Roi> {
+    let v: Vec<usize> = s
+        .split(',')
+        .map(|p| p.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("region `{s}` is not x,y,w,h in pixels"))?;
+    match v[..] {
+        [x, y, width, height] => Ok(Roi {
+            x,
+            y,
+            width,
+            height,
+        }),
+        _ => bail!("region `{s}` is not x,y,w,h in pixels"),
+    }
+}
+
+/// Parses a blur kernel size.
+pub fn parse_blur(k: usize) -> Result<Blur> {
+    Blur::from_size(k).with_context(|| format!("blur size {k} is not one of 1, 3, 5, 7"))
+}
+
+/// Parses `yuyv|rgb|bgr`.
+pub fn parse_format(s: &str) -> Result<PixelFormat> {
+    match s.to_ascii_lowercase().as_str() {
+        "yuyv" | "yuyv422" => Ok(PixelFormat::Yuyv422),
+        "rgb" => Ok(PixelFormat::Rgb888),
+        "bgr" => Ok(PixelFormat::Bgr888),
+        _ => bail!("format `{s}` is not one of yuyv, rgb, bgr"),
+    }
+}
+
+/// A grid as text, `#` for line cells.
+pub fn grid_text(grid: &Grid) -> String {
+    let mut s = String::new();
+    for y in 0..grid.height() {
+        for x in 0..grid.width() {
+            s.push(if grid.get(x, y) { '#' } else { '.' });
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// The CSV header `p0,...,pN-1`.
+pub fn csv_header(cells: usize) -> String {
+    (0..cells).map(|i| format!("p{i}")).collect::<Vec<_>>().join(",")
+}
+
+/// One CSV row of 0/1 values.
+pub fn csv_row(grid: &Grid) -> String {
+    let mut s = String::with_capacity(grid.len() * 2);
+    for (i, b) in grid.iter().enumerate() {
+        if i > 0 {
+            s.push(',');
+        }
+        s.push(if b { '1' } else { '0' });
+    }
+    s
+}
+
+fn load_trees(path: Option<&Path>) -> Result<TreeSet> {
+    let (bytes, name) = match path {
+        Some(p) => (
+            std::fs::read(p).with_context(|| format!("cannot read tree file {}", p.display()))?,
+            p.display().to_string(),
+        ),
+        None => (SAMPLE_TREE.to_vec(), "bundled sample tree".into()),
+    };
+    TreeSet::from_json(&bytes).map_err(|e| anyhow::anyhow!("{name}: {e}"))
+}
+
+/// Runs the command; returns the text printed for a single frame (the grid) or a summary.
+pub fn run(opts: &Options) -> Result<String> {
+    let trees = load_trees(opts.tree.as_deref())?;
+    let (follow, candidates): (Follow, Vec<usize>) = match opts.color.as_deref() {
+        Some("auto") => (
+            Follow::Auto {
+                switch_after: opts.switch_after,
+            },
+            (0..trees.len()).collect(),
+        ),
+        Some(name) => {
+            let (i, _) = trees.get(name).with_context(|| {
+                let names: Vec<&str> = trees.trees().iter().map(|t| t.name()).collect();
+                format!("no colour `{name}` in the tree file (it has: {})", names.join(", "))
+            })?;
+            (Follow::Index(0), vec![i])
+        }
+        None => (Follow::Index(0), vec![0]),
+    };
+    let selected: Vec<_> = candidates.iter().map(|&i| trees.trees()[i].clone()).collect();
+
+    let inputs: Vec<(String, Option<PathBuf>)> = match &opts.input {
+        None => vec![("sample".into(), None)],
+        Some(p) if p.is_dir() => {
+            let list = files::list(p)?;
+            if list.is_empty() {
+                bail!("{}: no frame files (.png, .jpg, .yuyv, .rgb, .bgr)", p.display());
+            }
+            list.into_iter().map(|f| (stem(&f), Some(f))).collect()
+        }
+        Some(p) => vec![(stem(p), Some(p.clone()))],
+    };
+    let output_kind = opts.output.as_deref().map(output_kind).transpose()?;
+    if inputs.len() > 1 && output_kind == Some(OutputKind::Png) {
+        bail!("a directory of frames needs a .csv output (one row per frame)");
+    }
+
+    let mut pre: Box<Preprocessor<MAX_WIDTH, 8>> = Box::default();
+    let mut selector = ColorSelector::new(follow);
+    let mut csv = csv_header(opts.config.grid_width * opts.config.grid_height);
+    csv.push('\n');
+    let mut printed = String::new();
+    let bar = crate::progress::bar(inputs.len() as u64, "preprocess");
+    for (name, path) in &inputs {
+        let frame = match path {
+            Some(p) => files::load(p, opts.raw)?,
+            None => files::decode(Path::new("sample.png"), SAMPLE_FRAME)?,
+        };
+        let view = frame
+            .frame()
+            .map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+        let processed = pre
+            .process(&view, &selected, &opts.config)
+            .map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+        let counts: Vec<u32> = (0..processed.len()).map(|i| processed.line_pixels(i)).collect();
+        let pick = selector.select(&counts);
+        let grid = *processed.grid(pick).context("selected colour has a grid")?;
+        let tree = &selected[pick];
+        csv.push_str(&csv_row(&grid));
+        csv.push('\n');
+        if let Some(dir) = &opts.stages {
+            write_stages(dir, name, &frame, tree, &opts.config, &grid)?;
+        }
+        if inputs.len() == 1 {
+            writeln!(
+                printed,
+                "{name}: {}x{} {:?}, colour \"{}\", {} line pixels, {} of {} cells set",
+                frame.width,
+                frame.height,
+                frame.format,
+                tree.name(),
+                counts[pick],
+                grid.count_ones(),
+                grid.len()
+            )?;
+            printed.push_str(&grid_text(&grid));
+            if let (Some(out), Some(OutputKind::Png)) = (&opts.output, output_kind) {
+                pictures::save_png(&pictures::grid_image(&grid, 12), out)?;
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    if let (Some(out), Some(OutputKind::Csv)) = (&opts.output, output_kind) {
+        crate::atomic::write(out, csv.as_bytes())?;
+    }
+    if inputs.len() > 1 {
+        writeln!(printed, "{} frames preprocessed", inputs.len())?;
+    }
+    if let Some(out) = &opts.output {
+        writeln!(printed, "wrote {}", out.display())?;
+    }
+    if let Some(dir) = &opts.stages {
+        writeln!(printed, "stage pictures in {}", dir.display())?;
+    }
+    Ok(printed)
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum OutputKind {
+    Csv,
+    Png,
+}
+
+fn output_kind(p: &Path) -> Result<OutputKind> {
+    match p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        Some("csv") => Ok(OutputKind::Csv),
+        Some("png") => Ok(OutputKind::Png),
+        _ => bail!("{}: output must end in .csv or .png", p.display()),
+    }
+}
+
+fn stem(p: &Path) -> String {
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "frame".into())
+}
+
+fn write_stages(
+    dir: &Path,
+    name: &str,
+    frame: &OwnedFrame,
+    tree: &trajguide_core::Tree,
+    config: &Config,
+    fused: &Grid,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let view = frame.frame().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+    let s = stages::run(&view, tree, config);
+    if s.grid != *fused {
+        bail!("{name}: internal error: the streaming pass and the stage-by-stage reference disagree");
+    }
+    let save = |img: &image::RgbImage, stage: &str| {
+        pictures::save_png(img, &dir.join(format!("{name}_{stage}.png")))
+    };
+    let rgb = pictures::stage_image(&s.rgb, false);
+    let mask = pictures::stage_image(&s.mask, false);
+    let grid = pictures::grid_image(&s.grid, 12);
+    save(&rgb, "1_frame")?;
+    save(&pictures::stage_image(&s.blurred, false), "2_blur")?;
+    save(&pictures::stage_image(&s.hsv, true), "3_hsv")?;
+    save(&mask, "4_mask")?;
+    save(&grid, "5_grid")?;
+    let height = (s.rgb.height as u32).max(240);
+    save(&pictures::side_by_side(&[rgb, mask, grid], height), "overview")
+}

@@ -1,0 +1,18 @@
+//! # trajguide-tools
+//!
+//! The library behind the `trajguide` command-line tool.
+//!
+//! - [`stages`] — the plain, full-frame, stage-by-stage preprocessing: the test oracle for the
+//!   fused streaming pass of `trajguide-core`, and the source of the `--stages` pictures.
+//! - [`pictures`] — PNG renderings of frames, masks and grids.
+//! - [`commands`] — the subcommands.
+//! - [`progress`] — progress bars.
+//! - [`atomic`] — files written to a temporary name and renamed into place.
+#![deny(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod atomic;
+pub mod commands;
+pub mod pictures;
+pub mod progress;
+pub mod stages;
