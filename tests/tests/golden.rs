@@ -23,7 +23,10 @@ fn fused_pass_is_bit_identical_to_opencv() {
             failures.push(format!(
                 "{}: {} of {} cells differ, line pixels {} vs OpenCV {}",
                 c.name,
-                bits.iter().zip(&c.grid_bits).filter(|(a, b)| a != b).count(),
+                bits.iter()
+                    .zip(&c.grid_bits)
+                    .filter(|(a, b)| a != b)
+                    .count(),
                 bits.len(),
                 out.line_pixels(0),
                 c.line_pixels
@@ -40,7 +43,10 @@ fn every_reference_stage_matches_opencv() {
         let frame = c.frame.frame().unwrap();
         let s = stages::run(&frame, &c.tree, &c.config);
         let got = [&s.rgb, &s.blurred, &s.hsv, &s.mask].map(|i| crc32(&i.data));
-        for (stage, (g, want)) in ["rgb", "blur", "hsv", "mask"].iter().zip(got.iter().zip(c.crc)) {
+        for (stage, (g, want)) in ["rgb", "blur", "hsv", "mask"]
+            .iter()
+            .zip(got.iter().zip(c.crc))
+        {
             if *g != want {
                 failures.push(format!("{}: stage {stage} differs", c.name));
             }

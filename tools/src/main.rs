@@ -10,7 +10,11 @@ use trajguide_hal_linux::files::RawSpec;
 use trajguide_tools::commands::preprocess;
 
 #[derive(Parser)]
-#[command(name = "trajguide", version, about = "Camera-only line following: tools")]
+#[command(
+    name = "trajguide",
+    version,
+    about = "Camera-only line following: tools"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -90,7 +94,10 @@ fn run(cli: Cli) -> Result<String> {
                 .with_threshold(binarize)
                 .with_grid(gw, gh)
                 .with_roi(roi.as_deref().map(preprocess::parse_roi).transpose()?);
-            let format = format.as_deref().map(preprocess::parse_format).transpose()?;
+            let format = format
+                .as_deref()
+                .map(preprocess::parse_format)
+                .transpose()?;
             let raw = match (width, height) {
                 (Some(width), Some(height)) => Some(RawSpec {
                     width,

@@ -69,7 +69,10 @@ pub fn side_by_side(images: &[RgbImage], height: u32) -> RgbImage {
 /// Encodes `img` as PNG and writes it atomically.
 pub fn save_png(img: &RgbImage, path: &Path) -> Result<()> {
     let mut bytes = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .context("PNG encoding failed")?;
+    img.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        image::ImageFormat::Png,
+    )
+    .context("PNG encoding failed")?;
     crate::atomic::write(path, &bytes)
 }

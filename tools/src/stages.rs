@@ -120,7 +120,10 @@ pub fn to_hsv(img: &Image) -> Image {
         .chunks_exact(3)
         .flat_map(|p| color::rgb_to_hsv([p[0], p[1], p[2]]))
         .collect();
-    Image { data, ..img.clone() }
+    Image {
+        data,
+        ..img.clone()
+    }
 }
 
 /// The colour tree applied to every HSV pixel: 255 = line.
@@ -128,7 +131,13 @@ pub fn tree_mask(hsv: &Image, tree: &Tree) -> Image {
     let data = hsv
         .data
         .chunks_exact(3)
-        .map(|p| if tree.classify([p[0], p[1], p[2]]) { 255 } else { 0 })
+        .map(|p| {
+            if tree.classify([p[0], p[1], p[2]]) {
+                255
+            } else {
+                0
+            }
+        })
         .collect();
     Image {
         width: hsv.width,

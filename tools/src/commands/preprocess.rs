@@ -47,8 +47,12 @@ pub fn parse_grid(s: &str) -> Result<(usize, usize)> {
         .split_once(['x', 'X'])
         .with_context(|| format!("grid `{s}` is not WxH, e.g. 32x32"))?;
     Ok((
-        w.trim().parse().with_context(|| format!("grid width `{w}` is not a number"))?,
-        h.trim().parse().with_context(|| format!("grid height `{h}` is not a number"))?,
+        w.trim()
+            .parse()
+            .with_context(|| format!("grid width `{w}` is not a number"))?,
+        h.trim()
+            .parse()
+            .with_context(|| format!("grid height `{h}` is not a number"))?,
     ))
 }
 
@@ -99,7 +103,10 @@ pub fn grid_text(grid: &Grid) -> String {
 
 /// The CSV header `p0,...,pN-1`.
 pub fn csv_header(cells: usize) -> String {
-    (0..cells).map(|i| format!("p{i}")).collect::<Vec<_>>().join(",")
+    (0..cells)
+        .map(|i| format!("p{i}"))
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 /// One CSV row of 0/1 values.
@@ -138,20 +145,29 @@ pub fn run(opts: &Options) -> Result<String> {
         Some(name) => {
             let (i, _) = trees.get(name).with_context(|| {
                 let names: Vec<&str> = trees.trees().iter().map(|t| t.name()).collect();
-                format!("no colour `{name}` in the tree file (it has: {})", names.join(", "))
+                format!(
+                    "no colour `{name}` in the tree file (it has: {})",
+                    names.join(", ")
+                )
             })?;
             (Follow::Index(0), vec![i])
         }
         None => (Follow::Index(0), vec![0]),
     };
-    let selected: Vec<_> = candidates.iter().map(|&i| trees.trees()[i].clone()).collect();
+    let selected: Vec<_> = candidates
+        .iter()
+        .map(|&i| trees.trees()[i].clone())
+        .collect();
 
     let inputs: Vec<(String, Option<PathBuf>)> = match &opts.input {
         None => vec![("sample".into(), None)],
         Some(p) if p.is_dir() => {
             let list = files::list(p)?;
             if list.is_empty() {
-                bail!("{}: no frame files (.png, .jpg, .yuyv, .rgb, .bgr)", p.display());
+                bail!(
+                    "{}: no frame files (.png, .jpg, .yuyv, .rgb, .bgr)",
+                    p.display()
+                );
             }
             list.into_iter().map(|f| (stem(&f), Some(f))).collect()
         }
@@ -173,13 +189,13 @@ pub fn run(opts: &Options) -> Result<String> {
             Some(p) => files::load(p, opts.raw)?,
             None => files::decode(Path::new("sample.png"), SAMPLE_FRAME)?,
         };
-        let view = frame
-            .frame()
-            .map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+        let view = frame.frame().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
         let processed = pre
             .process(&view, &selected, &opts.config)
             .map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
-        let counts: Vec<u32> = (0..processed.len()).map(|i| processed.line_pixels(i)).collect();
+        let counts: Vec<u32> = (0..processed.len())
+            .map(|i| processed.line_pixels(i))
+            .collect();
         let pick = selector.select(&counts);
         let grid = *processed.grid(pick).context("selected colour has a grid")?;
         let tree = &selected[pick];
@@ -230,7 +246,12 @@ enum OutputKind {
 }
 
 fn output_kind(p: &Path) -> Result<OutputKind> {
-    match p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+    match p
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
         Some("csv") => Ok(OutputKind::Csv),
         Some("png") => Ok(OutputKind::Png),
         _ => bail!("{}: output must end in .csv or .png", p.display()),
@@ -255,7 +276,9 @@ fn write_stages(
     let view = frame.frame().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
     let s = stages::run(&view, tree, config);
     if s.grid != *fused {
-        bail!("{name}: internal error: the streaming pass and the stage-by-stage reference disagree");
+        bail!(
+            "{name}: internal error: the streaming pass and the stage-by-stage reference disagree"
+        );
     }
     let save = |img: &image::RgbImage, stage: &str| {
         pictures::save_png(img, &dir.join(format!("{name}_{stage}.png")))
@@ -269,5 +292,8 @@ fn write_stages(
     save(&mask, "4_mask")?;
     save(&grid, "5_grid")?;
     let height = (s.rgb.height as u32).max(240);
-    save(&pictures::side_by_side(&[rgb, mask, grid], height), "overview")
+    save(
+        &pictures::side_by_side(&[rgb, mask, grid], height),
+        "overview",
+    )
 }
