@@ -103,9 +103,9 @@ def make_tree_impls(tree, hsv_shape):
         tmps = [np.empty((hh, ww), np.uint8) for _ in cons]
 
         def split_thr(hsv, mask):
-            cv2.split(hsv, planes)
+            pl = cv2.split(hsv, planes)  # writes into the preallocated planes
             for (c, typ, thr), tt in zip(cons, tmps):
-                cv2.threshold(planes[c], thr, 255, typ, dst=tt)
+                cv2.threshold(pl[c], thr, 255, typ, dst=tt)
             if len(tmps) == 1:
                 np.copyto(mask, tmps[0])
             else:

@@ -1,0 +1,169 @@
+//! # trajguide-firmware
+//!
+//! Proof that `trajguide-core` needs neither `std` nor an allocator: this `#![no_std]
+//! #![no_main]` binary defines its own `#[panic_handler]` and no global allocator, so it fails
+//! to compile ("duplicate lang item `panic_impl`") if anything in the core's dependency tree
+//! links `std`, and fails to link if anything uses `alloc`.
+//!
+//! It runs on the Linux host (C start files and libc's `write`/`exit` only, nothing from Rust's
+//! std): it preprocesses an embedded 640x480 YUYV frame with static buffers, compares the grid
+//! with OpenCV's golden grid for the same frame, reports the stack it used (by painting the
+//! unused stack before each call and finding the deepest overwritten byte afterwards),
+//! and exits non-zero on any mismatch.
+//!
+//! Build and run: `cargo run --release --manifest-path tests/firmware/Cargo.toml`.
+#![no_std]
+#![no_main]
+
+use core::fmt::Write;
+use core::panic::PanicInfo;
+
+use trajguide_core::{Config, Frame, PixelFormat, Preprocessor, TreeSet};
+
+const WIDTH: usize = 640;
+const HEIGHT: usize = 480;
+static FRAME: &[u8; WIDTH * HEIGHT * 2] = include_bytes!("../fixtures/frame_640x480.yuyv");
+static TREE: &[u8] = include_bytes!("../fixtures/tree.json");
+static EXPECTED_GRID: &[u8; 1024] = include_bytes!("../fixtures/expected_grid.txt");
+static EXPECTED_LINE_PIXELS: &str = include_str!("../fixtures/expected_line_pixels.txt");
+
+/// The preprocessor lives in `.bss`: 640-pixel rows, one colour.
+static mut PRE: Preprocessor<WIDTH, 1> = Preprocessor::new();
+
+#[link(name = "c")]
+unsafe extern "C" {
+    fn write(fd: i32, buf: *const u8, count: usize) -> isize;
+    fn exit(code: i32) -> !;
+}
+
+fn print(s: &str) {
+    // SAFETY: `s` is a valid buffer of `s.len()` bytes for the duration of the call.
+    unsafe {
+        write(1, s.as_ptr(), s.len());
+    }
+}
+
+#[panic_handler]
+fn panic(info: &PanicInfo) -> ! {
+    let mut msg: heapless::String<256> = heapless::String::new();
+    let _ = write!(msg, "firmware: panic: {}\n", info.message());
+    print(&msg);
+    // SAFETY: plain libc exit.
+    unsafe { exit(101) }
+}
+
+const PAINT: usize = 128 * 1024;
+const MARGIN: usize = 256;
+const COLOUR: u8 = 0xCD;
+
+/// Roughly the stack pointer of the caller: the address of a local of this small non-inlined
+/// function, whose frame sits just below the caller's.
+#[inline(never)]
+fn stack_pointer() -> usize {
+    let marker = 0u8;
+    core::hint::black_box(&marker) as *const u8 as usize
+}
+
+/// Touches `PAINT` bytes of stack below the caller so the kernel maps those pages.
+#[inline(never)]
+fn grow_stack() {
+    let mut area = [0u8; PAINT + 4096];
+    core::hint::black_box(&mut area);
+}
+
+/// Fills the `PAINT` bytes below `MARGIN` under this function's own frame with `COLOUR`, and
+/// returns the lowest painted address.
+#[inline(never)]
+fn paint() -> usize {
+    let hi = stack_pointer() - MARGIN;
+    let lo = hi - PAINT;
+    for a in lo..hi {
+        // SAFETY: `grow_stack` mapped these pages; they lie in the unused part of the stack
+        // below every live frame.
+        unsafe { core::ptr::write_volatile(a as *mut u8, COLOUR) };
+    }
+    lo
+}
+
+/// The lowest address at or above `lo` that no longer holds `COLOUR`.
+#[inline(never)]
+fn deepest(lo: usize) -> usize {
+    let mut a = lo;
+    // SAFETY: reads the region `paint` wrote.
+    while a < lo + PAINT && unsafe { core::ptr::read_volatile(a as *const u8) } == COLOUR {
+        a += 1;
+    }
+    a
+}
+
+#[inline(never)]
+fn parse_tree() -> Result<TreeSet, trajguide_core::TreeError> {
+    TreeSet::from_json(TREE)
+}
+
+/// Runs the pipeline on the embedded frame; returns (matching cells, line pixels).
+#[inline(never)]
+fn preprocess(trees: &TreeSet) -> Result<(usize, u32), trajguide_core::PreprocessError> {
+    // SAFETY: single-threaded program; the only reference to PRE.
+    let pre = unsafe { &mut *(&raw mut PRE) };
+    let frame = match Frame::new(FRAME, WIDTH, HEIGHT, PixelFormat::Yuyv422) {
+        Ok(f) => f,
+        Err(_) => return Ok((0, 0)),
+    };
+    let out = pre.process(&frame, trees.trees(), &Config::new())?;
+    let Some(grid) = out.grid(0) else {
+        return Ok((0, 0));
+    };
+    let matching = grid
+        .iter()
+        .zip(EXPECTED_GRID.iter())
+        .filter(|&(bit, &want)| bit == (want == b'1'))
+        .count();
+    Ok((matching, out.line_pixels(0)))
+}
+
+#[unsafe(no_mangle)]
+pub extern "C" fn main(_argc: i32, _argv: *const *const u8) -> i32 {
+    let mut out: heapless::String<512> = heapless::String::new();
+    grow_stack();
+    let lo = paint();
+    let base = stack_pointer();
+    let trees = match parse_tree() {
+        Ok(t) => t,
+        Err(e) => {
+            let _ = writeln!(out, "firmware: tree: {e}");
+            print(&out);
+            return 2;
+        }
+    };
+    let parse_stack = base - deepest(lo);
+    let lo = paint();
+    let base = stack_pointer();
+    let result = preprocess(&trees);
+    let run_stack = base - deepest(lo);
+    let want_line: u32 = EXPECTED_LINE_PIXELS.trim().parse().unwrap_or(u32::MAX);
+    let code = match result {
+        Ok((matching, line)) => {
+            let ok = matching == 1024 && line == want_line;
+            let _ = writeln!(
+                out,
+                "firmware: 640x480 YUYV -> 32x32: {matching}/1024 cells match OpenCV, \
+                 line pixels {line} (OpenCV {want_line}): {}",
+                if ok { "OK" } else { "MISMATCH" }
+            );
+            if ok { 0 } else { 1 }
+        }
+        Err(e) => {
+            let _ = writeln!(out, "firmware: preprocess: {e}");
+            3
+        }
+    };
+    let _ = writeln!(
+        out,
+        "firmware: stack used: tree JSON parse {parse_stack} B, preprocess 640x480 {run_stack} B; \
+         preprocessor state {} B (static)",
+        core::mem::size_of::<Preprocessor<WIDTH, 1>>()
+    );
+    print(&out);
+    code
+}
