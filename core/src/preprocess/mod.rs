@@ -608,3 +608,73 @@ fn hblur<const K: usize>(vsum: &[u16], out: &mut [u8], weights: [u32; K], shift:
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tree::{Channel, Node};
+
+    /// Recovers the 8-bit area values of a 0/255 mask through the public API: cell `i` is the
+    /// smallest threshold at which its bit turns off.
+    fn cell_values(mask: &[u8], w: usize, h: usize, gw: usize, gh: usize) -> std::vec::Vec<u8> {
+        let rgb: std::vec::Vec<u8> = mask.iter().flat_map(|&m| [m, m, m]).collect();
+        let frame = Frame::new(&rgb, w, h, PixelFormat::Rgb888).unwrap();
+        let bright = Tree::new(
+            "bright",
+            &[
+                Node::Split {
+                    channel: Channel::V,
+                    le: 127,
+                    left: 1,
+                    right: 2,
+                },
+                Node::Leaf(false),
+                Node::Leaf(true),
+            ],
+        )
+        .unwrap();
+        let mut pre: Preprocessor<16, 1> = Preprocessor::new();
+        let mut values = std::vec![255u8; gw * gh];
+        for t in (0..=254u8).rev() {
+            let cfg = Config::new()
+                .with_blur(Blur::None)
+                .with_grid(gw, gh)
+                .with_threshold(t);
+            let out = pre
+                .process(&frame, core::slice::from_ref(&bright), &cfg)
+                .unwrap();
+            for (i, v) in values.iter_mut().enumerate() {
+                if !out.grid(0).unwrap().bit(i) {
+                    *v = t;
+                }
+            }
+        }
+        values
+    }
+
+    // Test vectors printed by OpenCV 5.1: `cv2.resize(mask, (2, 2), interpolation=cv2.INTER_AREA)`.
+    #[rustfmt::skip]
+    const TIES_10X4: [u8; 40] = [
+        255, 255, 255, 0, 0, 255, 0, 0, 0, 0,
+        0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+        255, 255, 255, 255, 255, 255, 255, 255, 255, 255,
+        0, 0, 0, 0, 0, 255, 255, 0, 0, 0,
+    ];
+    #[rustfmt::skip]
+    const FRACTIONAL_7X3: [u8; 21] = [
+        255, 255, 255, 0, 0, 0, 0,
+        0, 255, 0, 0, 0, 0, 0,
+        0, 0, 0, 0, 0, 255, 255,
+    ];
+
+    #[test]
+    fn integer_ratio_ties_round_half_to_even_like_opencv() {
+        // Blocks of 10 pixels with 3, 1, 5 and 7 set: 76.5, 25.5, 127.5, 178.5.
+        assert_eq!(cell_values(&TIES_10X4, 10, 4, 2, 2), [76, 26, 128, 178]);
+    }
+
+    #[test]
+    fn fractional_ratio_uses_opencv_weights() {
+        assert_eq!(cell_values(&FRACTIONAL_7X3, 7, 3, 2, 2), [170, 0, 24, 97]);
+    }
+}
