@@ -113,7 +113,7 @@ impl<'a> Frame<'a> {
         if width == 0 || height == 0 {
             return Err(FrameError::Empty);
         }
-        if format == PixelFormat::Yuyv422 && width % 2 != 0 {
+        if format == PixelFormat::Yuyv422 && !width.is_multiple_of(2) {
             return Err(FrameError::OddYuyvWidth(width));
         }
         let row = width.saturating_mul(format.bytes_per_pixel());

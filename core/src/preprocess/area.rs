@@ -184,8 +184,8 @@ mod tests {
                     .map(|i| span.weight(i).unwrap())
                     .sum();
                 assert!((total - 1.0).abs() < 1e-4, "{src}->{dst}: {total}");
-                for i in span.first()..=span.last() {
-                    covered[i] += 1;
+                for c in &mut covered[span.first()..=span.last()] {
+                    *c += 1;
                 }
             }
             assert!(covered[..src].iter().all(|&c| c >= 1), "{src}->{dst}");

@@ -535,7 +535,7 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
                     *n += count(dx * bw, dx * bw + bw);
                 }
             }
-            if (y + 1) % bh == 0 {
+            if (y + 1).is_multiple_of(bh) {
                 let dy = y / bh;
                 for dx in 0..p.grid_w {
                     let v = area::round_to_u8((255 * acc.counts[dx]) as f32 * inv_area);

@@ -211,6 +211,8 @@ impl TreeSet {
     }
 
     /// Adds a tree; a duplicate name or a full set is an error and the tree is handed back.
+    // Handing the tree back (no allocator to box it in) makes the error large by design.
+    #[allow(clippy::result_large_err)]
     pub fn push(&mut self, tree: Tree) -> Result<(), (Tree, TreeError)> {
         if self.get(tree.name()).is_some() {
             let e = TreeError::DuplicateName(tree.name.clone());

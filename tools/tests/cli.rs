@@ -1,0 +1,169 @@
+//! The `trajguide` binary as a user meets it: outputs, and one clear error line for bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn trajguide(args: &[&str], dir: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_trajguide"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("run trajguide")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tg-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn demo_runs_on_built_in_defaults() {
+    let d = scratch("demo");
+    let o = trajguide(&["preprocess"], &d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    let grid_rows = text
+        .lines()
+        .filter(|l| l.len() == 32 && l.chars().all(|c| c == '#' || c == '.'));
+    assert_eq!(grid_rows.count(), 32, "{text}");
+    for stage in ["1_frame", "2_blur", "3_hsv", "4_mask", "5_grid", "overview"] {
+        assert!(
+            d.join(format!("trajguide-demo/sample_{stage}.png"))
+                .is_file(),
+            "{stage}"
+        );
+    }
+}
+
+#[test]
+fn csv_of_a_directory_matches_the_opencv_golden_grids() {
+    // The r2d2 frames at blur 5 / T 127 / 32x32 with the r2d2 tree, against golden.json.
+    let golden: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixtures().join("golden.json")).unwrap())
+            .unwrap();
+    let d = scratch("dir");
+    let frames = d.join("frames");
+    std::fs::create_dir_all(&frames).unwrap();
+    let mut want = Vec::new();
+    for case in golden["cases"].as_array().unwrap() {
+        let name = case["name"].as_str().unwrap();
+        let plain = case["blur"] == 5
+            && case["threshold"] == 127
+            && case["roi"].is_null()
+            && case["grid"] == serde_json::json!([32, 32])
+            && case["tree"] == "trees/r2d2_dark.json";
+        if plain && name.starts_with("r2d2_") {
+            let file = Path::new(case["frame"].as_str().unwrap())
+                .file_name()
+                .unwrap();
+            std::fs::copy(
+                fixtures().join(case["frame"].as_str().unwrap()),
+                frames.join(file),
+            )
+            .unwrap();
+            want.push((
+                file.to_owned(),
+                case["grid_bits"].as_str().unwrap().to_owned(),
+            ));
+        }
+    }
+    assert!(want.len() >= 10);
+    want.sort();
+    let tree = fixtures().join("trees/r2d2_dark.json");
+    let o = trajguide(
+        &[
+            "preprocess",
+            "--tree",
+            tree.to_str().unwrap(),
+            "--input",
+            "frames",
+            "--output",
+            "grids.csv",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let csv = std::fs::read_to_string(d.join("grids.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header = lines.next().unwrap();
+    assert!(header.starts_with("p0,p1,") && header.ends_with(",p1023"));
+    let rows: Vec<String> = lines.map(|l| l.replace(',', "")).collect();
+    assert_eq!(rows.len(), want.len());
+    for (row, (file, bits)) in rows.iter().zip(&want) {
+        assert_eq!(row, bits, "{file:?}");
+    }
+}
+
+#[test]
+fn bad_input_gives_one_error_line_and_a_non_zero_exit() {
+    let d = scratch("errors");
+    std::fs::write(
+        d.join("bad.json"),
+        br#"{"name": "x", "nodes": [{"channel": "h", "le": 3}]}"#,
+    )
+    .unwrap();
+    std::fs::write(d.join("short.yuyv"), [0u8; 10]).unwrap();
+    let tree = fixtures().join("trees/rr_line.json");
+    let tree = tree.to_str().unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (&["preprocess", "--tree", "missing.json"], "missing.json"),
+        (
+            &["preprocess", "--tree", "bad.json"],
+            "split node lacks `left`",
+        ),
+        (
+            &[
+                "preprocess",
+                "--tree",
+                tree,
+                "--input",
+                "short.yuyv",
+                "--width",
+                "4",
+                "--height",
+                "4",
+            ],
+            "raw frame is 10 bytes, the given size needs 32",
+        ),
+        (
+            &["preprocess", "--tree", tree, "--input", "short.yuyv"],
+            "needs --width and --height",
+        ),
+        (&["preprocess", "--blur", "4"], "blur size 4"),
+        (&["preprocess", "--grid", "32"], "not WxH"),
+        (
+            &["preprocess", "--roi", "0,0,10,10"],
+            "smaller than the grid",
+        ),
+        (
+            &["preprocess", "--roi", "300,0,100,100"],
+            "outside the 320x240 frame",
+        ),
+        (&["preprocess", "--color", "purple"], "no colour `purple`"),
+        (
+            &["preprocess", "--output", "x.txt"],
+            "must end in .csv or .png",
+        ),
+    ];
+    for (args, needle) in cases {
+        let o = trajguide(args, &d);
+        let err = stderr(&o);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
+        assert!(
+            err.starts_with("error: ") && err.contains(needle),
+            "{args:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
