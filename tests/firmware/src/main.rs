@@ -46,7 +46,7 @@ fn print(s: &str) {
 #[panic_handler]
 fn panic(info: &PanicInfo) -> ! {
     let mut msg: heapless::String<256> = heapless::String::new();
-    let _ = write!(msg, "firmware: panic: {}\n", info.message());
+    let _ = writeln!(msg, "firmware: panic: {}", info.message());
     print(&msg);
     // SAFETY: plain libc exit.
     unsafe { exit(101) }
@@ -104,7 +104,9 @@ fn parse_tree() -> Result<TreeSet, trajguide_core::TreeError> {
 /// Runs the pipeline on the embedded frame; returns (matching cells, line pixels).
 #[inline(never)]
 fn preprocess(trees: &TreeSet) -> Result<(usize, u32), trajguide_core::PreprocessError> {
-    // SAFETY: single-threaded program; the only reference to PRE.
+    // SAFETY: single-threaded program; the only reference to PRE. (`&raw mut` then a deref is
+    // the 2024-edition way to borrow a `static mut`; clippy's suggestion would not compile.)
+    #[allow(clippy::deref_addrof)]
     let pre = unsafe { &mut *(&raw mut PRE) };
     let frame = match Frame::new(FRAME, WIDTH, HEIGHT, PixelFormat::Yuyv422) {
         Ok(f) => f,
