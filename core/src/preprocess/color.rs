@@ -39,6 +39,23 @@ pub const fn yuv_to_rgb(y: u8, u: u8, v: u8) -> [u8; 3] {
     ]
 }
 
+/// Both pixels of a YUYV macropixel `[Y0, U, Y1, V]` to RGB; the chroma terms are shared.
+#[inline(always)]
+pub fn yuyv_pair_to_rgb([y0, u, y1, v]: [u8; 4]) -> [[u8; 3]; 2] {
+    let half = 1 << (YUV_SHIFT - 1);
+    let (u, v) = (u as i32 - 128, v as i32 - 128);
+    let (ruv, guv, buv) = (half + CVR * v, half + CVG * v + CUG * u, half + CUB * u);
+    let px = |y: u8| {
+        let luma = (y as i32 - 16).max(0) * CY;
+        [
+            ((luma + ruv) >> YUV_SHIFT).clamp(0, 255) as u8,
+            ((luma + guv) >> YUV_SHIFT).clamp(0, 255) as u8,
+            ((luma + buv) >> YUV_SHIFT).clamp(0, 255) as u8,
+        ]
+    };
+    [px(y0), px(y1)]
+}
+
 const HSV_SHIFT: u32 = 12;
 
 /// `round((num << 12) / (den * i))` for i in 1..=255, 0 at i = 0. No ties occur for the two
@@ -80,6 +97,15 @@ pub fn rgb_to_hsv([r, g, b]: [u8; 3]) -> [u8; 3] {
     [h as u8, s as u8, v]
 }
 
+/// `[0, S, V]` of [`rgb_to_hsv`], for trees that never read hue.
+#[inline(always)]
+pub fn rgb_to_sv([r, g, b]: [u8; 3]) -> [u8; 3] {
+    let v = r.max(g).max(b);
+    let diff = (v - r.min(g).min(b)) as i32;
+    let s = (diff * SDIV[v as usize] + (1 << (HSV_SHIFT - 1))) >> HSV_SHIFT;
+    [0, s as u8, v]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -94,6 +120,23 @@ mod tests {
         assert_eq!(rgb_to_hsv([10, 200, 37]), [64, 242, 200]);
         assert_eq!(rgb_to_hsv([0, 0, 0]), [0, 0, 0]);
         assert_eq!(rgb_to_hsv([128, 128, 128]), [0, 0, 128]);
+    }
+
+    #[test]
+    fn pair_conversion_equals_per_pixel_conversion() {
+        for m in [
+            [16u8, 128, 235, 128],
+            [100, 30, 7, 200],
+            [255, 0, 0, 255],
+            [3, 250, 240, 9],
+        ] {
+            let [a, b] = yuyv_pair_to_rgb(m);
+            assert_eq!(a, yuv_to_rgb(m[0], m[1], m[3]));
+            assert_eq!(b, yuv_to_rgb(m[2], m[1], m[3]));
+        }
+        for c in [[1u8, 2, 3], [200, 10, 90], [0, 0, 0], [255, 255, 0]] {
+            assert_eq!(rgb_to_sv(c)[1..], rgb_to_hsv(c)[1..]);
+        }
     }
 
     #[test]

@@ -16,6 +16,7 @@ mod area;
 pub mod blur;
 pub mod color;
 mod grid;
+mod rows;
 
 use core::fmt;
 
@@ -240,12 +241,23 @@ struct Plan {
 /// Streaming preprocessor with room for regions up to `MAX_W` pixels wide and up to `MAX_COLORS`
 /// colour trees evaluated per pixel.
 ///
-/// Memory: about `26 * MAX_W + 1.4 KiB * MAX_COLORS + 2.6 KiB` bytes, all inside the value
-/// (no allocation), so it can live in a `static`. `Preprocessor::<640, 1>` is about 19 KiB.
+/// Memory: about `35 * MAX_W + 1.4 KiB * MAX_COLORS + 2.6 KiB` bytes, all inside the value
+/// (no allocation), so it can live in a `static`. `Preprocessor::<640, 1>` is about 26 KiB.
 pub struct Preprocessor<const MAX_W: usize = 640, const MAX_COLORS: usize = 4> {
-    ring: [[[u8; 3]; MAX_W]; MAX_KERNEL],
-    vsum: [[u16; 3]; MAX_W],
-    blurred: [[u8; 3]; MAX_W],
+    /// The last `k` source rows as planar RGB.
+    ring: [[[u8; MAX_W]; 3]; MAX_KERNEL],
+    /// Vertical blur sums of one channel.
+    vsum: [u16; MAX_W],
+    /// The blurred row, planar RGB.
+    rgb: [[u8; MAX_W]; 3],
+    /// The row's H, S and V planes.
+    hsv: [[u8; MAX_W]; 3],
+    /// `max - min` of each pixel.
+    range: [u8; MAX_W],
+    /// One tree's verdict for the row (0 / 0xFF) and scratch for its paths.
+    line: [u8; MAX_W],
+    scratch: [u8; MAX_W],
+    /// Bit `c` set where colour `c`'s tree says line.
     mask: [u8; MAX_W],
     plan: Plan,
     acc: [Accumulator; MAX_COLORS],
@@ -300,9 +312,13 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
     pub const fn new() -> Self {
         let () = Self::CAPACITY_OK;
         Preprocessor {
-            ring: [[[0; 3]; MAX_W]; MAX_KERNEL],
-            vsum: [[0; 3]; MAX_W],
-            blurred: [[0; 3]; MAX_W],
+            ring: [[[0; MAX_W]; 3]; MAX_KERNEL],
+            vsum: [0; MAX_W],
+            rgb: [[0; MAX_W]; 3],
+            hsv: [[0; MAX_W]; 3],
+            range: [0; MAX_W],
+            line: [0; MAX_W],
+            scratch: [0; MAX_W],
             mask: [0; MAX_W],
             plan: Plan {
                 width: 0,
@@ -443,79 +459,80 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
         area::spans(height, gh, &mut p.ys);
     }
 
-    /// Converts region row `y` into ring slot `slot` as RGB.
+    /// Converts region row `y` into ring slot `slot` as planar RGB.
     fn load_row(&mut self, frame: &Frame<'_>, roi: Roi, y: usize, slot: usize) {
         let Some(src) = frame.row(roi.y + y) else {
             return;
         };
-        let dst = &mut self.ring[slot][..roi.width];
+        let [r, g, b] = &mut self.ring[slot];
+        let planes = [
+            &mut r[..roi.width],
+            &mut g[..roi.width],
+            &mut b[..roi.width],
+        ];
         match frame.format() {
             PixelFormat::Rgb888 => {
-                for (d, s) in dst.iter_mut().zip(src[roi.x * 3..].chunks_exact(3)) {
-                    *d = [s[0], s[1], s[2]];
-                }
+                rows::interleaved_to_planar(&src[roi.x * 3..], [0, 1, 2], planes)
             }
             PixelFormat::Bgr888 => {
-                for (d, s) in dst.iter_mut().zip(src[roi.x * 3..].chunks_exact(3)) {
-                    *d = [s[2], s[1], s[0]];
-                }
+                rows::interleaved_to_planar(&src[roi.x * 3..], [2, 1, 0], planes)
             }
             PixelFormat::Yuyv422 => {
-                let mut x = roi.x;
-                let mut out = dst.iter_mut();
-                if x % 2 == 1 {
-                    if let Some(d) = out.next() {
-                        let m = &src[(x - 1) * 2..(x + 1) * 2];
-                        *d = color::yuv_to_rgb(m[2], m[1], m[3]);
-                    }
-                    x += 1;
-                }
-                for m in src[x * 2..].chunks_exact(4) {
-                    let Some(d0) = out.next() else { break };
-                    *d0 = color::yuv_to_rgb(m[0], m[1], m[3]);
-                    let Some(d1) = out.next() else { break };
-                    *d1 = color::yuv_to_rgb(m[2], m[1], m[3]);
-                }
+                rows::yuyv_to_planar(&src[(roi.x / 2) * 4..], roi.x % 2 == 1, planes)
             }
         }
     }
 
-    /// Blurs region row `y` from the ring into `self.blurred`.
+    /// Blurs region row `y` from the ring into `self.rgb`.
     fn blur_row(&mut self, y: usize, h: usize, w: usize, blur: Blur) {
         let k = blur.size();
         let r = blur.radius();
-        if k == 1 {
-            self.blurred[..w].copy_from_slice(&self.ring[y % k][..w]);
-            return;
-        }
-        let weights = blur.weights();
-        let vsum = self.vsum[..w].as_flattened_mut();
-        vsum.fill(0);
-        for (i, &wt) in weights.iter().enumerate() {
-            let src_row = blur::reflect101(y as isize + i as isize - r as isize, h);
-            let row = self.ring[src_row % k][..w].as_flattened();
-            for (s, &p) in vsum.iter_mut().zip(row) {
-                *s += wt * p as u16;
+        for c in 0..3 {
+            if k == 1 {
+                self.rgb[c][..w].copy_from_slice(&self.ring[y % k][c][..w]);
+                continue;
             }
-        }
-        let out = self.blurred[..w].as_flattened_mut();
-        match blur {
-            Blur::K3 => hblur::<3>(vsum, out, [1, 2, 1], 4),
-            Blur::K5 => hblur::<5>(vsum, out, [1, 4, 6, 4, 1], 8),
-            Blur::K7 => hblur::<7>(vsum, out, [4, 14, 28, 36, 28, 14, 4], 14),
-            Blur::None => {}
+            let rows: [&[u8]; MAX_KERNEL] = core::array::from_fn(|i| {
+                let src = blur::reflect101(y as isize + i as isize - r as isize, h);
+                &self.ring[src % k][c][..w]
+            });
+            let vsum = &mut self.vsum[..w];
+            rows::vertical_sum(&rows[..k], blur.weights(), vsum);
+            let out = &mut self.rgb[c][..w];
+            match blur {
+                // Sums stay below 2^16 for k <= 5 (255 * 16 * 16), so those run in u16 lanes.
+                Blur::K3 => rows::horizontal_blur::<u16, 3>(vsum, [1, 2, 1], 4, out),
+                Blur::K5 => rows::horizontal_blur::<u16, 5>(vsum, [1, 4, 6, 4, 1], 8, out),
+                Blur::K7 => {
+                    rows::horizontal_blur::<u32, 7>(vsum, [4, 14, 28, 36, 28, 14, 4], 14, out)
+                }
+                Blur::None => {}
+            }
         }
     }
 
-    /// Runs every tree on each blurred pixel; bit `c` of `mask[x]` is colour `c`'s verdict.
+    /// Runs every tree on the blurred row; bit `c` of `mask[x]` is colour `c`'s verdict.
+    /// Hue and saturation are only computed when some tree reads them.
     fn classify_row(&mut self, w: usize, trees: &[Tree]) {
-        for (m, &rgb) in self.mask[..w].iter_mut().zip(&self.blurred[..w]) {
-            let hsv = color::rgb_to_hsv(rgb);
-            let mut bits = 0u8;
-            for (c, t) in trees.iter().enumerate() {
-                bits |= (t.classify(hsv) as u8) << c;
+        let uses = |c| trees.iter().any(|t| t.uses_channel(c));
+        let [r, g, b] = &self.rgb;
+        let rgb = [&r[..w], &g[..w], &b[..w]];
+        let [hp, sp, vp] = &mut self.hsv;
+        rows::value_and_range(rgb, &mut vp[..w], &mut self.range[..w]);
+        if uses(1) {
+            rows::saturation(&vp[..w], &self.range[..w], &mut sp[..w]);
+        }
+        if uses(0) {
+            rows::hue(rgb, &vp[..w], &self.range[..w], &mut hp[..w]);
+        }
+        let hsv = [&hp[..w], &sp[..w], &vp[..w]];
+        self.mask[..w].fill(0);
+        for (c, t) in trees.iter().enumerate() {
+            rows::tree_row(t, hsv, &mut self.line[..w], &mut self.scratch[..w]);
+            let bit = 1u8 << c;
+            for (m, &l) in self.mask[..w].iter_mut().zip(&self.line[..w]) {
+                *m |= l & bit;
             }
-            *m = bits;
         }
     }
 
@@ -570,41 +587,6 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
             }
             acc.sums = [0.0; MAX_GRID_SIDE];
             *cursor += 1;
-        }
-    }
-}
-
-/// Horizontal blur of one row of vertical sums (interleaved RGB) into bytes, `BORDER_REFLECT_101`.
-#[inline(always)]
-fn hblur<const K: usize>(vsum: &[u16], out: &mut [u8], weights: [u32; K], shift: u32) {
-    let r = K / 2;
-    let n = vsum.len() / 3;
-    let half = 1u32 << (shift - 1);
-    let px = |x: usize, c: usize| -> u8 {
-        let mut acc = 0u32;
-        for (j, &wt) in weights.iter().enumerate() {
-            let sx = blur::reflect101(x as isize + j as isize - r as isize, n);
-            acc += wt * vsum[sx * 3 + c] as u32;
-        }
-        ((acc + half) >> shift) as u8
-    };
-    let edge = r.min(n);
-    for x in (0..edge).chain(n.saturating_sub(r).max(edge)..n) {
-        for c in 0..3 {
-            out[x * 3 + c] = px(x, c);
-        }
-    }
-    if n > 2 * r {
-        // Interior: no reflection, a plain sliding weighted sum over the flat channel array.
-        let lo = r * 3;
-        let hi = (n - r) * 3;
-        for (i, o) in out[lo..hi].iter_mut().enumerate() {
-            let base = i;
-            let mut acc = 0u32;
-            for (j, &wt) in weights.iter().enumerate() {
-                acc += wt * vsum[base + j * 3] as u32;
-            }
-            *o = ((acc + half) >> shift) as u8;
         }
     }
 }

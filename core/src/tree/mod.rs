@@ -73,6 +73,13 @@ pub struct Tree {
     name: Name,
     nodes: heapless::Vec<Node, MAX_NODES>,
     depth: u8,
+    /// The nodes as `[channel, le, left, right]`, for a branch-free walk: a leaf becomes a split
+    /// on H with `le = 255` whose children are itself, so every walk takes exactly `depth` steps.
+    flat: [[u8; 4]; 64],
+    /// Bit `i` set when node `i` is a leaf saying "line".
+    line_leaves: u64,
+    /// Bit `c` set when some split compares channel `c` (0 = H, 1 = S, 2 = V).
+    channels: u8,
 }
 
 impl Tree {
@@ -142,10 +149,33 @@ impl Tree {
                 .unwrap_or(0);
             return Err(err(orphan, Problem::Unreachable));
         }
+        let mut flat = [[0u8; 4]; 64];
+        let mut line_leaves = 0u64;
+        let mut channels = 0u8;
+        for (i, (f, n)) in flat.iter_mut().zip(&nodes).enumerate() {
+            *f = match *n {
+                Node::Split {
+                    channel,
+                    le,
+                    left,
+                    right,
+                } => {
+                    channels |= 1 << channel.index();
+                    [channel.index() as u8, le, left, right]
+                }
+                Node::Leaf(line) => {
+                    line_leaves |= (line as u64) << i;
+                    [0, u8::MAX, i as u8, i as u8]
+                }
+            };
+        }
         Ok(Tree {
             name: tree_name,
             nodes,
             depth: max_depth,
+            flat,
+            line_leaves,
+            channels,
         })
     }
 
@@ -164,30 +194,28 @@ impl Tree {
         self.depth as usize
     }
 
+    /// Whether some split compares channel `c` (0 = H, 1 = S, 2 = V); the preprocessor skips
+    /// computing channels no tree reads.
+    pub fn uses_channel(&self, c: usize) -> bool {
+        self.channels >> c & 1 == 1
+    }
+
     /// Classifies one pixel given as `[h, s, v]` (OpenCV 8-bit scale): `true` = line.
-    #[inline]
-    pub fn classify(&self, hsv: [u8; 3]) -> bool {
+    #[inline(always)]
+    pub fn classify(&self, [h, s, v]: [u8; 3]) -> bool {
+        let hsv = [h, s, v, 0];
         let mut i = 0usize;
-        // Validation guarantees a leaf within `depth` steps; the bound keeps this total anyway.
-        for _ in 0..=self.depth {
-            match self.nodes.get(i) {
-                Some(&Node::Split {
-                    channel,
-                    le,
-                    left,
-                    right,
-                }) => {
-                    i = if hsv[channel.index()] <= le {
-                        left
-                    } else {
-                        right
-                    } as usize;
-                }
-                Some(&Node::Leaf(line)) => return line,
-                None => return false,
-            }
+        // Exactly `depth` steps; leaves loop onto themselves. Indices were validated, and the
+        // masks keep every access in bounds without a check.
+        for _ in 0..self.depth {
+            let [ch, le, left, right] = self.flat[i & 63];
+            i = if hsv[ch as usize & 3] <= le {
+                left
+            } else {
+                right
+            } as usize;
         }
-        false
+        self.line_leaves >> (i & 63) & 1 == 1
     }
 }
 

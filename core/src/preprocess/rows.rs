@@ -1,0 +1,239 @@
+//! Row kernels of the fused pass, on planar rows (one slice per channel).
+//!
+//! Each kernel is a plain loop over slices with no data-dependent branches or table lookups, so
+//! the compiler vectorises it; each computes exactly what the per-pixel definitions in
+//! [`color`](super::color) and [`blur`](super::blur) compute, which the tests check on every
+//! colour and against the stage-by-stage reference.
+
+use super::blur;
+use crate::tree::{Node, Tree};
+
+/// YUYV bytes to planar RGB: `src` starts at the macropixel holding the first pixel, and `odd`
+/// says the first pixel is that macropixel's second one.
+pub(crate) fn yuyv_to_planar(src: &[u8], odd: bool, [r, g, b]: [&mut [u8]; 3]) {
+    let n = r.len().min(g.len()).min(b.len());
+    let mut x = 0;
+    let mut m = 0;
+    if odd && n > 0 {
+        let [pr, pg, pb] = super::color::yuv_to_rgb(src[2], src[1], src[3]);
+        (r[0], g[0], b[0]) = (pr, pg, pb);
+        x = 1;
+        m = 4;
+    }
+    let pairs = (n - x) / 2;
+    let src = &src[m..];
+    let (r2, g2, b2) = (&mut r[x..], &mut g[x..], &mut b[x..]);
+    for (i, mp) in src.chunks_exact(4).take(pairs).enumerate() {
+        let [p0, p1] = super::color::yuyv_pair_to_rgb([mp[0], mp[1], mp[2], mp[3]]);
+        (r2[2 * i], g2[2 * i], b2[2 * i]) = (p0[0], p0[1], p0[2]);
+        (r2[2 * i + 1], g2[2 * i + 1], b2[2 * i + 1]) = (p1[0], p1[1], p1[2]);
+    }
+    if x + 2 * pairs < n {
+        let mp = &src[pairs * 4..pairs * 4 + 4];
+        let [pr, pg, pb] = super::color::yuv_to_rgb(mp[0], mp[1], mp[3]);
+        let last = x + 2 * pairs;
+        (r[last], g[last], b[last]) = (pr, pg, pb);
+    }
+}
+
+/// Interleaved 3-byte pixels to planar rows; `order` gives the source byte of R, G and B.
+pub(crate) fn interleaved_to_planar(src: &[u8], order: [usize; 3], [r, g, b]: [&mut [u8]; 3]) {
+    for (i, p) in src
+        .chunks_exact(3)
+        .take(r.len().min(g.len()).min(b.len()))
+        .enumerate()
+    {
+        r[i] = p[order[0]];
+        g[i] = p[order[1]];
+        b[i] = p[order[2]];
+    }
+}
+
+/// `out[x] = Σ_i weights[i] * rows[i][x]`, the vertical pass of the blur (sums below 2^16).
+pub(crate) fn vertical_sum(rows: &[&[u8]], weights: &[u16], out: &mut [u16]) {
+    out.fill(0);
+    for (row, &w) in rows.iter().zip(weights) {
+        for (o, &p) in out.iter_mut().zip(row.iter()) {
+            *o += w * p as u16;
+        }
+    }
+}
+
+/// The horizontal pass: `out[x] = (Σ_j weights[j] * vsum[x + j - r] + half) >> shift` with
+/// `BORDER_REFLECT_101`, accumulated in `A`, which must hold `255 * (Σ weights)^2 + half`.
+#[inline(always)]
+pub(crate) fn horizontal_blur<A, const K: usize>(
+    vsum: &[u16],
+    weights: [u16; K],
+    shift: u32,
+    out: &mut [u8],
+) where
+    A: Copy
+        + From<u16>
+        + core::ops::Add<Output = A>
+        + core::ops::Mul<Output = A>
+        + core::ops::Shr<u32, Output = A>
+        + TryInto<u8>,
+{
+    let r = K / 2;
+    let n = vsum.len().min(out.len());
+    let half = A::from(1u16 << (shift - 1));
+    let weights = weights.map(A::from);
+    let finish = |acc: A| -> u8 { ((acc + half) >> shift).try_into().unwrap_or(u8::MAX) };
+    let edge = r.min(n);
+    for x in (0..edge).chain(n.saturating_sub(r).max(edge)..n) {
+        let mut acc = A::from(0);
+        for (j, &w) in weights.iter().enumerate() {
+            acc =
+                acc + w * A::from(vsum[blur::reflect101(x as isize + j as isize - r as isize, n)]);
+        }
+        out[x] = finish(acc);
+    }
+    if n > 2 * r {
+        for (i, o) in out[r..n - r].iter_mut().enumerate() {
+            let mut acc = A::from(0);
+            for (j, &w) in weights.iter().enumerate() {
+                acc = acc + w * A::from(vsum[i + j]);
+            }
+            *o = finish(acc);
+        }
+    }
+}
+
+/// `V = max(r, g, b)` and `diff = V - min(r, g, b)`.
+pub(crate) fn value_and_range(rgb: [&[u8]; 3], v: &mut [u8], diff: &mut [u8]) {
+    let [r, g, b] = rgb;
+    for ((((v, d), &r), &g), &b) in v.iter_mut().zip(diff.iter_mut()).zip(r).zip(g).zip(b) {
+        let max = r.max(g).max(b);
+        *v = max;
+        *d = max - r.min(g).min(b);
+    }
+}
+
+/// OpenCV's `S = (diff * round((255 << 12) / V) + 2048) >> 12`. The divisor is computed as
+/// `(1044480.0 / V + 0.5)` in `f32` rather than read from a table, so the loop vectorises; for
+/// every V in 1..=255 this equals OpenCV's table entry (checked exhaustively by the tests).
+pub(crate) fn saturation(v: &[u8], diff: &[u8], s: &mut [u8]) {
+    for ((s, &v), &d) in s.iter_mut().zip(v).zip(diff) {
+        let sdiv = (1_044_480.0f32 / v.max(1) as f32 + 0.5) as i32;
+        *s = ((d as i32 * sdiv + 2048) >> 12) as u8;
+    }
+}
+
+/// OpenCV's hue (0..=179) from the planar pixel, its V and its range, with the divisor
+/// `round((180 << 12) / (6 * diff))` computed in `f32` as for [`saturation`].
+pub(crate) fn hue(rgb: [&[u8]; 3], v: &[u8], diff: &[u8], h: &mut [u8]) {
+    let [r, g, b] = rgb;
+    let it = h.iter_mut().zip(v).zip(diff).zip(r).zip(g).zip(b);
+    for (((((h, &v), &d), &r), &g), &b) in it {
+        let (r, g, b, d) = (r as i32, g as i32, b as i32, d as i32);
+        let hdiv = (122_880.0f32 / d.max(1) as f32 + 0.5) as i32;
+        let num = if v as i32 == r {
+            g - b
+        } else if v as i32 == g {
+            b - r + 2 * d
+        } else {
+            r - g + 4 * d
+        };
+        let x = (num * hdiv + 2048) >> 12;
+        *h = (x + if x < 0 { 180 } else { 0 }) as u8;
+    }
+}
+
+/// `line[x] = 0xFF` where `tree` says line for the pixel with channels `hsv[0..3][x]`.
+///
+/// Instead of walking the tree per pixel (a chain of dependent loads), every path from the root
+/// to a "line" leaf is applied to the whole row as a conjunction of comparisons, one vectorised
+/// pass per comparison; the row's verdict is the union of the paths. `acc` is scratch.
+pub(crate) fn tree_row(tree: &Tree, hsv: [&[u8]; 3], line: &mut [u8], acc: &mut [u8]) {
+    line.fill(0);
+    let nodes = tree.nodes();
+    // Depth-first walk; the literal of an entry is the comparison on the edge from its parent.
+    let mut stack: heapless::Vec<(u8, u8, [u8; 3]), 64> = heapless::Vec::new();
+    let mut path = [[0u8; 3]; 64];
+    let _ = stack.push((0, 0, [0; 3]));
+    while let Some((n, depth, literal)) = stack.pop() {
+        let depth = depth as usize;
+        if depth > 0 {
+            path[(depth - 1) & 63] = literal;
+        }
+        match nodes.get(n as usize) {
+            Some(&Node::Split {
+                channel,
+                le,
+                left,
+                right,
+            }) => {
+                let c = channel.index() as u8;
+                // At most one entry per node is ever pushed, so the stack cannot overflow.
+                let _ = stack.push((right, depth as u8 + 1, [c, le, 0]));
+                let _ = stack.push((left, depth as u8 + 1, [c, le, 1]));
+            }
+            Some(&Node::Leaf(true)) => {
+                acc.fill(0xFF);
+                for &[c, le, left] in &path[..depth.min(64)] {
+                    let plane = hsv[c as usize % 3];
+                    let want = left == 1;
+                    for (a, &p) in acc.iter_mut().zip(plane) {
+                        *a &= if (p <= le) == want { 0xFF } else { 0 };
+                    }
+                }
+                for (l, &a) in line.iter_mut().zip(acc.iter()) {
+                    *l |= a;
+                }
+            }
+            Some(&Node::Leaf(false)) | None => {}
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::preprocess::color::{rgb_to_hsv, yuv_to_rgb};
+
+    #[test]
+    fn planar_hsv_equals_the_per_pixel_definition_on_every_colour() {
+        let (mut v, mut d, mut s, mut h) = ([0u8; 256], [0u8; 256], [0u8; 256], [0u8; 256]);
+        let b: [u8; 256] = core::array::from_fn(|i| i as u8);
+        for r in 0..=255u8 {
+            for g in 0..=255u8 {
+                let (rr, gg) = ([r; 256], [g; 256]);
+                value_and_range([&rr, &gg, &b], &mut v, &mut d);
+                saturation(&v, &d, &mut s);
+                hue([&rr, &gg, &b], &v, &d, &mut h);
+                for i in 0..256 {
+                    assert_eq!(
+                        [h[i], s[i], v[i]],
+                        rgb_to_hsv([r, g, i as u8]),
+                        "{r} {g} {i}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn planar_yuyv_handles_odd_starts_and_odd_lengths() {
+        let src: [u8; 16] = core::array::from_fn(|i| (i * 37 + 11) as u8);
+        let px = |x: usize| {
+            let m = &src[(x / 2) * 4..];
+            yuv_to_rgb(if x % 2 == 0 { m[0] } else { m[2] }, m[1], m[3])
+        };
+        for (start, len) in [(0, 8), (1, 7), (1, 4), (0, 5), (3, 1)] {
+            let (mut r, mut g, mut b) = ([0u8; 8], [0u8; 8], [0u8; 8]);
+            yuyv_to_planar(
+                &src[(start / 2) * 4..],
+                start % 2 == 1,
+                [&mut r[..len], &mut g[..len], &mut b[..len]],
+            );
+            for i in 0..len {
+                assert_eq!(
+                    [r[i], g[i], b[i]],
+                    px(start + i),
+                    "start {start} len {len} at {i}"
+                );
+            }
+        }
+    }
+}
