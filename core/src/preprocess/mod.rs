@@ -464,12 +464,9 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
         let Some(src) = frame.row(roi.y + y) else {
             return;
         };
+        let w = roi.width;
         let [r, g, b] = &mut self.ring[slot];
-        let planes = [
-            &mut r[..roi.width],
-            &mut g[..roi.width],
-            &mut b[..roi.width],
-        ];
+        let planes = [&mut r[..w], &mut g[..w], &mut b[..w]];
         match frame.format() {
             PixelFormat::Rgb888 => {
                 rows::interleaved_to_planar(&src[roi.x * 3..], [0, 1, 2], planes)
@@ -478,7 +475,11 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
                 rows::interleaved_to_planar(&src[roi.x * 3..], [2, 1, 0], planes)
             }
             PixelFormat::Yuyv422 => {
-                rows::yuyv_to_planar(&src[(roi.x / 2) * 4..], roi.x % 2 == 1, planes)
+                // The HSV planes are free until the row is classified: use them as scratch.
+                let [s0, s1, s2] = &mut self.hsv;
+                let scratch = [&mut s0[..w], &mut s1[..w], &mut s2[..w]];
+                let src = &src[(roi.x / 2) * 4..];
+                rows::yuyv_to_planar(src, roi.x % 2 == 1, planes, scratch)
             }
         }
     }
@@ -492,19 +493,26 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
                 self.rgb[c][..w].copy_from_slice(&self.ring[y % k][c][..w]);
                 continue;
             }
-            let rows: [&[u8]; MAX_KERNEL] = core::array::from_fn(|i| {
+            let row = |i: usize| {
                 let src = blur::reflect101(y as isize + i as isize - r as isize, h);
                 &self.ring[src % k][c][..w]
-            });
-            let vsum = &mut self.vsum[..w];
-            rows::vertical_sum(&rows[..k], blur.weights(), vsum);
-            let out = &mut self.rgb[c][..w];
+            };
+            let (vsum, out) = (&mut self.vsum[..w], &mut self.rgb[c][..w]);
+            // Constant weights, so the compiler turns the products into shifts and adds. The
+            // sums stay below 2^16 for k <= 5 (255 * 16 * 16), so those run in u16 lanes.
             match blur {
-                // Sums stay below 2^16 for k <= 5 (255 * 16 * 16), so those run in u16 lanes.
-                Blur::K3 => rows::horizontal_blur::<u16, 3>(vsum, [1, 2, 1], 4, out),
-                Blur::K5 => rows::horizontal_blur::<u16, 5>(vsum, [1, 4, 6, 4, 1], 8, out),
+                Blur::K3 => {
+                    rows::vertical_sum(core::array::from_fn(row), [1, 2, 1], vsum);
+                    rows::horizontal_blur::<u16, 3>(vsum, [1, 2, 1], 4, out);
+                }
+                Blur::K5 => {
+                    rows::vertical_sum(core::array::from_fn(row), [1, 4, 6, 4, 1], vsum);
+                    rows::horizontal_blur::<u16, 5>(vsum, [1, 4, 6, 4, 1], 8, out);
+                }
                 Blur::K7 => {
-                    rows::horizontal_blur::<u32, 7>(vsum, [4, 14, 28, 36, 28, 14, 4], 14, out)
+                    let wts = [4, 14, 28, 36, 28, 14, 4];
+                    rows::vertical_sum(core::array::from_fn(row), wts, vsum);
+                    rows::horizontal_blur::<u32, 7>(vsum, wts, 14, out);
                 }
                 Blur::None => {}
             }
@@ -544,13 +552,11 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
         let acc = &mut self.acc[c];
         let on = |x: usize| row.get(x).is_some_and(|&m| m & bit != 0);
         let count = |a: usize, b: usize| row[a..b].iter().filter(|&&m| m & bit != 0).count() as u32;
-        let line = count(0, p.width);
-        acc.line_pixels += line;
         if let Some((bw, bh, inv_area)) = p.integer {
-            if line > 0 {
-                for (dx, n) in acc.counts[..p.grid_w].iter_mut().enumerate() {
-                    *n += count(dx * bw, dx * bw + bw);
-                }
+            for (dx, n) in acc.counts[..p.grid_w].iter_mut().enumerate() {
+                let c = count(dx * bw, dx * bw + bw);
+                *n += c;
+                acc.line_pixels += c;
             }
             if (y + 1).is_multiple_of(bh) {
                 let dy = y / bh;
@@ -563,6 +569,8 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
             return;
         }
         // Float path: OpenCV's row sum per cell, then `sum += beta * buf` per (cell row, weight).
+        let line = count(0, p.width);
+        acc.line_pixels += line;
         let mut buf = [0.0f32; MAX_GRID_SIDE];
         if line > 0 {
             for (b, s) in buf.iter_mut().zip(&p.xs[..p.grid_w]) {

@@ -9,30 +9,46 @@ use super::blur;
 use crate::tree::{Node, Tree};
 
 /// YUYV bytes to planar RGB: `src` starts at the macropixel holding the first pixel, and `odd`
-/// says the first pixel is that macropixel's second one.
-pub(crate) fn yuyv_to_planar(src: &[u8], odd: bool, [r, g, b]: [&mut [u8]; 3]) {
-    let n = r.len().min(g.len()).min(b.len());
-    let mut x = 0;
-    let mut m = 0;
-    if odd && n > 0 {
-        let [pr, pg, pb] = super::color::yuv_to_rgb(src[2], src[1], src[3]);
-        (r[0], g[0], b[0]) = (pr, pg, pb);
-        x = 1;
-        m = 4;
+/// says the first pixel is that macropixel's second one. `yuv` is scratch of the row's width:
+/// the bytes are first spread into full-width Y, U and V planes so that the fixed-point
+/// conversion runs as one branch-free elementwise loop.
+pub(crate) fn yuyv_to_planar(
+    src: &[u8],
+    odd: bool,
+    [r, g, b]: [&mut [u8]; 3],
+    [yp, up, vp]: [&mut [u8]; 3],
+) {
+    let n = r
+        .len()
+        .min(g.len())
+        .min(b.len())
+        .min(yp.len())
+        .min(up.len())
+        .min(vp.len());
+    if n == 0 {
+        return;
     }
-    let pairs = (n - x) / 2;
-    let src = &src[m..];
-    let (r2, g2, b2) = (&mut r[x..], &mut g[x..], &mut b[x..]);
-    for (i, mp) in src.chunks_exact(4).take(pairs).enumerate() {
-        let [p0, p1] = super::color::yuyv_pair_to_rgb([mp[0], mp[1], mp[2], mp[3]]);
-        (r2[2 * i], g2[2 * i], b2[2 * i]) = (p0[0], p0[1], p0[2]);
-        (r2[2 * i + 1], g2[2 * i + 1], b2[2 * i + 1]) = (p1[0], p1[1], p1[2]);
+    let (first, src) = if odd {
+        (yp[0], up[0], vp[0]) = (src[2], src[1], src[3]);
+        (1, &src[4..])
+    } else {
+        (0, src)
+    };
+    let planes = yp[first..n]
+        .chunks_exact_mut(2)
+        .zip(up[first..n].chunks_exact_mut(2))
+        .zip(vp[first..n].chunks_exact_mut(2));
+    for (m, ((y, u), v)) in src.chunks_exact(4).zip(planes) {
+        (y[0], y[1], u[0], u[1], v[0], v[1]) = (m[0], m[2], m[1], m[1], m[3], m[3]);
     }
-    if x + 2 * pairs < n {
-        let mp = &src[pairs * 4..pairs * 4 + 4];
-        let [pr, pg, pb] = super::color::yuv_to_rgb(mp[0], mp[1], mp[3]);
-        let last = x + 2 * pairs;
-        (r[last], g[last], b[last]) = (pr, pg, pb);
+    if (n - first) % 2 == 1 {
+        // A last pixel that is the first of its macropixel.
+        let m = &src[(n - first - 1) * 2..];
+        (yp[n - 1], up[n - 1], vp[n - 1]) = (m[0], m[1], m[3]);
+    }
+    let it = r[..n].iter_mut().zip(&mut g[..n]).zip(&mut b[..n]);
+    for (((r, g), b), ((&y, &u), &v)) in it.zip(yp[..n].iter().zip(&up[..n]).zip(&vp[..n])) {
+        [*r, *g, *b] = super::color::yuv_to_rgb(y, u, v);
     }
 }
 
@@ -50,12 +66,15 @@ pub(crate) fn interleaved_to_planar(src: &[u8], order: [usize; 3], [r, g, b]: [&
 }
 
 /// `out[x] = Σ_i weights[i] * rows[i][x]`, the vertical pass of the blur (sums below 2^16).
-pub(crate) fn vertical_sum(rows: &[&[u8]], weights: &[u16], out: &mut [u16]) {
-    out.fill(0);
-    for (row, &w) in rows.iter().zip(weights) {
-        for (o, &p) in out.iter_mut().zip(row.iter()) {
-            *o += w * p as u16;
+#[inline(always)]
+pub(crate) fn vertical_sum<const K: usize>(rows: [&[u8]; K], weights: [u16; K], out: &mut [u16]) {
+    let n = rows.iter().fold(out.len(), |n, r| n.min(r.len()));
+    for (x, o) in out[..n].iter_mut().enumerate() {
+        let mut acc = 0u16;
+        for (row, &w) in rows.iter().zip(&weights) {
+            acc += w * row[x] as u16;
         }
+        *o = acc;
     }
 }
 
@@ -111,13 +130,21 @@ pub(crate) fn value_and_range(rgb: [&[u8]; 3], v: &mut [u8], diff: &mut [u8]) {
 }
 
 /// OpenCV's `S = (diff * round((255 << 12) / V) + 2048) >> 12`. The divisor is computed as
-/// `(1044480.0 / V + 0.5)` in `f32` rather than read from a table, so the loop vectorises; for
+/// `1044480.0 / V` in `f32`, rounded rather than read from a table, so the loop vectorises; for
 /// every V in 1..=255 this equals OpenCV's table entry (checked exhaustively by the tests).
 pub(crate) fn saturation(v: &[u8], diff: &[u8], s: &mut [u8]) {
     for ((s, &v), &d) in s.iter_mut().zip(v).zip(diff) {
-        let sdiv = (1_044_480.0f32 / v.max(1) as f32 + 0.5) as i32;
+        let sdiv = round_small(1_044_480.0 / v.max(1) as f32);
         *s = ((d as i32 * sdiv + 2048) >> 12) as u8;
     }
+}
+
+/// Rounds `0 <= q < 2^23` to the nearest integer without a float-to-int conversion (whose
+/// saturating semantics stop vectorisation): adding 2^23 leaves exactly `round(q)` in the
+/// mantissa bits. No divisor used here is a tie, so the tie rule does not matter.
+#[inline(always)]
+fn round_small(q: f32) -> i32 {
+    ((q + 8_388_608.0).to_bits() & 0x007F_FFFF) as i32
 }
 
 /// OpenCV's hue (0..=179) from the planar pixel, its V and its range, with the divisor
@@ -127,7 +154,7 @@ pub(crate) fn hue(rgb: [&[u8]; 3], v: &[u8], diff: &[u8], h: &mut [u8]) {
     let it = h.iter_mut().zip(v).zip(diff).zip(r).zip(g).zip(b);
     for (((((h, &v), &d), &r), &g), &b) in it {
         let (r, g, b, d) = (r as i32, g as i32, b as i32, d as i32);
-        let hdiv = (122_880.0f32 / d.max(1) as f32 + 0.5) as i32;
+        let hdiv = round_small(122_880.0 / d.max(1) as f32);
         let num = if v as i32 == r {
             g - b
         } else if v as i32 == g {
@@ -222,10 +249,13 @@ mod tests {
         };
         for (start, len) in [(0, 8), (1, 7), (1, 4), (0, 5), (3, 1)] {
             let (mut r, mut g, mut b) = ([0u8; 8], [0u8; 8], [0u8; 8]);
+            let mut scratch = [[0u8; 8]; 3];
+            let [sy, su, sv] = &mut scratch;
             yuyv_to_planar(
                 &src[(start / 2) * 4..],
                 start % 2 == 1,
                 [&mut r[..len], &mut g[..len], &mut b[..len]],
+                [&mut sy[..len], &mut su[..len], &mut sv[..len]],
             );
             for i in 0..len {
                 assert_eq!(
