@@ -241,13 +241,13 @@ struct Plan {
 /// Streaming preprocessor with room for regions up to `MAX_W` pixels wide and up to `MAX_COLORS`
 /// colour trees evaluated per pixel.
 ///
-/// Memory: about `35 * MAX_W + 1.4 KiB * MAX_COLORS + 2.6 KiB` bytes, all inside the value
-/// (no allocation), so it can live in a `static`. `Preprocessor::<640, 1>` is about 26 KiB.
+/// Memory: about `39 * MAX_W + 1.4 KiB * MAX_COLORS + 2.6 KiB` bytes, all inside the value
+/// (no allocation), so it can live in a `static`. `Preprocessor::<640, 1>` is about 28 KiB.
 pub struct Preprocessor<const MAX_W: usize = 640, const MAX_COLORS: usize = 4> {
     /// The last `k` source rows as planar RGB.
     ring: [[[u8; MAX_W]; 3]; MAX_KERNEL],
     /// Vertical blur sums of one channel.
-    vsum: [u16; MAX_W],
+    vsum: [[u16; MAX_W]; 3],
     /// The blurred row, planar RGB.
     rgb: [[u8; MAX_W]; 3],
     /// The row's H, S and V planes.
@@ -313,7 +313,7 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
         let () = Self::CAPACITY_OK;
         Preprocessor {
             ring: [[[0; MAX_W]; 3]; MAX_KERNEL],
-            vsum: [0; MAX_W],
+            vsum: [[0; MAX_W]; 3],
             rgb: [[0; MAX_W]; 3],
             hsv: [[0; MAX_W]; 3],
             range: [0; MAX_W],
@@ -488,31 +488,35 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
     fn blur_row(&mut self, y: usize, h: usize, w: usize, blur: Blur) {
         let k = blur.size();
         let r = blur.radius();
-        for c in 0..3 {
-            if k == 1 {
-                self.rgb[c][..w].copy_from_slice(&self.ring[y % k][c][..w]);
-                continue;
+        if k == 1 {
+            self.rgb = self.ring[y % k];
+            return;
+        }
+        // One vertical pass over all three planes of each ring slot (they are contiguous; past
+        // `w` it sums stale bytes that nothing reads), then a horizontal pass per channel.
+        let span = 2 * MAX_W + w;
+        let row = |i: usize| {
+            let src = blur::reflect101(y as isize + i as isize - r as isize, h);
+            &self.ring[src % k].as_flattened()[..span]
+        };
+        let vsum = &mut self.vsum.as_flattened_mut()[..span];
+        // Constant weights, so the compiler turns the products into shifts and adds. The
+        // sums stay below 2^16 for k <= 5 (255 * 16 * 16), so those run in u16 lanes.
+        match blur {
+            Blur::K3 => rows::vertical_sum(core::array::from_fn(row), [1, 2, 1], vsum),
+            Blur::K5 => rows::vertical_sum(core::array::from_fn(row), [1, 4, 6, 4, 1], vsum),
+            Blur::K7 => {
+                rows::vertical_sum(core::array::from_fn(row), [4, 14, 28, 36, 28, 14, 4], vsum)
             }
-            let row = |i: usize| {
-                let src = blur::reflect101(y as isize + i as isize - r as isize, h);
-                &self.ring[src % k][c][..w]
-            };
-            let (vsum, out) = (&mut self.vsum[..w], &mut self.rgb[c][..w]);
-            // Constant weights, so the compiler turns the products into shifts and adds. The
-            // sums stay below 2^16 for k <= 5 (255 * 16 * 16), so those run in u16 lanes.
+            Blur::None => {}
+        }
+        for (vsum, out) in self.vsum.iter().zip(&mut self.rgb) {
+            let (vsum, out) = (&vsum[..w], &mut out[..w]);
             match blur {
-                Blur::K3 => {
-                    rows::vertical_sum(core::array::from_fn(row), [1, 2, 1], vsum);
-                    rows::horizontal_blur::<u16, 3>(vsum, [1, 2, 1], 4, out);
-                }
-                Blur::K5 => {
-                    rows::vertical_sum(core::array::from_fn(row), [1, 4, 6, 4, 1], vsum);
-                    rows::horizontal_blur::<u16, 5>(vsum, [1, 4, 6, 4, 1], 8, out);
-                }
+                Blur::K3 => rows::horizontal_blur::<u16, 3>(vsum, [1, 2, 1], 4, out),
+                Blur::K5 => rows::horizontal_blur::<u16, 5>(vsum, [1, 4, 6, 4, 1], 8, out),
                 Blur::K7 => {
-                    let wts = [4, 14, 28, 36, 28, 14, 4];
-                    rows::vertical_sum(core::array::from_fn(row), wts, vsum);
-                    rows::horizontal_blur::<u32, 7>(vsum, wts, 14, out);
+                    rows::horizontal_blur::<u32, 7>(vsum, [4, 14, 28, 36, 28, 14, 4], 14, out)
                 }
                 Blur::None => {}
             }
@@ -551,7 +555,8 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
         let row = &self.mask[..p.width];
         let acc = &mut self.acc[c];
         let on = |x: usize| row.get(x).is_some_and(|&m| m & bit != 0);
-        let count = |a: usize, b: usize| row[a..b].iter().filter(|&&m| m & bit != 0).count() as u32;
+        let count =
+            |a: usize, b: usize| -> u32 { row[a..b].iter().map(|&m| ((m >> c) & 1) as u32).sum() };
         if let Some((bw, bh, inv_area)) = p.integer {
             for (dx, n) in acc.counts[..p.grid_w].iter_mut().enumerate() {
                 let c = count(dx * bw, dx * bw + bw);

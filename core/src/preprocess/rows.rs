@@ -69,6 +69,8 @@ pub(crate) fn interleaved_to_planar(src: &[u8], order: [usize; 3], [r, g, b]: [&
 #[inline(always)]
 pub(crate) fn vertical_sum<const K: usize>(rows: [&[u8]; K], weights: [u16; K], out: &mut [u16]) {
     let n = rows.iter().fold(out.len(), |n, r| n.min(r.len()));
+    // Every view exactly `n` long, so the indexing below needs no bounds checks.
+    let rows = rows.map(|r| &r[..n]);
     for (x, o) in out[..n].iter_mut().enumerate() {
         let mut acc = 0u16;
         for (row, &w) in rows.iter().zip(&weights) {
@@ -109,10 +111,13 @@ pub(crate) fn horizontal_blur<A, const K: usize>(
         out[x] = finish(acc);
     }
     if n > 2 * r {
-        for (i, o) in out[r..n - r].iter_mut().enumerate() {
+        // Interior: K shifted views of the sums, all of the same length, so no bounds checks.
+        let m = n - 2 * r;
+        let taps: [&[u16]; K] = core::array::from_fn(|j| &vsum[j..j + m]);
+        for (x, o) in out[r..n - r].iter_mut().enumerate() {
             let mut acc = A::from(0);
-            for (j, &w) in weights.iter().enumerate() {
-                acc = acc + w * A::from(vsum[i + j]);
+            for (tap, &w) in taps.iter().zip(&weights) {
+                acc = acc + w * A::from(tap[x]);
             }
             *o = finish(acc);
         }
@@ -245,7 +250,7 @@ mod tests {
         let src: [u8; 16] = core::array::from_fn(|i| (i * 37 + 11) as u8);
         let px = |x: usize| {
             let m = &src[(x / 2) * 4..];
-            yuv_to_rgb(if x % 2 == 0 { m[0] } else { m[2] }, m[1], m[3])
+            yuv_to_rgb(if x.is_multiple_of(2) { m[0] } else { m[2] }, m[1], m[3])
         };
         for (start, len) in [(0, 8), (1, 7), (1, 4), (0, 5), (3, 1)] {
             let (mut r, mut g, mut b) = ([0u8; 8], [0u8; 8], [0u8; 8]);
