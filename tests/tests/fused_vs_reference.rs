@@ -295,3 +295,40 @@ fn errors_name_the_problem() {
         })
     );
 }
+
+/// Bands taller than 255 rows take the per-row counting path; both paths must agree with the
+/// reference.
+#[test]
+fn tall_bands_equal_reference() {
+    let (w, h) = (16, 600);
+    let data: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919) % 251) as u8).collect();
+    let frame = Frame::new(&data, w, h, PixelFormat::Rgb888).unwrap();
+    let tree = Tree::new(
+        "v",
+        &[
+            Node::Split {
+                channel: Channel::V,
+                le: 200,
+                left: 1,
+                right: 2,
+            },
+            Node::Leaf(false),
+            Node::Leaf(true),
+        ],
+    )
+    .unwrap();
+    let mut pre: Box<Preprocessor<16, 1>> = Box::default();
+    for grid in [(2, 2), (4, 3), (16, 60), (2, 1), (1, 64)] {
+        let cfg = Config::new()
+            .with_blur(Blur::K3)
+            .with_threshold(100)
+            .with_grid(grid.0, grid.1);
+        let out = pre
+            .process(&frame, std::slice::from_ref(&tree), &cfg)
+            .unwrap();
+        let want = stages::run(&frame, &tree, &cfg);
+        assert_eq!(out.grid(0).unwrap(), &want.grid, "{grid:?}");
+        let line = want.mask.data.iter().filter(|&&m| m == 255).count() as u32;
+        assert_eq!(out.line_pixels(0), line, "{grid:?}");
+    }
+}

@@ -241,8 +241,8 @@ struct Plan {
 /// Streaming preprocessor with room for regions up to `MAX_W` pixels wide and up to `MAX_COLORS`
 /// colour trees evaluated per pixel.
 ///
-/// Memory: about `39 * MAX_W + 1.4 KiB * MAX_COLORS + 2.6 KiB` bytes, all inside the value
-/// (no allocation), so it can live in a `static`. `Preprocessor::<640, 1>` is about 28 KiB.
+/// Memory: about `(39 + MAX_COLORS) * MAX_W + 1.4 KiB * MAX_COLORS + 2.6 KiB` bytes, all inside the value
+/// (no allocation), so it can live in a `static`. `Preprocessor::<640, 1>` is about 29 KiB.
 pub struct Preprocessor<const MAX_W: usize = 640, const MAX_COLORS: usize = 4> {
     /// The last `k` source rows as planar RGB.
     ring: [[[u8; MAX_W]; 3]; MAX_KERNEL],
@@ -261,6 +261,9 @@ pub struct Preprocessor<const MAX_W: usize = 640, const MAX_COLORS: usize = 4> {
     mask: [u8; MAX_W],
     plan: Plan,
     acc: [Accumulator; MAX_COLORS],
+    /// Integer path with bands of at most 255 rows: line pixels per column of the current band,
+    /// per colour (summed into cells once per band instead of once per row).
+    columns: [[u8; MAX_W]; MAX_COLORS],
     colors: usize,
 }
 
@@ -330,6 +333,7 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
                 ys: [Span::ZERO; MAX_GRID_SIDE],
             },
             acc: [Accumulator::new(); MAX_COLORS],
+            columns: [[0; MAX_W]; MAX_COLORS],
             colors: 0,
         }
     }
@@ -344,6 +348,9 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
         let roi = self.check(frame, trees, config)?;
         self.plan_frame(roi.width, roi.height, config);
         self.colors = trees.len();
+        for cols in &mut self.columns[..trees.len()] {
+            cols.fill(0);
+        }
         for acc in &mut self.acc[..trees.len()] {
             acc.counts = [0; MAX_GRID_SIDE];
             acc.sums = [0.0; MAX_GRID_SIDE];
@@ -558,12 +565,24 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
         let count =
             |a: usize, b: usize| -> u32 { row[a..b].iter().map(|&m| ((m >> c) & 1) as u32).sum() };
         if let Some((bw, bh, inv_area)) = p.integer {
-            for (dx, n) in acc.counts[..p.grid_w].iter_mut().enumerate() {
-                let c = count(dx * bw, dx * bw + bw);
-                *n += c;
-                acc.line_pixels += c;
+            let columns = &mut self.columns[c][..p.width];
+            if bh <= u8::MAX as usize {
+                for (n, &m) in columns.iter_mut().zip(row) {
+                    *n += (m >> c) & 1;
+                }
+            } else {
+                for (dx, n) in acc.counts[..p.grid_w].iter_mut().enumerate() {
+                    *n += count(dx * bw, dx * bw + bw);
+                }
             }
             if (y + 1).is_multiple_of(bh) {
+                if bh <= u8::MAX as usize {
+                    for (n, block) in acc.counts.iter_mut().zip(columns.chunks_exact(bw)) {
+                        *n = block.iter().map(|&k| k as u32).sum();
+                    }
+                    columns.fill(0);
+                }
+                acc.line_pixels += acc.counts[..p.grid_w].iter().sum::<u32>();
                 let dy = y / bh;
                 for dx in 0..p.grid_w {
                     let v = area::round_to_u8((255 * acc.counts[dx]) as f32 * inv_area);
