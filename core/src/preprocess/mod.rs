@@ -27,9 +27,6 @@ use crate::frame::{Frame, PixelFormat};
 use crate::tree::Tree;
 use area::Span;
 
-/// Largest kernel size supported (7).
-const MAX_KERNEL: usize = 7;
-
 /// A rectangle of the frame, in pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -113,6 +110,13 @@ impl Config {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum PreprocessError {
+    /// The blur kernel is larger than the preprocessor's `MAX_K`.
+    BlurTooLarge {
+        /// Kernel size asked for.
+        kernel: usize,
+        /// `MAX_K` of this preprocessor.
+        max: usize,
+    },
     /// The (region's) width exceeds the preprocessor's compile-time capacity.
     TooWide {
         /// Width asked for.
@@ -178,6 +182,10 @@ impl fmt::Display for PreprocessError {
                 f,
                 "a {width}x{height} image is too small for a {kernel}x{kernel} blur"
             ),
+            PreprocessError::BlurTooLarge { kernel, max } => write!(
+                f,
+                "a {kernel}x{kernel} blur exceeds this preprocessor's maximum kernel of {max}"
+            ),
             PreprocessError::BadGrid { width, height } => write!(
                 f,
                 "grid {width}x{height} is invalid (each side 1..={MAX_GRID_SIDE})"
@@ -238,14 +246,19 @@ struct Plan {
     ys: [Span; MAX_GRID_SIDE],
 }
 
-/// Streaming preprocessor with room for regions up to `MAX_W` pixels wide and up to `MAX_COLORS`
-/// colour trees evaluated per pixel.
+/// Streaming preprocessor with room for regions up to `MAX_W` pixels wide, up to `MAX_COLORS`
+/// colour trees evaluated per pixel, and blur kernels up to `MAX_K` (1, 3, 5 or 7; the ring
+/// holds `MAX_K` rows, so firmware that only blurs with k = 5 saves `6 * MAX_W` bytes).
 ///
-/// Memory: about `(39 + MAX_COLORS) * MAX_W + 1.4 KiB * MAX_COLORS + 2.6 KiB` bytes, all inside the value
+/// Memory: about `(18 + 3 * MAX_K + MAX_COLORS) * MAX_W + 1.4 KiB * MAX_COLORS + 2.6 KiB` bytes, all inside the value
 /// (no allocation), so it can live in a `static`. `Preprocessor::<640, 1>` is about 29 KiB.
-pub struct Preprocessor<const MAX_W: usize = 640, const MAX_COLORS: usize = 4> {
+pub struct Preprocessor<
+    const MAX_W: usize = 640,
+    const MAX_COLORS: usize = 4,
+    const MAX_K: usize = 7,
+> {
     /// The last `k` source rows as planar RGB.
-    ring: [[[u8; MAX_W]; 3]; MAX_KERNEL],
+    ring: [[[u8; MAX_W]; 3]; MAX_K],
     /// Vertical blur sums of one channel.
     vsum: [[u16; MAX_W]; 3],
     /// The blurred row, planar RGB.
@@ -299,23 +312,31 @@ impl Processed<'_> {
     }
 }
 
-impl<const MAX_W: usize, const MAX_COLORS: usize> Default for Preprocessor<MAX_W, MAX_COLORS> {
+impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize> Default
+    for Preprocessor<MAX_W, MAX_COLORS, MAX_K>
+{
     fn default() -> Self {
         Self::new()
     }
 }
 
-impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS> {
+impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
+    Preprocessor<MAX_W, MAX_COLORS, MAX_K>
+{
     const CAPACITY_OK: () = assert!(
-        MAX_W >= 1 && MAX_W <= u16::MAX as usize && MAX_COLORS >= 1 && MAX_COLORS <= 8,
-        "MAX_W must be 1..=65535 and MAX_COLORS 1..=8 (one mask bit per colour)"
+        MAX_W >= 1
+            && MAX_W <= u16::MAX as usize
+            && MAX_COLORS >= 1
+            && MAX_COLORS <= 8
+            && matches!(MAX_K, 1 | 3 | 5 | 7),
+        "MAX_W must be 1..=65535, MAX_COLORS 1..=8 (one mask bit per colour), MAX_K 1, 3, 5 or 7"
     );
 
     /// A preprocessor in its initial state; `const`, so it can initialise a `static`.
     pub const fn new() -> Self {
         let () = Self::CAPACITY_OK;
         Preprocessor {
-            ring: [[[0; MAX_W]; 3]; MAX_KERNEL],
+            ring: [[[0; MAX_W]; 3]; MAX_K],
             vsum: [[0; MAX_W]; 3],
             rgb: [[0; MAX_W]; 3],
             hsv: [[0; MAX_W]; 3],
@@ -411,6 +432,12 @@ impl<const MAX_W: usize, const MAX_COLORS: usize> Preprocessor<MAX_W, MAX_COLORS
             return Err(PreprocessError::TooWide {
                 width: roi.width,
                 max: MAX_W,
+            });
+        }
+        if config.blur.size() > MAX_K {
+            return Err(PreprocessError::BlurTooLarge {
+                kernel: config.blur.size(),
+                max: MAX_K,
             });
         }
         let (gw, gh) = (config.grid_width, config.grid_height);

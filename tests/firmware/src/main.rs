@@ -27,8 +27,8 @@ static TREE: &[u8] = include_bytes!("../fixtures/tree.json");
 static EXPECTED_GRID: &[u8; 1024] = include_bytes!("../fixtures/expected_grid.txt");
 static EXPECTED_LINE_PIXELS: &str = include_str!("../fixtures/expected_line_pixels.txt");
 
-/// The preprocessor lives in `.bss`: 640-pixel rows, one colour.
-static mut PRE: Preprocessor<WIDTH, 1> = Preprocessor::new();
+/// The preprocessor lives in static memory: 640-pixel rows, one colour, blur up to 5x5.
+static mut PRE: Preprocessor<WIDTH, 1, 5> = Preprocessor::new();
 
 #[link(name = "c")]
 unsafe extern "C" {
@@ -164,7 +164,7 @@ pub extern "C" fn main(_argc: i32, _argv: *const *const u8) -> i32 {
         out,
         "firmware: stack used: tree JSON parse {parse_stack} B, preprocess 640x480 {run_stack} B; \
          preprocessor state {} B (static)",
-        core::mem::size_of::<Preprocessor<WIDTH, 1>>()
+        core::mem::size_of::<Preprocessor<WIDTH, 1, 5>>()
     );
     print(&out);
     code
