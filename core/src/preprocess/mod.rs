@@ -564,9 +564,10 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         let [r, g, b] = &self.rgb;
         let rgb = [&r[..w], &g[..w], &b[..w]];
         let [hp, sp, vp] = &mut self.hsv;
-        rows::value_and_range(rgb, &mut vp[..w], &mut self.range[..w]);
         if uses(1) {
-            rows::saturation(&vp[..w], &self.range[..w], &mut sp[..w]);
+            rows::value_range_saturation(rgb, &mut vp[..w], &mut self.range[..w], &mut sp[..w]);
+        } else {
+            rows::value_and_range(rgb, &mut vp[..w], &mut self.range[..w]);
         }
         if uses(0) {
             rows::hue(rgb, &vp[..w], &self.range[..w], &mut hp[..w]);

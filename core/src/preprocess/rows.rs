@@ -134,6 +134,19 @@ pub(crate) fn value_and_range(rgb: [&[u8]; 3], v: &mut [u8], diff: &mut [u8]) {
     }
 }
 
+/// [`value_and_range`] and [`saturation`] in one pass, for rows whose saturation is needed.
+pub(crate) fn value_range_saturation(rgb: [&[u8]; 3], v: &mut [u8], diff: &mut [u8], s: &mut [u8]) {
+    let [r, g, b] = rgb;
+    let outs = v.iter_mut().zip(diff.iter_mut()).zip(s.iter_mut());
+    for (((v, d), s), ((&r, &g), &b)) in outs.zip(r.iter().zip(g).zip(b)) {
+        let max = r.max(g).max(b);
+        let range = max - r.min(g).min(b);
+        (*v, *d) = (max, range);
+        let sdiv = round_small(1_044_480.0 / max.max(1) as f32);
+        *s = ((range as i32 * sdiv + 2048) >> 12) as u8;
+    }
+}
+
 /// OpenCV's `S = (diff * round((255 << 12) / V) + 2048) >> 12`. The divisor is computed as
 /// `1044480.0 / V` in `f32`, rounded rather than read from a table, so the loop vectorises; for
 /// every V in 1..=255 this equals OpenCV's table entry (checked exhaustively by the tests).
