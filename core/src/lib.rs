@@ -14,6 +14,7 @@
 #![warn(missing_docs)]
 
 pub mod frame;
+pub mod nn;
 pub mod preprocess;
 pub mod tree;
 

@@ -6,6 +6,7 @@
 //!   fused streaming pass of `trajguide-core`, and the source of the `--stages` pictures.
 //! - [`pictures`] — PNG renderings of frames, masks and grids.
 //! - [`commands`] — the subcommands.
+//! - [`model`] — Keras-style source models, readers and their conversion to `.tgm` files.
 //! - [`progress`] — progress bars.
 //! - [`atomic`] — files written to a temporary name and renamed into place.
 #![deny(unsafe_code)]
@@ -13,6 +14,7 @@
 
 pub mod atomic;
 pub mod commands;
+pub mod model;
 pub mod pictures;
 pub mod progress;
 pub mod stages;

@@ -6,8 +6,9 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_hal_linux::files::RawSpec;
-use trajguide_tools::commands::preprocess;
+use trajguide_tools::commands::{nn, preprocess};
 
 #[derive(Parser)]
 #[command(
@@ -22,6 +23,52 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Converts a trained model (trajguide safetensors; Keras and ONNX readers are pending) into a
+    /// `.tgm` model file, recording the preprocessing it was trained with.
+    Convert {
+        /// Source model file.
+        #[arg(long)]
+        input: PathBuf,
+        /// Output model file (.tgm).
+        #[arg(long)]
+        output: PathBuf,
+        /// f32 (int8 is pending).
+        #[arg(long, default_value = "f32")]
+        precision: String,
+        /// Dataset CSV for int8 calibration.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        /// Colour tree the training data was made with (its name is recorded).
+        #[arg(long)]
+        tree: Option<PathBuf>,
+        /// Blur kernel size used for the training data.
+        #[arg(long, default_value_t = 5)]
+        blur: usize,
+        /// Binarisation threshold used for the training data.
+        #[arg(long, default_value_t = 127)]
+        binarize: u8,
+        /// Grid size used for the training data.
+        #[arg(long, default_value = "32x32")]
+        grid: String,
+    },
+    /// Prints a model file's header, layers, parameters, sizes and preprocessing settings.
+    Inspect {
+        /// Model file (.tgm).
+        model: PathBuf,
+    },
+    /// Runs a model over a dataset CSV (p0..p1023 columns; extra columns ignored) and writes
+    /// `linear,angular` per row, through the same core engine the firmware uses.
+    Infer {
+        /// Model file (.tgm).
+        #[arg(long)]
+        model: PathBuf,
+        /// Dataset CSV.
+        #[arg(long)]
+        input: PathBuf,
+        /// Predictions CSV.
+        #[arg(long)]
+        output: PathBuf,
+    },
     /// Frames → binary grids (CSV or PNG), with pictures of every stage.
     ///
     /// Without --input and --tree it runs on the bundled sample frame and tree and writes the
@@ -73,6 +120,43 @@ enum Command {
 
 fn run(cli: Cli) -> Result<String> {
     match cli.command {
+        Command::Convert {
+            input,
+            output,
+            precision,
+            calibration,
+            tree,
+            blur,
+            binarize,
+            grid,
+        } => {
+            if calibration.is_some() {
+                anyhow::bail!("--calibration is for int8 conversion, which is not implemented yet");
+            }
+            let (gw, gh) = preprocess::parse_grid(&grid)?;
+            preprocess::parse_blur(blur)?;
+            if gw > 255 || gh > 255 {
+                anyhow::bail!("grid {grid} is too large");
+            }
+            nn::convert(&nn::ConvertOptions {
+                input,
+                output,
+                precision,
+                tree,
+                preprocess: PreprocessSettings {
+                    grid_width: gw as u8,
+                    grid_height: gh as u8,
+                    blur: blur as u8,
+                    threshold: binarize,
+                },
+            })
+        }
+        Command::Inspect { model } => nn::inspect(&model),
+        Command::Infer {
+            model,
+            input,
+            output,
+        } => nn::infer(&model, &input, &output),
         Command::Preprocess {
             tree,
             color,

@@ -147,9 +147,12 @@ pub(crate) fn value_range_saturation(rgb: [&[u8]; 3], v: &mut [u8], diff: &mut [
     }
 }
 
-/// OpenCV's `S = (diff * round((255 << 12) / V) + 2048) >> 12`. The divisor is computed as
+/// OpenCV's `S = (diff * round((255 << 12) / V) + 2048) >> 12` (the pipeline uses the fused
+/// [`value_range_saturation`]; this single-purpose form is the one the tests check first). The
+/// divisor is computed as
 /// `1044480.0 / V` in `f32`, rounded rather than read from a table, so the loop vectorises; for
 /// every V in 1..=255 this equals OpenCV's table entry (checked exhaustively by the tests).
+#[cfg(test)]
 pub(crate) fn saturation(v: &[u8], diff: &[u8], s: &mut [u8]) {
     for ((s, &v), &d) in s.iter_mut().zip(v).zip(diff) {
         let sdiv = round_small(1_044_480.0 / v.max(1) as f32);

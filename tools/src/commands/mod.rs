@@ -1,3 +1,4 @@
 //! The subcommands of `trajguide`, one module each; `main.rs` only parses arguments.
 
+pub mod nn;
 pub mod preprocess;

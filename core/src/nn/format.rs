@@ -1,0 +1,458 @@
+//! The `.tgm` model file: one self-describing little-endian binary, read without copying.
+//!
+//! | offset | size | field |
+//! |---|---|---|
+//! | 0 | 8 | magic `TGMODEL\0` |
+//! | 8 | 2 | format version (1) |
+//! | 10 | 1 | precision: 0 = f32 (1 = int8, reserved) |
+//! | 11 | 1 | number of layers L (at most [`MAX_LAYERS`]) |
+//! | 12 | 4 | total file length, including the trailing CRC |
+//! | 16 | 4 | input rows, input columns (u16 each; the grid is 1 x 1024) |
+//! | 20 | 4 | preprocessing: grid width, grid height, blur kernel size, binarise threshold (u8 each) |
+//! | 24 | 32 | colour-tree name, UTF-8, zero-padded |
+//! | 56 | 2 | provenance length P; then 2 reserved bytes |
+//! | 60 | P | provenance, UTF-8 (source file, training-data hash, ...), zero-padded to 4 bytes |
+//! | | 24 L | layer records: kind u8, activation u8, 2 reserved, three u32 sizes, weights offset u32, weights length u32 |
+//! | | | weights: f32 arrays at 4-byte-aligned offsets |
+//! | end - 4 | 4 | CRC-32 (IEEE) of every preceding byte |
+//!
+//! Layer kinds and sizes: 1 = Dense (inputs, outputs), weights `[inputs][outputs]` then bias
+//! `[outputs]`; 2 = Conv1d (kernel, filters), weights `[kernel][filters]` then bias `[filters]`;
+//! 3 = MaxPoolRows (pool), no weights; 4 = Flatten, no weights. Activation codes: 0 linear,
+//! 1 relu, 2 softsign.
+//!
+//! Everything is checked by [`Model::parse`] before the model can be used: no engine ever reads
+//! outside the buffer or sees inconsistent shapes, whatever the bytes.
+
+use super::{Activation, LayerKind, NnError};
+
+/// File magic.
+pub const MAGIC: [u8; 8] = *b"TGMODEL\0";
+/// Format version written and read.
+pub const VERSION: u16 = 1;
+/// Most layers a model may have.
+pub const MAX_LAYERS: usize = 16;
+/// Bytes before the provenance text.
+pub const HEADER_LEN: usize = 60;
+/// Bytes of one layer record.
+pub const RECORD_LEN: usize = 24;
+/// Largest size of any one dimension.
+pub const MAX_DIM: usize = 1 << 16;
+/// Largest number of values in one activation tensor.
+pub const MAX_ELEMENTS: usize = 1 << 22;
+
+const PRECISION_F32: u8 = 0;
+
+/// The preprocessing a model was trained with; a pipeline with other settings is refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct PreprocessSettings {
+    /// Grid cells per row.
+    pub grid_width: u8,
+    /// Grid rows.
+    pub grid_height: u8,
+    /// Gaussian kernel size (1, 3, 5, 7).
+    pub blur: u8,
+    /// Binarisation threshold.
+    pub threshold: u8,
+}
+
+/// One validated layer, with its weights borrowed from the file.
+#[derive(Clone, Copy, Debug)]
+pub struct Layer<'a> {
+    /// What the layer computes.
+    pub kind: LayerKind,
+    /// Activation applied to its output.
+    pub activation: Activation,
+    /// Shape (rows, cols) it receives.
+    pub input: (usize, usize),
+    /// Shape (rows, cols) it produces.
+    pub output: (usize, usize),
+    kernel: &'a [u8],
+    bias: &'a [u8],
+}
+
+impl Layer<'_> {
+    /// Kernel weight number `i` (layout per [`LayerKind`]); 0 past the end.
+    #[inline(always)]
+    pub fn w(&self, i: usize) -> f32 {
+        read_f32(self.kernel, i)
+    }
+
+    /// Bias number `i`; 0 past the end.
+    #[inline(always)]
+    pub fn b(&self, i: usize) -> f32 {
+        read_f32(self.bias, i)
+    }
+
+    /// Number of weights and biases (what Keras counts, after folding).
+    pub fn parameters(&self) -> usize {
+        (self.kernel.len() + self.bias.len()) / 4
+    }
+
+    /// Kernel row `i` of a Dense layer (its weights to every output) as raw little-endian bytes.
+    #[inline(always)]
+    pub(crate) fn kernel_row(&self, i: usize, len: usize) -> &[u8] {
+        self.kernel
+            .get(i * len * 4..(i + 1) * len * 4)
+            .unwrap_or(&[])
+    }
+
+    pub(crate) fn bias_bytes(&self) -> &[u8] {
+        self.bias
+    }
+}
+
+#[inline(always)]
+pub(crate) fn read_f32(bytes: &[u8], i: usize) -> f32 {
+    match bytes.get(i * 4..i * 4 + 4) {
+        Some(&[a, b, c, d]) => f32::from_le_bytes([a, b, c, d]),
+        _ => 0.0,
+    }
+}
+
+/// A parsed, validated model borrowing its file.
+#[derive(Clone, Debug)]
+pub struct Model<'a> {
+    layers: heapless::Vec<Layer<'a>, MAX_LAYERS>,
+    input: (usize, usize),
+    preprocess: PreprocessSettings,
+    tree: &'a str,
+    provenance: &'a str,
+    len: usize,
+}
+
+fn u16_at(b: &[u8], at: usize) -> usize {
+    u16::from_le_bytes([b[at], b[at + 1]]) as usize
+}
+
+fn u32_at(b: &[u8], at: usize) -> usize {
+    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]]) as usize
+}
+
+impl<'a> Model<'a> {
+    /// Checks every byte of `bytes` and returns the model, or the first problem found.
+    pub fn parse(bytes: &'a [u8]) -> Result<Model<'a>, NnError> {
+        let truncated = |needed| NnError::Truncated {
+            needed,
+            got: bytes.len(),
+        };
+        if bytes.len() < HEADER_LEN + 4 {
+            return Err(truncated(HEADER_LEN + 4));
+        }
+        if bytes[..8] != MAGIC {
+            return Err(NnError::BadMagic);
+        }
+        let version = u16_at(bytes, 8) as u16;
+        if version != VERSION {
+            return Err(NnError::UnsupportedVersion(version));
+        }
+        let declared = u32_at(bytes, 12);
+        if declared != bytes.len() {
+            return if declared > bytes.len() {
+                Err(truncated(declared))
+            } else {
+                Err(NnError::LengthMismatch {
+                    declared,
+                    actual: bytes.len(),
+                })
+            };
+        }
+        let body = &bytes[..bytes.len() - 4];
+        let stored = u32_at(bytes, bytes.len() - 4) as u32;
+        let computed = crc32(body);
+        if stored != computed {
+            return Err(NnError::ChecksumMismatch { stored, computed });
+        }
+        if bytes[10] != PRECISION_F32 {
+            return Err(NnError::UnsupportedPrecision(bytes[10]));
+        }
+        let count = bytes[11] as usize;
+        if count > MAX_LAYERS {
+            return Err(NnError::TooManyLayers(count));
+        }
+        let input = (u16_at(bytes, 16), u16_at(bytes, 18));
+        let preprocess = PreprocessSettings {
+            grid_width: bytes[20],
+            grid_height: bytes[21],
+            blur: bytes[22],
+            threshold: bytes[23],
+        };
+        let name = &bytes[24..56];
+        let name_len = name.iter().position(|&c| c == 0).unwrap_or(name.len());
+        let tree = core::str::from_utf8(&name[..name_len]).map_err(|_| NnError::BadText)?;
+        let prov_len = u16_at(bytes, 56);
+        let records = HEADER_LEN + prov_len.next_multiple_of(4);
+        let weights_start = records + count * RECORD_LEN;
+        if weights_start > body.len() {
+            return Err(truncated(weights_start + 4));
+        }
+        let provenance = core::str::from_utf8(&bytes[HEADER_LEN..HEADER_LEN + prov_len])
+            .map_err(|_| NnError::BadText)?;
+        if input.0 == 0 || input.1 == 0 || input.0 * input.1 > MAX_ELEMENTS {
+            return Err(NnError::BadShape { index: 0 });
+        }
+        let mut layers = heapless::Vec::new();
+        let mut shape = input;
+        for index in 0..count {
+            let r = &bytes[records + index * RECORD_LEN..records + (index + 1) * RECORD_LEN];
+            let activation = Activation::from_code(r[1]).ok_or(NnError::UnknownLayer { index })?;
+            let (a, b) = (u32_at(r, 4), u32_at(r, 8));
+            let (offset, wlen) = (u32_at(r, 16), u32_at(r, 20));
+            let bad_shape = NnError::BadShape { index };
+            if a > MAX_DIM || b > MAX_DIM {
+                return Err(bad_shape);
+            }
+            let (kind, out, kernel_len, bias_len) = match r[0] {
+                1 => {
+                    if a != shape.1 || a == 0 || b == 0 {
+                        return Err(bad_shape);
+                    }
+                    (
+                        LayerKind::Dense {
+                            inputs: a as u32,
+                            outputs: b as u32,
+                        },
+                        (shape.0, b),
+                        a * b,
+                        b,
+                    )
+                }
+                2 => {
+                    if shape.0 != 1 || a == 0 || a > shape.1 || b == 0 {
+                        return Err(bad_shape);
+                    }
+                    let kind = LayerKind::Conv1d {
+                        kernel: a as u32,
+                        filters: b as u32,
+                    };
+                    (kind, (b, shape.1 - a + 1), a * b, b)
+                }
+                3 => {
+                    if a == 0 || a > shape.0 {
+                        return Err(bad_shape);
+                    }
+                    (
+                        LayerKind::MaxPoolRows { pool: a as u32 },
+                        (shape.0 / a, shape.1),
+                        0,
+                        0,
+                    )
+                }
+                4 => (LayerKind::Flatten, (1, shape.0 * shape.1), 0, 0),
+                _ => return Err(NnError::UnknownLayer { index }),
+            };
+            if out.0 * out.1 > MAX_ELEMENTS {
+                return Err(bad_shape);
+            }
+            let bad_weights = NnError::BadWeights { index };
+            let expected = (kernel_len + bias_len) * 4;
+            let inside = offset >= weights_start
+                && offset % 4 == 0
+                && offset.checked_add(wlen).is_some_and(|e| e <= body.len());
+            if wlen != expected || (expected > 0 && !inside) {
+                return Err(bad_weights);
+            }
+            let data = if expected > 0 {
+                &body[offset..offset + wlen]
+            } else {
+                &[][..]
+            };
+            let (kernel, bias) = data.split_at(kernel_len * 4);
+            // At most MAX_LAYERS records are read (checked above).
+            let _ = layers.push(Layer {
+                kind,
+                activation,
+                input: shape,
+                output: out,
+                kernel,
+                bias,
+            });
+            shape = out;
+        }
+        if shape.0 != 1 {
+            return Err(NnError::BadShape {
+                index: count.saturating_sub(1),
+            });
+        }
+        Ok(Model {
+            layers,
+            input,
+            preprocess,
+            tree,
+            provenance,
+            len: bytes.len(),
+        })
+    }
+
+    /// The layers in order.
+    pub fn layers(&self) -> &[Layer<'a>] {
+        &self.layers
+    }
+
+    /// Input values (the grid's cells).
+    pub fn inputs(&self) -> usize {
+        self.input.0 * self.input.1
+    }
+
+    /// Output values (2 for the paper's nets: linear, angular).
+    pub fn outputs(&self) -> usize {
+        self.layers.last().map_or(self.inputs(), |l| l.output.1)
+    }
+
+    /// The preprocessing the model was trained with.
+    pub fn preprocess(&self) -> PreprocessSettings {
+        self.preprocess
+    }
+
+    /// The colour tree's name the model was trained with ("" if not recorded).
+    pub fn tree(&self) -> &'a str {
+        self.tree
+    }
+
+    /// Free text: source file, training data hash, converter version.
+    pub fn provenance(&self) -> &'a str {
+        self.provenance
+    }
+
+    /// Size of the file in bytes (what it occupies in flash).
+    pub fn file_len(&self) -> usize {
+        self.len
+    }
+
+    /// Total parameters after folding.
+    pub fn parameters(&self) -> usize {
+        self.layers.iter().map(Layer::parameters).sum()
+    }
+
+    /// Refuses a pipeline whose settings differ from those the model was trained with.
+    pub fn check_preprocess(
+        &self,
+        config: &crate::preprocess::Config,
+        tree: &str,
+    ) -> Result<(), NnError> {
+        let p = self.preprocess;
+        let mismatch = |field| Err(NnError::PreprocessMismatch { field });
+        if (p.grid_width as usize, p.grid_height as usize)
+            != (config.grid_width, config.grid_height)
+        {
+            return mismatch("grid");
+        }
+        if p.blur as usize != config.blur.size() {
+            return mismatch("blur");
+        }
+        if p.threshold != config.threshold {
+            return mismatch("threshold");
+        }
+        if !self.tree.is_empty() && self.tree != tree {
+            return mismatch("tree");
+        }
+        Ok(())
+    }
+}
+
+/// CRC-32 (IEEE, as zlib and PNG).
+pub fn crc32(bytes: &[u8]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(bytes);
+    h.finalize()
+}
+
+/// One layer to encode: kind, activation, and its kernel and bias values.
+#[derive(Clone, Copy, Debug)]
+pub struct LayerSpec<'w> {
+    /// What the layer computes.
+    pub kind: LayerKind,
+    /// Activation.
+    pub activation: Activation,
+    /// Kernel values in the layout of [`LayerKind`].
+    pub kernel: &'w [f32],
+    /// Bias values.
+    pub bias: &'w [f32],
+}
+
+/// Everything a model file holds besides its layers.
+#[derive(Clone, Copy, Debug)]
+pub struct Header<'t> {
+    /// Input shape (rows, cols).
+    pub input: (u16, u16),
+    /// Training preprocessing.
+    pub preprocess: PreprocessSettings,
+    /// Colour-tree name (at most 32 bytes).
+    pub tree: &'t str,
+    /// Provenance text (at most 65535 bytes).
+    pub provenance: &'t str,
+}
+
+/// Bytes [`encode`] writes for these layers.
+pub fn encoded_len(header: &Header<'_>, layers: &[LayerSpec<'_>]) -> usize {
+    let weights: usize = layers
+        .iter()
+        .map(|l| (l.kernel.len() + l.bias.len()) * 4)
+        .sum();
+    HEADER_LEN
+        + header.provenance.len().next_multiple_of(4)
+        + layers.len() * RECORD_LEN
+        + weights
+        + 4
+}
+
+/// Writes a model file into `out` (at least [`encoded_len`] bytes) and returns its length. The
+/// result is checked with [`Model::parse`], so an inconsistent model is an error here already.
+pub fn encode(
+    header: &Header<'_>,
+    layers: &[LayerSpec<'_>],
+    out: &mut [u8],
+) -> Result<usize, NnError> {
+    let len = encoded_len(header, layers);
+    if out.len() < len || header.tree.len() > 32 || header.provenance.len() > u16::MAX as usize {
+        return Err(NnError::Truncated {
+            needed: len,
+            got: out.len(),
+        });
+    }
+    if layers.len() > MAX_LAYERS {
+        return Err(NnError::TooManyLayers(layers.len()));
+    }
+    let out = &mut out[..len];
+    out.fill(0);
+    out[..8].copy_from_slice(&MAGIC);
+    out[8..10].copy_from_slice(&VERSION.to_le_bytes());
+    out[10] = PRECISION_F32;
+    out[11] = layers.len() as u8;
+    out[12..16].copy_from_slice(&(len as u32).to_le_bytes());
+    out[16..18].copy_from_slice(&header.input.0.to_le_bytes());
+    out[18..20].copy_from_slice(&header.input.1.to_le_bytes());
+    let p = header.preprocess;
+    out[20..24].copy_from_slice(&[p.grid_width, p.grid_height, p.blur, p.threshold]);
+    out[24..24 + header.tree.len()].copy_from_slice(header.tree.as_bytes());
+    out[56..58].copy_from_slice(&(header.provenance.len() as u16).to_le_bytes());
+    out[HEADER_LEN..HEADER_LEN + header.provenance.len()]
+        .copy_from_slice(header.provenance.as_bytes());
+    let records = HEADER_LEN + header.provenance.len().next_multiple_of(4);
+    let mut offset = records + layers.len() * RECORD_LEN;
+    for (i, l) in layers.iter().enumerate() {
+        let (code, a, b) = match l.kind {
+            LayerKind::Dense { inputs, outputs } => (1u8, inputs, outputs),
+            LayerKind::Conv1d { kernel, filters } => (2, kernel, filters),
+            LayerKind::MaxPoolRows { pool } => (3, pool, 0),
+            LayerKind::Flatten => (4, 0, 0),
+        };
+        let wlen = (l.kernel.len() + l.bias.len()) * 4;
+        let r = &mut out[records + i * RECORD_LEN..records + (i + 1) * RECORD_LEN];
+        r[0] = code;
+        r[1] = l.activation.code();
+        r[4..8].copy_from_slice(&a.to_le_bytes());
+        r[8..12].copy_from_slice(&b.to_le_bytes());
+        r[16..20].copy_from_slice(&(if wlen > 0 { offset as u32 } else { 0 }).to_le_bytes());
+        r[20..24].copy_from_slice(&(wlen as u32).to_le_bytes());
+        for (k, v) in l.kernel.iter().chain(l.bias).enumerate() {
+            out[offset + 4 * k..offset + 4 * k + 4].copy_from_slice(&v.to_le_bytes());
+        }
+        offset += wlen;
+    }
+    let crc = crc32(&out[..len - 4]);
+    out[len - 4..].copy_from_slice(&crc.to_le_bytes());
+    Model::parse(out)?;
+    Ok(len)
+}

@@ -1,0 +1,94 @@
+//! The reference engine: every layer fully materialised, written as plainly as the layer
+//! definitions in [`LayerKind`](super::LayerKind). Tests compare the fast engine with it.
+
+use super::format::Model;
+use super::{LayerKind, NnError};
+use crate::preprocess::Grid;
+
+/// `f32` values of scratch [`run`] needs: two buffers of the largest activation.
+pub fn scratch_len(model: &Model<'_>) -> usize {
+    let largest = model
+        .layers()
+        .iter()
+        .map(|l| l.output.0 * l.output.1)
+        .fold(model.inputs(), usize::max);
+    2 * largest
+}
+
+/// Runs `model` on `grid` and writes its outputs to `out`.
+pub fn run(
+    model: &Model<'_>,
+    grid: &Grid,
+    scratch: &mut [f32],
+    out: &mut [f32],
+) -> Result<(), NnError> {
+    let n = model.inputs();
+    if grid.len() != n {
+        return Err(NnError::WrongIo {
+            inputs: n,
+            given: grid.len(),
+        });
+    }
+    let needed = scratch_len(model);
+    if scratch.len() < needed {
+        return Err(NnError::ScratchTooSmall {
+            needed,
+            given: scratch.len(),
+        });
+    }
+    if out.len() < model.outputs() {
+        return Err(NnError::OutputTooSmall {
+            needed: model.outputs(),
+        });
+    }
+    let (mut a, mut b) = scratch[..needed].split_at_mut(needed / 2);
+    for (i, v) in a[..n].iter_mut().enumerate() {
+        *v = if grid.bit(i) { 1.0 } else { 0.0 };
+    }
+    for l in model.layers() {
+        let (rows, cols) = l.input;
+        let (orows, ocols) = l.output;
+        match l.kind {
+            LayerKind::Dense { inputs, outputs } => {
+                let (ni, no) = (inputs as usize, outputs as usize);
+                for r in 0..rows {
+                    for o in 0..no {
+                        let mut acc = l.b(o);
+                        for i in 0..ni {
+                            acc += a[r * cols + i] * l.w(i * no + o);
+                        }
+                        b[r * ocols + o] = l.activation.apply(acc);
+                    }
+                }
+            }
+            LayerKind::Conv1d { kernel, filters } => {
+                let (k, nf) = (kernel as usize, filters as usize);
+                for f in 0..nf {
+                    for p in 0..ocols {
+                        let mut acc = l.b(f);
+                        for j in 0..k {
+                            acc += l.w(j * nf + f) * a[p + j];
+                        }
+                        b[f * ocols + p] = l.activation.apply(acc);
+                    }
+                }
+            }
+            LayerKind::MaxPoolRows { pool } => {
+                let pool = pool as usize;
+                for i in 0..orows {
+                    for c in 0..ocols {
+                        let mut m = f32::NEG_INFINITY;
+                        for r in i * pool..(i + 1) * pool {
+                            m = m.max(a[r * cols + c]);
+                        }
+                        b[i * ocols + c] = l.activation.apply(m);
+                    }
+                }
+            }
+            LayerKind::Flatten => b[..rows * cols].copy_from_slice(&a[..rows * cols]),
+        }
+        core::mem::swap(&mut a, &mut b);
+    }
+    out[..model.outputs()].copy_from_slice(&a[..model.outputs()]);
+    Ok(())
+}

@@ -1,0 +1,292 @@
+//! Source model → `.tgm`: BatchNorm folded, Dropout and no-op Reshapes removed, and a linear
+//! per-row Dense before `Flatten + Dense` fused into it. All folding is done in `f64`.
+//!
+//! BatchNorm folds into the layer before it when that layer is linear (the CNN's Dense 207 and
+//! Dense 100); when a non-linear activation sits in between (the MLP's `Dense 200 relu →
+//! BatchNorm`), it folds into the Dense after it instead: `W' = diag(a) W`, `b' = b + cᵀW` with
+//! `a = γ / sqrt(σ² + ε)` and `c = β − μ a`. Both are exact in real arithmetic.
+
+use anyhow::{Result, bail};
+use trajguide_core::nn::format::{self, Header, LayerSpec, PreprocessSettings};
+use trajguide_core::nn::{Activation, LayerKind};
+
+use super::source::{SourceLayer, SourceModel};
+
+/// A lowered layer owning its weights.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Lowered {
+    /// Kind.
+    pub kind: LayerKind,
+    /// Activation.
+    pub activation: Activation,
+    /// Kernel in the core layout.
+    pub kernel: Vec<f32>,
+    /// Bias.
+    pub bias: Vec<f32>,
+}
+
+/// Lowers a source model to core layers.
+pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
+    let mut out: Vec<Lowered> = Vec::new();
+    let mut shape = (1usize, model.inputs);
+    // A BatchNorm waiting for the next Dense: (scale a, shift c).
+    let mut pending: Option<(Vec<f64>, Vec<f64>)> = None;
+    // Whether the last lowered layer may still take a BatchNorm (linear, nothing after it).
+    let mut foldable = false;
+    for (i, l) in model.layers.iter().enumerate() {
+        let what = format!("layer {i} ({})", l.describe());
+        if pending.is_some()
+            && !matches!(l, SourceLayer::Dense { .. } | SourceLayer::Dropout { .. })
+        {
+            bail!("{what}: a BatchNorm after a non-linear layer must be followed by a Dense");
+        }
+        match l {
+            SourceLayer::Dropout { .. } => continue,
+            SourceLayer::Reshape { shape: s } => {
+                if *s != shape {
+                    bail!(
+                        "{what}: only reshapes that keep the (rows, cols) shape {shape:?} are supported"
+                    );
+                }
+                continue;
+            }
+            SourceLayer::Dense {
+                inputs,
+                outputs,
+                kernel,
+                bias,
+                activation,
+                ..
+            } => {
+                if *inputs != shape.1 {
+                    bail!("{what}: expects {inputs} inputs, receives {}", shape.1);
+                }
+                let (mut k, mut b): (Vec<f64>, Vec<f64>) = (
+                    kernel.iter().map(|&v| v as f64).collect(),
+                    bias.iter().map(|&v| v as f64).collect(),
+                );
+                if let Some((a, c)) = pending.take() {
+                    for i in 0..*inputs {
+                        for o in 0..*outputs {
+                            b[o] += c[i] * k[i * outputs + o];
+                            k[i * outputs + o] *= a[i];
+                        }
+                    }
+                }
+                out.push(Lowered {
+                    kind: LayerKind::Dense {
+                        inputs: *inputs as u32,
+                        outputs: *outputs as u32,
+                    },
+                    activation: *activation,
+                    kernel: k.iter().map(|&v| v as f32).collect(),
+                    bias: b.iter().map(|&v| v as f32).collect(),
+                });
+                shape = (shape.0, *outputs);
+            }
+            SourceLayer::Conv1d {
+                size,
+                channels,
+                filters,
+                kernel,
+                bias,
+                activation,
+                channels_first,
+                ..
+            } => {
+                let kind = if *channels_first {
+                    if shape.0 != 1 || *channels != 1 {
+                        bail!(
+                            "{what}: channels-first convolution needs a 1-channel input, got {shape:?}"
+                        );
+                    }
+                    shape = (*filters, shape.1 + 1 - size);
+                    LayerKind::Conv1d {
+                        kernel: *size as u32,
+                        filters: *filters as u32,
+                    }
+                } else {
+                    if *size != 1 || *channels != shape.1 {
+                        bail!(
+                            "{what}: channels-last convolutions are supported with kernel size 1 only"
+                        );
+                    }
+                    shape = (shape.0, *filters);
+                    LayerKind::Dense {
+                        inputs: *channels as u32,
+                        outputs: *filters as u32,
+                    }
+                };
+                // Keras [size][in][filters] with in = 1, or size = 1: already the core layout.
+                out.push(Lowered {
+                    kind,
+                    activation: *activation,
+                    kernel: kernel.clone(),
+                    bias: bias.clone(),
+                });
+            }
+            SourceLayer::MaxPool { pool } => {
+                if *pool == 0 || *pool > shape.0 {
+                    bail!("{what}: cannot pool {pool} of {} rows", shape.0);
+                }
+                shape = (shape.0 / pool, shape.1);
+                out.push(Lowered {
+                    kind: LayerKind::MaxPoolRows { pool: *pool as u32 },
+                    activation: Activation::Linear,
+                    kernel: vec![],
+                    bias: vec![],
+                });
+                foldable = false;
+                continue;
+            }
+            SourceLayer::BatchNorm {
+                gamma,
+                beta,
+                mean,
+                variance,
+                epsilon,
+                ..
+            } => {
+                let n = gamma.len();
+                if n != shape.1 || beta.len() != n || mean.len() != n || variance.len() != n {
+                    bail!(
+                        "{what}: {n} features do not match the last axis ({})",
+                        shape.1
+                    );
+                }
+                let a: Vec<f64> = (0..n)
+                    .map(|j| gamma[j] as f64 / (variance[j] as f64 + *epsilon as f64).sqrt())
+                    .collect();
+                let c: Vec<f64> = (0..n)
+                    .map(|j| beta[j] as f64 - mean[j] as f64 * a[j])
+                    .collect();
+                match out.last_mut() {
+                    Some(prev) if foldable && matches!(prev.kind, LayerKind::Dense { .. }) => {
+                        let no = prev.bias.len();
+                        for (idx, w) in prev.kernel.iter_mut().enumerate() {
+                            *w = (*w as f64 * a[idx % no]) as f32;
+                        }
+                        for (o, b) in prev.bias.iter_mut().enumerate() {
+                            *b = (*b as f64 * a[o] + c[o]) as f32;
+                        }
+                    }
+                    _ => pending = Some((a, c)),
+                }
+                foldable = false;
+                continue;
+            }
+            SourceLayer::Flatten => {
+                shape = (1, shape.0 * shape.1);
+                out.push(Lowered {
+                    kind: LayerKind::Flatten,
+                    activation: Activation::Linear,
+                    kernel: vec![],
+                    bias: vec![],
+                });
+                foldable = false;
+                continue;
+            }
+        }
+        foldable = out
+            .last()
+            .is_some_and(|l| l.activation == Activation::Linear);
+    }
+    if pending.is_some() {
+        bail!("the model ends in a BatchNorm that follows a non-linear layer");
+    }
+    fuse_linear_before_flatten(&mut out);
+    Ok(out)
+}
+
+/// `Dense(C → C', linear)` per row, `Flatten`, `Dense(R·C' → O)` becomes `Flatten`,
+/// `Dense(R·C → O)` with `W'[(r, c)] = Σ_c' D[c][c'] W[(r, c')]` and `b' = b + Σ_(r, c') d[c'] W[(r, c')]`.
+fn fuse_linear_before_flatten(layers: &mut Vec<Lowered>) {
+    let mut i = 0;
+    while i + 2 < layers.len() {
+        let fusable = matches!(layers[i].kind, LayerKind::Dense { .. })
+            && layers[i].activation == Activation::Linear
+            && layers[i + 1].kind == LayerKind::Flatten
+            && matches!(layers[i + 2].kind, LayerKind::Dense { .. })
+            && i > 0;
+        if !fusable {
+            i += 1;
+            continue;
+        }
+        let (
+            LayerKind::Dense {
+                inputs: c_in,
+                outputs: c_out,
+            },
+            LayerKind::Dense {
+                inputs: flat,
+                outputs: o,
+            },
+        ) = (layers[i].kind, layers[i + 2].kind)
+        else {
+            unreachable!("checked above")
+        };
+        let (c_in, c_out, flat, o) = (c_in as usize, c_out as usize, flat as usize, o as usize);
+        let rows = flat / c_out;
+        let (d, dbias) = (&layers[i].kernel, &layers[i].bias);
+        let (w, wbias) = (&layers[i + 2].kernel, &layers[i + 2].bias);
+        let mut nk = vec![0f64; rows * c_in * o];
+        let mut nb: Vec<f64> = wbias.iter().map(|&v| v as f64).collect();
+        for r in 0..rows {
+            for cp in 0..c_out {
+                let wrow = &w[(r * c_out + cp) * o..(r * c_out + cp + 1) * o];
+                for (k, &wv) in wrow.iter().enumerate() {
+                    nb[k] += dbias[cp] as f64 * wv as f64;
+                }
+                for c in 0..c_in {
+                    let dv = d[c * c_out + cp] as f64;
+                    for (k, &wv) in wrow.iter().enumerate() {
+                        nk[(r * c_in + c) * o + k] += dv * wv as f64;
+                    }
+                }
+            }
+        }
+        let fused = Lowered {
+            kind: LayerKind::Dense {
+                inputs: (rows * c_in) as u32,
+                outputs: o as u32,
+            },
+            activation: layers[i + 2].activation,
+            kernel: nk.iter().map(|&v| v as f32).collect(),
+            bias: nb.iter().map(|&v| v as f32).collect(),
+        };
+        layers[i + 2] = fused;
+        layers.remove(i);
+    }
+}
+
+/// Encodes lowered layers as a `.tgm` file.
+pub fn encode(
+    layers: &[Lowered],
+    inputs: usize,
+    preprocess: PreprocessSettings,
+    tree: &str,
+    provenance: &str,
+) -> Result<Vec<u8>> {
+    if tree.len() > 32 {
+        bail!("tree name `{tree}` is longer than 32 bytes");
+    }
+    let specs: Vec<LayerSpec<'_>> = layers
+        .iter()
+        .map(|l| LayerSpec {
+            kind: l.kind,
+            activation: l.activation,
+            kernel: &l.kernel,
+            bias: &l.bias,
+        })
+        .collect();
+    let header = Header {
+        input: (1, inputs as u16),
+        preprocess,
+        tree,
+        provenance,
+    };
+    let mut buf = vec![0u8; format::encoded_len(&header, &specs)];
+    let n = format::encode(&header, &specs, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
+    buf.truncate(n);
+    Ok(buf)
+}

@@ -1,0 +1,12 @@
+//! Models as the training frameworks describe them, and their lowering to `.tgm` files.
+//!
+//! - [`source`] — a sequential model in Keras terms (Dense, Conv1D, MaxPooling1D,
+//!   BatchNormalization, Dropout, Reshape, Flatten) with `f32` weights, and its Keras parameter
+//!   count.
+//! - [`safetensors`] — reads trajguide's safetensors naming scheme into a source model.
+//! - [`lower`] — folds BatchNorm, drops Dropout, fuses consecutive linear maps and encodes the
+//!   result as a `.tgm` file with the preprocessing settings and provenance.
+
+pub mod lower;
+pub mod safetensors;
+pub mod source;
