@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Generate the Keras reference fixtures for trajguide's neural-network inference.
 
-Run from the repository root (deterministic; about 30 s on 2 cores):
+Run from the repository root (deterministic; about 20 s on 2 cores):
 
     pip install keras==3.15.1 jax==0.10.2 jaxlib==0.10.2 jax2onnx==0.17.1 \
         h5py==3.16.0 safetensors==0.8.0 onnx==1.23.2 onnxruntime==1.32.0 numpy==2.4.6
@@ -49,7 +49,9 @@ What it writes (tests/fixtures/nn/):
                                targets = the MLP's outputs normalised to unit length
 
 Every file is regenerated from scratch; the outputs, safetensors, ONNX and CSV are
-byte-identical across runs with the pinned versions (.keras/.h5 embed a save date).
+byte-identical across runs with the pinned versions (the .keras zips get fixed entry
+timestamps and metadata.json date_saved = "2000-01-01@00:00:00"; the safetensors headers
+are rewritten in a fixed key order, same length and offsets).
 """
 
 import io
@@ -75,6 +77,7 @@ SEED = 7
 EXPECTED_PARAMS = {"mlp": 409_102, "cnn": 265_519}
 EPS = 1e-3
 OPSET = 17
+FIXED_DATE_SAVED = "2000-01-01@00:00:00"  # .keras metadata.json, for reproducible bytes
 FULL_VALUES_MAX = 25_000  # per-layer dumps: full values up to this many elements
 FIRST_N = 50
 
@@ -317,6 +320,27 @@ def summary_text(model):
     return txt
 
 
+def normalise_keras_zip(path):
+    """Make the .keras zip byte-reproducible: fixed entry timestamps and a fixed
+    metadata.json date_saved (Keras writes the wall-clock time into both)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        entries = [(i.filename, i.compress_type, z.read(i.filename)) for i in z.infolist()]
+    tmp = path.with_suffix(".keras.tmp")
+    with zipfile.ZipFile(tmp, "w") as z:
+        for name, ctype, data in entries:
+            if name == "metadata.json":
+                meta = json.loads(data)
+                meta["date_saved"] = FIXED_DATE_SAVED
+                data = json.dumps(meta).encode()
+            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = ctype
+            info.external_attr = 0o644 << 16
+            z.writestr(info, data)
+    os.replace(tmp, path)
+
+
 def canonicalise_safetensors_header(path):
     """safetensors' Rust writer emits the header maps in hash order, so two runs differ
     byte-wise; rewrite the same header (same length, same offsets) in a fixed order:
@@ -337,6 +361,7 @@ def canonicalise_safetensors_header(path):
     assert len(new) <= n, (len(new), n)
     b[8:8 + n] = new + b" " * (n - len(new))
     path.write_bytes(bytes(b))
+    os.chmod(path, 0o644)  # the writer creates it 0600
 
 
 def export_onnx(model, path):
@@ -432,6 +457,8 @@ def main():
         for ext in ("keras", "h5"):
             p = OUT / f"{arch}.{ext}"
             model.save(str(p))
+            if ext == "keras":
+                normalise_keras_zip(p)
             re = keras.models.load_model(str(p))
             d = float(np.abs(keras_outputs(re, X) - y).max())
             checks[f"{arch}.{ext}_reload_max_abs_diff"] = d

@@ -15,7 +15,7 @@
 //! Results equal the [`naive`](super::naive) engine up to float summation order (tests: within
 //! 1e-4).
 
-use super::format::{Layer, Model, read_f32};
+use super::format::{Layer, Model};
 use super::{LayerKind, NnError};
 use crate::preprocess::Grid;
 
@@ -254,25 +254,26 @@ impl<'m, 's> Engine<'m, 's> {
         for p in 0..d2.input.1 {
             axpy(1.0, d2.kernel_row(p, out2), colsum);
         }
-        // The bias pushed through the linear layers after d2.
-        let (bias_a, rest) = self.scratch.split_at_mut(lay.row_a);
-        let row = &mut rest[..lay.width];
-        for (o, v) in row[..out2].iter_mut().enumerate() {
-            *v = read_f32(d2.bias_bytes(), o);
+        // The bias after d2 and the layer it is pushed through, with the per-frame S area (at
+        // least 2^k x out2 values, unused until a frame arrives) as temporary space.
+        let (pre, frame) = self.scratch.split_at_mut(lay.s);
+        let d2_bias = &mut frame[..out2];
+        for (o, v) in d2_bias.iter_mut().enumerate() {
+            *v = d2.b(o);
         }
-        for l in &layers[3..=last] {
-            let (ni, no) = (l.input.1, l.output.1);
-            let out = &mut bias_a[lay.bias..lay.bias + no];
-            for (o, v) in out.iter_mut().enumerate() {
+        let bias = &mut pre[lay.bias..lay.bias + layers[last].output.1];
+        if last == 2 {
+            bias.copy_from_slice(d2_bias);
+        } else {
+            let l = &layers[last];
+            let no = l.output.1;
+            for (o, v) in bias.iter_mut().enumerate() {
                 *v = l.b(o);
             }
-            for (i, &xi) in row[..ni].iter().enumerate() {
-                axpy(xi, l.kernel_row(i, no), out);
+            for (i, &x) in d2_bias.iter().enumerate() {
+                axpy(x, l.kernel_row(i, no), bias);
             }
-            row[..no].copy_from_slice(out);
         }
-        bias_a[lay.bias..lay.bias + layers[last].output.1]
-            .copy_from_slice(&row[..layers[last].output.1]);
     }
 
     /// Scratch values this engine uses.

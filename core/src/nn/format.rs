@@ -97,10 +97,6 @@ impl Layer<'_> {
             .get(i * len * 4..(i + 1) * len * 4)
             .unwrap_or(&[])
     }
-
-    pub(crate) fn bias_bytes(&self) -> &[u8] {
-        self.bias
-    }
 }
 
 #[inline(always)]
