@@ -50,13 +50,14 @@ What it writes (tests/fixtures/nn/):
 
 Every file is regenerated from scratch; the outputs, safetensors, ONNX and CSV are
 byte-identical across runs with the pinned versions (the .keras zips get fixed entry
-timestamps and metadata.json date_saved = "2000-01-01@00:00:00"; the safetensors headers
+timestamps, metadata.json date_saved = "2000-01-01@00:00:00" and config.json's
+shared_object_id (a Python id()) renumbered 1, 2, ...; the safetensors headers
 are rewritten in a fixed key order, same length and offsets).
 """
 
-import io
 import json
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -321,8 +322,8 @@ def summary_text(model):
 
 
 def normalise_keras_zip(path):
-    """Make the .keras zip byte-reproducible: fixed entry timestamps and a fixed
-    metadata.json date_saved (Keras writes the wall-clock time into both)."""
+    """Make the .keras zip byte-reproducible: fixed entry timestamps, a fixed metadata.json
+    date_saved (Keras writes the wall-clock time into both) and renumbered shared_object_id."""
     import zipfile
 
     with zipfile.ZipFile(path) as z:
@@ -334,6 +335,14 @@ def normalise_keras_zip(path):
                 meta = json.loads(data)
                 meta["date_saved"] = FIXED_DATE_SAVED
                 data = json.dumps(meta).encode()
+            elif name == "config.json":
+                # shared_object_id is Python's id() of a shared object (a memory address):
+                # renumber consistently, in order of first appearance.
+                ids = {}
+                data = re.sub(
+                    rb'"shared_object_id": (\d+)',
+                    lambda m: b'"shared_object_id": %d' % ids.setdefault(m.group(1), len(ids) + 1),
+                    data)
             info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
             info.compress_type = ctype
             info.external_attr = 0o644 << 16

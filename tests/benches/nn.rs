@@ -1,0 +1,60 @@
+//! The paper's MLP and CNN (exact architectures, weights from the Keras fixtures) on one 32x32
+//! grid at 10 % density: fast and naive f32 engines. The peer is
+//! `tools/scripts/bench_onnxruntime.py` on the same models; see BENCHMARKS.md.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+use trajguide_core::nn::format::PreprocessSettings;
+use trajguide_core::nn::{Model, fast, naive};
+use trajguide_core::preprocess::Grid;
+
+fn model_file(name: &str) -> Vec<u8> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/nn");
+    let bytes = std::fs::read(dir.join(format!("{name}.safetensors"))).expect("fixture");
+    let source = trajguide_tools::model::safetensors::read(&bytes).unwrap();
+    let layers = trajguide_tools::model::lower::lower(&source).unwrap();
+    let settings = PreprocessSettings { grid_width: 32, grid_height: 32, blur: 5, threshold: 127 };
+    trajguide_tools::model::lower::encode(&layers, source.inputs, settings, "", "bench").unwrap()
+}
+
+fn grid() -> Grid {
+    let mut g = Grid::new(32, 32);
+    let mut s = 12345u32;
+    for i in 0..1024 {
+        s ^= s << 13;
+        s ^= s >> 17;
+        s ^= s << 5;
+        g.set_bit(i, s % 10 == 0);
+    }
+    g
+}
+
+fn bench(c: &mut Criterion) {
+    let g = grid();
+    for name in ["mlp", "cnn"] {
+        let file = model_file(name);
+        let model = Model::parse(&file).unwrap();
+        let mut group = c.benchmark_group(format!("{name}_f32"));
+        let mut fs = vec![0f32; fast::scratch_len(&model).unwrap()];
+        let mut engine = fast::Engine::new(&model, &mut fs).unwrap();
+        let mut out = [0f32; 2];
+        group.bench_function("fast", |b| {
+            b.iter(|| {
+                engine.run(black_box(&g), &mut out).unwrap();
+                black_box(out)
+            })
+        });
+        let mut ns = vec![0f32; naive::scratch_len(&model)];
+        group.sample_size(10);
+        group.bench_function("naive", |b| {
+            b.iter(|| {
+                naive::run(&model, black_box(&g), &mut ns, &mut out).unwrap();
+                black_box(out)
+            })
+        });
+        group.finish();
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
