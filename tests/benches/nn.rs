@@ -13,7 +13,12 @@ fn model_file(name: &str) -> Vec<u8> {
     let bytes = std::fs::read(dir.join(format!("{name}.safetensors"))).expect("fixture");
     let source = trajguide_tools::model::safetensors::read(&bytes).unwrap();
     let layers = trajguide_tools::model::lower::lower(&source).unwrap();
-    let settings = PreprocessSettings { grid_width: 32, grid_height: 32, blur: 5, threshold: 127 };
+    let settings = PreprocessSettings {
+        grid_width: 32,
+        grid_height: 32,
+        blur: 5,
+        threshold: 127,
+    };
     trajguide_tools::model::lower::encode(&layers, source.inputs, settings, "", "bench").unwrap()
 }
 

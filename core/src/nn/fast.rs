@@ -165,9 +165,10 @@ pub fn scratch_len(model: &Model<'_>) -> Result<usize, NnError> {
 
 /// Scratch (`f32` values) for the paper's MLP (1024-300-200-200-2): three rows of 300.
 pub const PAPER_MLP_SCRATCH: usize = 3 * 300;
-/// Scratch (`f32` values) for the paper's CNN: pattern tables (102 x 8), column sums (207),
-/// pushed bias (100), S (8 x 207), U (8 x 100) and three rows of 100.
-pub const PAPER_CNN_SCRATCH: usize = 102 * 8 + 207 + 100 + 8 * 207 + 8 * 100 + 3 * 100;
+/// Scratch (`f32` values) for the paper's CNN as `trajguide convert` lowers it (Dense 207 and the
+/// kernel-1 Conv1D fused into one Dense 1022 → 100): pattern tables (102 x 8), column sums (100),
+/// bias (100), S (8 x 100), U (8 x 100) and three rows of 100.
+pub const PAPER_CNN_SCRATCH: usize = 102 * 8 + 100 + 100 + 8 * 100 + 8 * 100 + 3 * 100;
 
 /// `y[..out] = b + Σ_i x[i] W[i]` for one row through a Dense layer (no activation).
 #[inline]

@@ -194,8 +194,64 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
     if pending.is_some() {
         bail!("the model ends in a BatchNorm that follows a non-linear layer");
     }
+    fuse_consecutive_dense(&mut out);
     fuse_linear_before_flatten(&mut out);
     Ok(out)
+}
+
+/// A linear `Dense(a → b)` followed by `Dense(b → c)` becomes one `Dense(a → c)` with
+/// `W = W1 W2`, `bias = b1 W2 + b2`, when that has fewer weights (the CNN's Dense 207 + BatchNorm
+/// followed by its kernel-1 Conv1D: 232,561 weights become 102,300).
+fn fuse_consecutive_dense(layers: &mut Vec<Lowered>) {
+    let mut i = 0;
+    while i + 1 < layers.len() {
+        let (
+            LayerKind::Dense {
+                inputs: a,
+                outputs: b,
+            },
+            LayerKind::Dense {
+                inputs: b2,
+                outputs: c,
+            },
+        ) = (layers[i].kind, layers[i + 1].kind)
+        else {
+            i += 1;
+            continue;
+        };
+        let (a, b, c) = (a as usize, b as usize, c as usize);
+        if layers[i].activation != Activation::Linear || b != b2 as usize || a * c > a * b + b * c {
+            i += 1;
+            continue;
+        }
+        let (w1, b1) = (&layers[i].kernel, &layers[i].bias);
+        let (w2, bias2) = (&layers[i + 1].kernel, &layers[i + 1].bias);
+        let mut w = vec![0f64; a * c];
+        for r in 0..a {
+            for m in 0..b {
+                let x = w1[r * b + m] as f64;
+                for (o, &y) in w2[m * c..(m + 1) * c].iter().enumerate() {
+                    w[r * c + o] += x * y as f64;
+                }
+            }
+        }
+        let mut bias: Vec<f64> = bias2.iter().map(|&v| v as f64).collect();
+        for m in 0..b {
+            for (o, &y) in w2[m * c..(m + 1) * c].iter().enumerate() {
+                bias[o] += b1[m] as f64 * y as f64;
+            }
+        }
+        layers[i + 1] = Lowered {
+            kind: LayerKind::Dense {
+                inputs: a as u32,
+                outputs: c as u32,
+            },
+            activation: layers[i + 1].activation,
+            kernel: w.iter().map(|&v| v as f32).collect(),
+            bias: bias.iter().map(|&v| v as f32).collect(),
+        };
+        layers.remove(i);
+    }
 }
 
 /// `Dense(C → C', linear)` per row, `Flatten`, `Dense(R·C' → O)` becomes `Flatten`,
