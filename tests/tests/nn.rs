@@ -198,6 +198,7 @@ fn small_model(seed: u64, cnn: bool, n: usize) -> Vec<u8> {
             activation: *a,
             kernel: w,
             bias: b,
+            quant: None,
         })
         .collect();
     let header = Header {
@@ -205,6 +206,7 @@ fn small_model(seed: u64, cnn: bool, n: usize) -> Vec<u8> {
         preprocess: SETTINGS,
         tree: "t",
         provenance: "p",
+        int8: false,
     };
     let mut buf = vec![0u8; format::encoded_len(&header, &layers)];
     format::encode(&header, &layers, &mut buf).unwrap();

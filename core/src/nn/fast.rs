@@ -203,6 +203,9 @@ pub struct Engine<'m, 's> {
 impl<'m, 's> Engine<'m, 's> {
     /// Plans `model`, checks `scratch` is large enough and fills the weight-only tables.
     pub fn new(model: &'m Model<'m>, scratch: &'s mut [f32]) -> Result<Engine<'m, 's>, NnError> {
+        if model.is_int8() {
+            return Err(NnError::WrongPrecision);
+        }
         let layout = plan(model)?;
         if scratch.len() < layout.total {
             return Err(NnError::ScratchTooSmall {

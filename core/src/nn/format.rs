@@ -4,7 +4,7 @@
 //! |---|---|---|
 //! | 0 | 8 | magic `TGMODEL\0` |
 //! | 8 | 2 | format version (1) |
-//! | 10 | 1 | precision: 0 = f32 (1 = int8, reserved) |
+//! | 10 | 1 | precision: 0 = f32, 1 = int8 |
 //! | 11 | 1 | number of layers L (at most [`MAX_LAYERS`]) |
 //! | 12 | 4 | total file length, including the trailing CRC |
 //! | 16 | 4 | input rows, input columns (u16 each; the grid is 1 x 1024) |
@@ -20,6 +20,14 @@
 //! `[outputs]`; 2 = Conv1d (kernel, filters), weights `[kernel][filters]` then bias `[filters]`;
 //! 3 = MaxPoolRows (pool), no weights; 4 = Flatten, no weights. Activation codes: 0 linear,
 //! 1 relu, 2 softsign.
+//!
+//! In an int8 file (see [`quant`](super::quant)) the weights of a Dense or Conv1d with O outputs
+//! and K kernel values are: input zero point i32, output zero point i32, output scale f32, the
+//! zero point requantisation targets i32 (the pre-activation zero point for softsign, else the
+//! output zero point); bias i32 x O; multiplier i32 x O; shift i32 x O; for softsign a 256-byte
+//! table from the pre-activation int8 value (index `q + 128`) to the output int8 value; then the
+//! int8 weights, zero-padded to 4 bytes. The input grid is quantised with scale 1/255 and zero
+//! point -128 (0 → -128, 1 → 127), which is exact.
 //!
 //! Everything is checked by [`Model::parse`] before the model can be used: no engine ever reads
 //! outside the buffer or sees inconsistent shapes, whatever the bytes.
@@ -42,6 +50,9 @@ pub const MAX_DIM: usize = 1 << 16;
 pub const MAX_ELEMENTS: usize = 1 << 22;
 
 const PRECISION_F32: u8 = 0;
+const PRECISION_INT8: u8 = 1;
+/// Zero point of the quantised input grid (0 → -128, 1 → 127, scale 1/255).
+pub const INPUT_ZERO_POINT: i32 = -128;
 
 /// The preprocessing a model was trained with; a pipeline with other settings is refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -70,9 +81,72 @@ pub struct Layer<'a> {
     pub output: (usize, usize),
     kernel: &'a [u8],
     bias: &'a [u8],
+    /// int8 layers only.
+    quant: Option<Quant<'a>>,
 }
 
-impl Layer<'_> {
+/// The int8 parameters of a Dense or Conv1d layer, borrowed from the file.
+#[derive(Clone, Copy, Debug)]
+pub struct Quant<'a> {
+    /// Zero point of the layer's input.
+    pub input_zero_point: i32,
+    /// Zero point of the layer's output.
+    pub output_zero_point: i32,
+    /// Scale of the layer's output.
+    pub output_scale: f32,
+    /// Zero point of the requantised accumulator (before the softsign table, if any).
+    pub requant_zero_point: i32,
+    multiplier: &'a [u8],
+    shift: &'a [u8],
+    lut: &'a [u8],
+}
+
+impl Quant<'_> {
+    /// Requantisation multiplier of output `o`.
+    #[inline(always)]
+    pub fn multiplier(&self, o: usize) -> i32 {
+        read_i32(self.multiplier, o)
+    }
+
+    /// Requantisation shift of output `o`.
+    #[inline(always)]
+    pub fn shift(&self, o: usize) -> i32 {
+        read_i32(self.shift, o)
+    }
+
+    /// The softsign table entry for pre-activation value `q` (identity without a table).
+    #[inline(always)]
+    pub fn lut(&self, q: i8) -> i8 {
+        self.lut
+            .get((q as i32 + 128) as usize)
+            .map_or(q, |&v| v as i8)
+    }
+}
+
+impl<'a> Layer<'a> {
+    /// The int8 parameters (`None` in f32 models and for layers without weights).
+    pub fn quant(&self) -> Option<&Quant<'a>> {
+        self.quant.as_ref()
+    }
+
+    /// int8 kernel weight number `i`; 0 past the end.
+    #[inline(always)]
+    pub fn wq(&self, i: usize) -> i8 {
+        self.kernel.get(i).map_or(0, |&v| v as i8)
+    }
+
+    /// int8 kernel row `i` of `len` values.
+    #[inline(always)]
+    pub(crate) fn kernel_row_i8(&self, i: usize, len: usize) -> &[u8] {
+        self.kernel.get(i * len..(i + 1) * len).unwrap_or(&[])
+    }
+
+    /// int32 bias number `i`; 0 past the end.
+    #[inline(always)]
+    pub fn bq(&self, i: usize) -> i32 {
+        read_i32(self.bias, i)
+    }
+
     /// Kernel weight number `i` (layout per [`LayerKind`]); 0 past the end.
     #[inline(always)]
     pub fn w(&self, i: usize) -> f32 {
@@ -87,7 +161,10 @@ impl Layer<'_> {
 
     /// Number of weights and biases (what Keras counts, after folding).
     pub fn parameters(&self) -> usize {
-        (self.kernel.len() + self.bias.len()) / 4
+        match self.quant {
+            Some(_) => self.kernel.len() + self.bias.len() / 4,
+            None => (self.kernel.len() + self.bias.len()) / 4,
+        }
     }
 
     /// Kernel row `i` of a Dense layer (its weights to every output) as raw little-endian bytes.
@@ -96,6 +173,14 @@ impl Layer<'_> {
         self.kernel
             .get(i * len * 4..(i + 1) * len * 4)
             .unwrap_or(&[])
+    }
+}
+
+#[inline(always)]
+pub(crate) fn read_i32(bytes: &[u8], i: usize) -> i32 {
+    match bytes.get(i * 4..i * 4 + 4) {
+        Some(&[a, b, c, d]) => i32::from_le_bytes([a, b, c, d]),
+        _ => 0,
     }
 }
 
@@ -111,6 +196,7 @@ pub(crate) fn read_f32(bytes: &[u8], i: usize) -> f32 {
 #[derive(Clone, Debug)]
 pub struct Model<'a> {
     layers: heapless::Vec<Layer<'a>, MAX_LAYERS>,
+    int8: bool,
     input: (usize, usize),
     preprocess: PreprocessSettings,
     tree: &'a str,
@@ -160,9 +246,11 @@ impl<'a> Model<'a> {
         if stored != computed {
             return Err(NnError::ChecksumMismatch { stored, computed });
         }
-        if bytes[10] != PRECISION_F32 {
-            return Err(NnError::UnsupportedPrecision(bytes[10]));
-        }
+        let int8 = match bytes[10] {
+            PRECISION_F32 => false,
+            PRECISION_INT8 => true,
+            p => return Err(NnError::UnsupportedPrecision(p)),
+        };
         let count = bytes[11] as usize;
         if count > MAX_LAYERS {
             return Err(NnError::TooManyLayers(count));
@@ -242,7 +330,16 @@ impl<'a> Model<'a> {
                 return Err(bad_shape);
             }
             let bad_weights = NnError::BadWeights { index };
-            let expected = (kernel_len + bias_len) * 4;
+            let lut_len = if activation == Activation::Softsign {
+                256
+            } else {
+                0
+            };
+            let expected = match (int8, bias_len) {
+                (_, 0) => 0,
+                (true, o) => 16 + 12 * o + lut_len + kernel_len.next_multiple_of(4),
+                (false, o) => (kernel_len + o) * 4,
+            };
             let inside = offset >= weights_start
                 && offset % 4 == 0
                 && offset.checked_add(wlen).is_some_and(|e| e <= body.len());
@@ -254,7 +351,36 @@ impl<'a> Model<'a> {
             } else {
                 &[][..]
             };
-            let (kernel, bias) = data.split_at(kernel_len * 4);
+            let (kernel, bias, quant) = if int8 && expected > 0 {
+                let o = bias_len;
+                let (head, rest) = data.split_at(16);
+                let (bias, rest) = rest.split_at(4 * o);
+                let (multiplier, rest) = rest.split_at(4 * o);
+                let (shift, rest) = rest.split_at(4 * o);
+                let (lut, rest) = rest.split_at(lut_len);
+                let q = Quant {
+                    input_zero_point: read_i32(head, 0),
+                    output_zero_point: read_i32(head, 1),
+                    output_scale: read_f32(head, 2),
+                    requant_zero_point: read_i32(head, 3),
+                    multiplier,
+                    shift,
+                    lut,
+                };
+                let sane = (-128..=127).contains(&q.input_zero_point)
+                    && (-128..=127).contains(&q.output_zero_point)
+                    && (-128..=127).contains(&q.requant_zero_point)
+                    && q.output_scale.is_finite()
+                    && q.output_scale > 0.0
+                    && (0..o).all(|i| q.multiplier(i) >= 0 && (-31..=30).contains(&q.shift(i)));
+                if !sane {
+                    return Err(bad_weights);
+                }
+                (&rest[..kernel_len], bias, Some(q))
+            } else {
+                let (kernel, bias) = data.split_at(kernel_len * 4);
+                (kernel, bias, None)
+            };
             // At most MAX_LAYERS records are read (checked above).
             let _ = layers.push(Layer {
                 kind,
@@ -263,6 +389,7 @@ impl<'a> Model<'a> {
                 output: out,
                 kernel,
                 bias,
+                quant,
             });
             shape = out;
         }
@@ -273,12 +400,18 @@ impl<'a> Model<'a> {
         }
         Ok(Model {
             layers,
+            int8,
             input,
             preprocess,
             tree,
             provenance,
             len: bytes.len(),
         })
+    }
+
+    /// Whether the model is int8 (else f32).
+    pub fn is_int8(&self) -> bool {
+        self.int8
     }
 
     /// The layers in order.
@@ -361,10 +494,44 @@ pub struct LayerSpec<'w> {
     pub kind: LayerKind,
     /// Activation.
     pub activation: Activation,
-    /// Kernel values in the layout of [`LayerKind`].
+    /// Kernel values in the layout of [`LayerKind`] (f32 files).
     pub kernel: &'w [f32],
-    /// Bias values.
+    /// Bias values (f32 files).
     pub bias: &'w [f32],
+    /// The int8 form (int8 files; every layer with weights must have it).
+    pub quant: Option<QuantSpec<'w>>,
+}
+
+/// The int8 form of a Dense or Conv1d layer.
+#[derive(Clone, Copy, Debug)]
+pub struct QuantSpec<'w> {
+    /// Input zero point.
+    pub input_zero_point: i32,
+    /// Output zero point.
+    pub output_zero_point: i32,
+    /// Output scale.
+    pub output_scale: f32,
+    /// Zero point of the requantised accumulator (pre-activation for softsign).
+    pub requant_zero_point: i32,
+    /// int32 bias per output.
+    pub bias: &'w [i32],
+    /// Requantisation multiplier per output.
+    pub multiplier: &'w [i32],
+    /// Requantisation shift per output.
+    pub shift: &'w [i32],
+    /// Softsign table (pre-activation `q + 128` → output), softsign layers only.
+    pub lut: Option<&'w [i8; 256]>,
+    /// int8 weights in the layout of [`LayerKind`].
+    pub weights: &'w [i8],
+}
+
+fn spec_bytes(l: &LayerSpec<'_>) -> usize {
+    match l.quant {
+        Some(q) => {
+            16 + 12 * q.bias.len() + q.lut.map_or(0, |_| 256) + q.weights.len().next_multiple_of(4)
+        }
+        None => (l.kernel.len() + l.bias.len()) * 4,
+    }
 }
 
 /// Everything a model file holds besides its layers.
@@ -378,6 +545,8 @@ pub struct Header<'t> {
     pub tree: &'t str,
     /// Provenance text (at most 65535 bytes).
     pub provenance: &'t str,
+    /// Whether the layers are int8 (each with weights carries a [`QuantSpec`]).
+    pub int8: bool,
 }
 
 /// Bytes [`encode`] writes for these layers.
@@ -414,7 +583,11 @@ pub fn encode(
     out.fill(0);
     out[..8].copy_from_slice(&MAGIC);
     out[8..10].copy_from_slice(&VERSION.to_le_bytes());
-    out[10] = PRECISION_F32;
+    out[10] = if header.int8 {
+        PRECISION_INT8
+    } else {
+        PRECISION_F32
+    };
     out[11] = layers.len() as u8;
     out[12..16].copy_from_slice(&(len as u32).to_le_bytes());
     out[16..18].copy_from_slice(&header.input.0.to_le_bytes());
@@ -434,7 +607,7 @@ pub fn encode(
             LayerKind::MaxPoolRows { pool } => (3, pool, 0),
             LayerKind::Flatten => (4, 0, 0),
         };
-        let wlen = (l.kernel.len() + l.bias.len()) * 4;
+        let wlen = spec_bytes(l);
         let r = &mut out[records + i * RECORD_LEN..records + (i + 1) * RECORD_LEN];
         r[0] = code;
         r[1] = l.activation.code();
@@ -442,8 +615,35 @@ pub fn encode(
         r[8..12].copy_from_slice(&b.to_le_bytes());
         r[16..20].copy_from_slice(&(if wlen > 0 { offset as u32 } else { 0 }).to_le_bytes());
         r[20..24].copy_from_slice(&(wlen as u32).to_le_bytes());
-        for (k, v) in l.kernel.iter().chain(l.bias).enumerate() {
-            out[offset + 4 * k..offset + 4 * k + 4].copy_from_slice(&v.to_le_bytes());
+        let blob = &mut out[offset..offset + wlen];
+        match l.quant {
+            Some(q) => {
+                let mut at = 0;
+                let mut put = |b: &[u8]| {
+                    blob[at..at + b.len()].copy_from_slice(b);
+                    at += b.len();
+                };
+                put(&q.input_zero_point.to_le_bytes());
+                put(&q.output_zero_point.to_le_bytes());
+                put(&q.output_scale.to_le_bytes());
+                put(&q.requant_zero_point.to_le_bytes());
+                for v in q.bias.iter().chain(q.multiplier).chain(q.shift) {
+                    put(&v.to_le_bytes());
+                }
+                if let Some(lut) = q.lut {
+                    for &v in lut {
+                        put(&[v as u8]);
+                    }
+                }
+                for &v in q.weights {
+                    put(&[v as u8]);
+                }
+            }
+            None => {
+                for (k, v) in l.kernel.iter().chain(l.bias).enumerate() {
+                    blob[4 * k..4 * k + 4].copy_from_slice(&v.to_le_bytes());
+                }
+            }
         }
         offset += wlen;
     }

@@ -10,11 +10,13 @@
 //!   streams the CNN row by row, never holding a (307, 1022) or (102, 1022) tensor.
 //!
 //! Activations are laid out as (rows, cols), row-major. The input is the grid as 1 x N values
-//! in {0, 1}. Only `f32` models are implemented so far.
+//! in {0, 1}. [`int8`] holds both engines for int8 models (the TFLite scheme, [`quant`]).
 
 pub mod fast;
 pub mod format;
+pub mod int8;
 pub mod naive;
+pub mod quant;
 
 use core::fmt;
 
@@ -150,6 +152,8 @@ pub enum NnError {
         /// Values given.
         given: usize,
     },
+    /// An f32 engine was given an int8 model or the other way round.
+    WrongPrecision,
     /// The caller's scratch buffer is too small.
     ScratchTooSmall {
         /// `f32` values needed.
@@ -215,6 +219,9 @@ impl fmt::Display for NnError {
             NnError::BadText => write!(f, "model provenance or tree name is not UTF-8"),
             NnError::WrongIo { inputs, given } => {
                 write!(f, "model expects {inputs} inputs, got {given}")
+            }
+            NnError::WrongPrecision => {
+                write!(f, "model precision does not match the engine (f32 vs int8)")
             }
             NnError::ScratchTooSmall { needed, given } => {
                 write!(

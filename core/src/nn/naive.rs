@@ -22,6 +22,21 @@ pub fn run(
     scratch: &mut [f32],
     out: &mut [f32],
 ) -> Result<(), NnError> {
+    run_observed(model, grid, scratch, out, &mut |_, _, _| {})
+}
+
+/// [`run`], calling `observe(layer, activated, values)` with each layer's output before
+/// (`activated = false`) and after its activation — what int8 calibration records.
+pub fn run_observed(
+    model: &Model<'_>,
+    grid: &Grid,
+    scratch: &mut [f32],
+    out: &mut [f32],
+    observe: &mut dyn FnMut(usize, bool, &[f32]),
+) -> Result<(), NnError> {
+    if model.is_int8() {
+        return Err(NnError::WrongPrecision);
+    }
     let n = model.inputs();
     if grid.len() != n {
         return Err(NnError::WrongIo {
@@ -45,7 +60,7 @@ pub fn run(
     for (i, v) in a[..n].iter_mut().enumerate() {
         *v = if grid.bit(i) { 1.0 } else { 0.0 };
     }
-    for l in model.layers() {
+    for (index, l) in model.layers().iter().enumerate() {
         let (rows, cols) = l.input;
         let (orows, ocols) = l.output;
         match l.kind {
@@ -57,7 +72,7 @@ pub fn run(
                         for i in 0..ni {
                             acc += a[r * cols + i] * l.w(i * no + o);
                         }
-                        b[r * ocols + o] = l.activation.apply(acc);
+                        b[r * ocols + o] = acc;
                     }
                 }
             }
@@ -69,7 +84,7 @@ pub fn run(
                         for j in 0..k {
                             acc += l.w(j * nf + f) * a[p + j];
                         }
-                        b[f * ocols + p] = l.activation.apply(acc);
+                        b[f * ocols + p] = acc;
                     }
                 }
             }
@@ -81,12 +96,18 @@ pub fn run(
                         for r in i * pool..(i + 1) * pool {
                             m = m.max(a[r * cols + c]);
                         }
-                        b[i * ocols + c] = l.activation.apply(m);
+                        b[i * ocols + c] = m;
                     }
                 }
             }
             LayerKind::Flatten => b[..rows * cols].copy_from_slice(&a[..rows * cols]),
         }
+        let len = orows * ocols;
+        observe(index, false, &b[..len]);
+        for v in &mut b[..len] {
+            *v = l.activation.apply(*v);
+        }
+        observe(index, true, &b[..len]);
         core::mem::swap(&mut a, &mut b);
     }
     out[..model.outputs()].copy_from_slice(&a[..model.outputs()]);

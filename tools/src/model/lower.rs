@@ -333,6 +333,7 @@ pub fn encode(
             activation: l.activation,
             kernel: &l.kernel,
             bias: &l.bias,
+            quant: None,
         })
         .collect();
     let header = Header {
@@ -340,6 +341,7 @@ pub fn encode(
         preprocess,
         tree,
         provenance,
+        int8: false,
     };
     let mut buf = vec![0u8; format::encoded_len(&header, &specs)];
     let n = format::encode(&header, &specs, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
