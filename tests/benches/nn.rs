@@ -29,7 +29,7 @@ fn grid() -> Grid {
         s ^= s << 13;
         s ^= s >> 17;
         s ^= s << 5;
-        g.set_bit(i, s % 10 == 0);
+        g.set_bit(i, s.is_multiple_of(10));
     }
     g
 }

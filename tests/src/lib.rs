@@ -122,3 +122,19 @@ fn case(v: &Value) -> Case {
 pub fn crc32(bytes: &[u8]) -> u32 {
     crc32fast::hash(bytes)
 }
+
+/// The grids of a dataset CSV (`p0..p1023,...` header), in row order.
+pub fn dataset_grids(name: &str) -> Vec<trajguide_core::preprocess::Grid> {
+    let text = std::fs::read_to_string(fixtures().join(name)).expect("dataset");
+    text.lines()
+        .skip(1)
+        .filter(|l| !l.is_empty())
+        .map(|l| {
+            let mut g = trajguide_core::preprocess::Grid::new(32, 32);
+            for (i, v) in l.split(',').take(1024).enumerate() {
+                g.set_bit(i, v.trim() == "1");
+            }
+            g
+        })
+        .collect()
+}

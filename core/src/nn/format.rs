@@ -551,10 +551,7 @@ pub struct Header<'t> {
 
 /// Bytes [`encode`] writes for these layers.
 pub fn encoded_len(header: &Header<'_>, layers: &[LayerSpec<'_>]) -> usize {
-    let weights: usize = layers
-        .iter()
-        .map(|l| (l.kernel.len() + l.bias.len()) * 4)
-        .sum();
+    let weights: usize = layers.iter().map(spec_bytes).sum();
     HEADER_LEN
         + header.provenance.len().next_multiple_of(4)
         + layers.len() * RECORD_LEN

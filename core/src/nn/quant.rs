@@ -6,12 +6,12 @@
 //! fixed-point multiplier `M` (Q31, in `[2^30, 2^31)`) and a power-of-two `shift`, computed on
 //! the host from the real multiplier `input_scale * weight_scale[o] / output_scale`.
 //!
-//! **Rounding**: TFLite's reference / TFLM *double rounding* — a saturating rounding doubling
-//! high multiply (round half away from zero), then a rounding right shift (round half away from
-//! zero). The result is within 1 of `round(acc * real_multiplier)`; the tests check both the
-//! bound and exact values from the gemmlowp definitions.
+//! **Rounding**: TFLite's reference / TFLM *double rounding*, exactly gemmlowp's definitions —
+//! a saturating rounding doubling high multiply (ties towards +inf), then a rounding right shift
+//! (ties away from zero). The result is within 1 of `round(acc * real_multiplier)`; the tests
+//! check both that bound and exact values.
 
-/// `(a * b * 2) >> 32` with rounding, saturating the single overflow case (gemmlowp's
+/// `(a * b * 2) >> 32` with rounding (ties towards +inf), saturating the single overflow case (gemmlowp's
 /// `SaturatingRoundingDoublingHighMul`).
 #[inline(always)]
 pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
@@ -61,7 +61,8 @@ mod tests {
         // 0.5 in Q31 halves; ties round away from zero at both steps.
         let half = 1 << 30;
         assert_eq!(multiply_by_quantized_multiplier(7, half, 0), 4); // 3.5 -> 4
-        assert_eq!(multiply_by_quantized_multiplier(-7, half, 0), -4); // -3.5 -> -4
+        // gemmlowp's high multiply rounds ties towards +inf: -3.5 -> -3.
+        assert_eq!(multiply_by_quantized_multiplier(-7, half, 0), -3);
         assert_eq!(multiply_by_quantized_multiplier(100, half, -2), 13); // 12.5 -> 13
         assert_eq!(multiply_by_quantized_multiplier(-100, half, -2), -13);
         assert_eq!(rounding_divide_by_pot(5, 1), 3);
@@ -84,7 +85,7 @@ mod tests {
             s ^= s >> 7;
             s ^= s << 17;
             let m = (1 << 30) + (s % (1 << 30)) as i32;
-            let shift = -((s >> 32) % 12) as i32;
+            let shift = -(((s >> 32) % 12) as i32);
             let x = ((s >> 40) as i32 % 2_000_000) - 1_000_000;
             let exact = x as f64 * m as f64 / (1u64 << 31) as f64 * 2f64.powi(shift);
             let got = multiply_by_quantized_multiplier(x, m, shift) as f64;

@@ -6,7 +6,9 @@
 //! - [`safetensors`] — reads trajguide's safetensors naming scheme into a source model.
 //! - [`lower`] — folds BatchNorm, drops Dropout, fuses consecutive linear maps and encodes the
 //!   result as a `.tgm` file with the preprocessing settings and provenance.
+//! - [`quantize`] — post-training int8 quantisation calibrated on dataset rows.
 
 pub mod lower;
+pub mod quantize;
 pub mod safetensors;
 pub mod source;
