@@ -32,7 +32,7 @@ enum Command {
         /// Output model file (.tgm).
         #[arg(long)]
         output: PathBuf,
-        /// f32 (int8 is pending).
+        /// f32 or i8 (int8 needs --calibration).
         #[arg(long, default_value = "f32")]
         precision: String,
         /// Dataset CSV for int8 calibration.
@@ -130,9 +130,6 @@ fn run(cli: Cli) -> Result<String> {
             binarize,
             grid,
         } => {
-            if calibration.is_some() {
-                anyhow::bail!("--calibration is for int8 conversion, which is not implemented yet");
-            }
             let (gw, gh) = preprocess::parse_grid(&grid)?;
             preprocess::parse_blur(blur)?;
             if gw > 255 || gh > 255 {
@@ -142,6 +139,7 @@ fn run(cli: Cli) -> Result<String> {
                 input,
                 output,
                 precision,
+                calibration,
                 tree,
                 preprocess: PreprocessSettings {
                     grid_width: gw as u8,

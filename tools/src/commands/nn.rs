@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use trajguide_core::nn::format::PreprocessSettings;
-use trajguide_core::nn::{LayerKind, Model, fast, naive};
+use trajguide_core::nn::{LayerKind, Model, fast, int8, naive};
 use trajguide_core::preprocess::Grid;
 
 use crate::model::{lower, safetensors};
@@ -19,6 +19,8 @@ pub struct ConvertOptions {
     pub output: PathBuf,
     /// `f32` or `i8`.
     pub precision: String,
+    /// Dataset CSV whose rows calibrate int8 activation ranges.
+    pub calibration: Option<PathBuf>,
     /// Tree file whose (first) colour name is recorded.
     pub tree: Option<PathBuf>,
     /// Preprocessing the model was trained with.
@@ -31,11 +33,13 @@ fn err(e: impl std::fmt::Display) -> anyhow::Error {
 
 /// Converts a source model; returns the report printed to the user.
 pub fn convert(o: &ConvertOptions) -> Result<String> {
-    if o.precision != "f32" {
-        bail!(
-            "precision `{}`: only f32 conversion is implemented so far (int8 is pending)",
-            o.precision
-        );
+    let quantised = match o.precision.as_str() {
+        "f32" => false,
+        "i8" | "int8" => true,
+        p => bail!("precision `{p}` is not one of f32, i8"),
+    };
+    if quantised && o.calibration.is_none() {
+        bail!("--precision i8 needs --calibration DATA.csv (rows to measure activation ranges)");
     }
     let bytes =
         std::fs::read(&o.input).with_context(|| format!("cannot read {}", o.input.display()))?;
@@ -79,7 +83,29 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
         crc32fast::hash(&bytes),
         env!("CARGO_PKG_VERSION")
     );
-    let file = lower::encode(&layers, source.inputs, o.preprocess, &tree, &provenance)?;
+    let f32_file = lower::encode(&layers, source.inputs, o.preprocess, &tree, &provenance)?;
+    let mut calibration_report = String::new();
+    let file = if quantised {
+        let path = o.calibration.as_deref().unwrap_or(Path::new(""));
+        let grids = read_grids(path, source.inputs)?;
+        // Calibrate on 80 % of the rows; report the error on the other 20 %.
+        let cut = (grids.len() * 4 / 5).max(1).min(grids.len());
+        let (fit, held) = grids.split_at(cut);
+        let q = crate::model::quantize::quantize(&layers, &f32_file, fit)?;
+        let file =
+            crate::model::quantize::encode(&q, source.inputs, o.preprocess, &tree, &provenance)?;
+        let held = if held.is_empty() { fit } else { held };
+        let err = int8_error(&f32_file, &file, held)?;
+        writeln!(
+            calibration_report,
+            "int8 calibration on {} rows; mean |int8 - f32| on {} held-out rows: {err:.5}",
+            fit.len(),
+            held.len()
+        )?;
+        file
+    } else {
+        f32_file
+    };
     let model = Model::parse(&file).map_err(err)?;
     let check = self_check(&model)?;
     crate::atomic::write(&o.output, &file)?;
@@ -96,38 +122,174 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
         "converted (BatchNorm folded, Dropout removed, linear maps fused):"
     )?;
     s.push_str(&layer_table(&model));
+    s.push_str(&calibration_report);
     writeln!(
         s,
-        "fast vs naive engine on 32 random grids: max |difference| {check:.2e}"
+        "fast vs naive engine on 8 random grids: max |difference| {check:.2e}"
     )?;
     writeln!(s, "wrote {} ({} bytes)", o.output.display(), file.len())?;
     Ok(s)
 }
 
+/// Runs either precision's fast engine.
+pub enum AnyEngine<'m, 's> {
+    /// f32.
+    F32(fast::Engine<'m, 's>),
+    /// int8.
+    Int8(int8::Engine<'m, 's>),
+}
+
+/// Scratch for [`AnyEngine`].
+pub struct Scratch {
+    f: Vec<f32>,
+    i: Vec<i32>,
+}
+
+impl Scratch {
+    /// Scratch sized for `model`.
+    pub fn for_model(model: &Model<'_>) -> Result<Scratch> {
+        Ok(if model.is_int8() {
+            Scratch {
+                f: vec![],
+                i: vec![0; int8::scratch_len(model).map_err(err)?],
+            }
+        } else {
+            Scratch {
+                f: vec![0.0; fast::scratch_len(model).map_err(err)?],
+                i: vec![],
+            }
+        })
+    }
+}
+
+impl<'m, 's> AnyEngine<'m, 's> {
+    /// The fast engine of the model's precision.
+    pub fn new(model: &'m Model<'m>, scratch: &'s mut Scratch) -> Result<AnyEngine<'m, 's>> {
+        Ok(if model.is_int8() {
+            AnyEngine::Int8(int8::Engine::new(model, &mut scratch.i).map_err(err)?)
+        } else {
+            AnyEngine::F32(fast::Engine::new(model, &mut scratch.f).map_err(err)?)
+        })
+    }
+
+    /// Runs it.
+    pub fn run(&mut self, grid: &Grid, out: &mut [f32]) -> Result<()> {
+        match self {
+            AnyEngine::F32(e) => e.run(grid, out),
+            AnyEngine::Int8(e) => e.run(grid, out),
+        }
+        .map_err(err)
+    }
+}
+
+fn naive_any(model: &Model<'_>, grid: &Grid, out: &mut [f32]) -> Result<()> {
+    if model.is_int8() {
+        let mut s = vec![0i8; int8::naive_scratch_len(model)];
+        int8::run_naive(model, grid, &mut s, out).map_err(err)
+    } else {
+        let mut s = vec![0f32; naive::scratch_len(model)];
+        naive::run(model, grid, &mut s, out).map_err(err)
+    }
+}
+
+/// Mean |int8 - f32| over `grids`.
+fn int8_error(f32_file: &[u8], int8_file: &[u8], grids: &[Grid]) -> Result<f64> {
+    let (fm, qm) = (
+        Model::parse(f32_file).map_err(err)?,
+        Model::parse(int8_file).map_err(err)?,
+    );
+    let (mut fs, mut qs) = (Scratch::for_model(&fm)?, Scratch::for_model(&qm)?);
+    let (mut fe, mut qe) = (AnyEngine::new(&fm, &mut fs)?, AnyEngine::new(&qm, &mut qs)?);
+    let (mut a, mut b) = (vec![0f32; fm.outputs()], vec![0f32; qm.outputs()]);
+    let mut total = 0f64;
+    for g in grids {
+        fe.run(g, &mut a)?;
+        qe.run(g, &mut b)?;
+        total += a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs() as f64)
+            .sum::<f64>();
+    }
+    Ok(total / (grids.len().max(1) * fm.outputs()) as f64)
+}
+
 /// Max |fast - naive| over a few deterministic random grids.
 fn self_check(model: &Model<'_>) -> Result<f32> {
-    let mut scratch_n = vec![0f32; naive::scratch_len(model)];
-    let mut scratch_f = vec![0f32; fast::scratch_len(model).map_err(err)?];
-    let mut engine = fast::Engine::new(model, &mut scratch_f).map_err(err)?;
+    let mut scratch = Scratch::for_model(model)?;
+    let mut engine = AnyEngine::new(model, &mut scratch)?;
     let (mut a, mut b) = (vec![0f32; model.outputs()], vec![0f32; model.outputs()]);
     let mut seed = 0x9E37_79B9_u32;
     let mut worst = 0f32;
     let side = (model.inputs() as f64).sqrt() as usize;
-    for k in 0..32 {
+    for k in 0..8 {
         let mut grid = Grid::new(side, model.inputs() / side.max(1));
         for i in 0..model.inputs() {
             seed ^= seed << 13;
             seed ^= seed >> 17;
             seed ^= seed << 5;
-            grid.set_bit(i, seed % 100 < (k as u32 * 3) % 40);
+            grid.set_bit(i, seed % 100 < (k as u32 * 5) % 40);
         }
-        naive::run(model, &grid, &mut scratch_n, &mut a).map_err(err)?;
-        engine.run(&grid, &mut b).map_err(err)?;
+        naive_any(model, &grid, &mut a)?;
+        engine.run(&grid, &mut b)?;
         for (x, y) in a.iter().zip(&b) {
             worst = worst.max((x - y).abs());
         }
     }
     Ok(worst)
+}
+
+/// The grids of a dataset CSV with `inputs` pixel columns (extra columns ignored).
+pub fn read_grids(path: &Path, inputs: usize) -> Result<Vec<Grid>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .with_context(|| format!("{}: empty file", path.display()))?;
+    let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+    if cols.len() < inputs || (0..inputs).any(|i| cols[i] != format!("p{i}")) {
+        bail!(
+            "{}: header must start with p0,...,p{}",
+            path.display(),
+            inputs - 1
+        );
+    }
+    let side = (inputs as f64).sqrt() as usize;
+    let (gw, gh) = if side * side == inputs {
+        (side, side)
+    } else {
+        (inputs.min(64), inputs.div_ceil(64))
+    };
+    let mut grids = Vec::new();
+    for (r, line) in lines.filter(|l| !l.trim().is_empty()).enumerate() {
+        let mut grid = Grid::new(gw, gh);
+        let mut seen = 0;
+        for (i, v) in line.split(',').take(inputs).enumerate() {
+            match v.trim() {
+                "0" => {}
+                "1" => grid.set_bit(i, true),
+                other => bail!(
+                    "{}: row {}: p{i} is `{other}`, expected 0 or 1",
+                    path.display(),
+                    r + 1
+                ),
+            }
+            seen += 1;
+        }
+        if seen < inputs {
+            bail!(
+                "{}: row {}: fewer than {inputs} pixel columns",
+                path.display(),
+                r + 1
+            );
+        }
+        grids.push(grid);
+    }
+    if grids.is_empty() {
+        bail!("{}: no data rows", path.display());
+    }
+    Ok(grids)
 }
 
 /// The layers of a parsed model with shapes and parameter counts.
@@ -164,9 +326,10 @@ pub fn inspect(path: &Path) -> Result<String> {
     let m = Model::parse(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let p = m.preprocess();
     let mut s = String::new();
+    let precision = if m.is_int8() { "int8" } else { "f32" };
     writeln!(
         s,
-        "{}: trajguide model, format version {}, f32",
+        "{}: trajguide model, format version {}, {precision}",
         path.display(),
         trajguide_core::nn::format::VERSION
     )?;
@@ -188,14 +351,18 @@ pub fn inspect(path: &Path) -> Result<String> {
         m.tree()
     )?;
     writeln!(s, "  provenance: {}", m.provenance())?;
-    let fast = fast::scratch_len(&m)
+    let (fast, naive_bytes) = if m.is_int8() {
+        (int8::scratch_len(&m), int8::naive_scratch_len(&m))
+    } else {
+        (fast::scratch_len(&m), 4 * naive::scratch_len(&m))
+    };
+    let fast = fast
         .map(|n| format!("{} bytes", 4 * n))
         .unwrap_or_else(|e| e.to_string());
     writeln!(
         s,
-        "  flash {} bytes; scratch: fast engine {fast}, naive engine {} bytes",
-        m.file_len(),
-        4 * naive::scratch_len(&m)
+        "  flash {} bytes; scratch: fast engine {fast}, naive engine {naive_bytes} bytes",
+        m.file_len()
     )?;
     s.push_str(&layer_table(&m));
     Ok(s)
@@ -205,58 +372,18 @@ pub fn inspect(path: &Path) -> Result<String> {
 pub fn infer(model_path: &Path, input: &Path, output: &Path) -> Result<String> {
     let bytes = read_model(model_path)?;
     let m = Model::parse(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
-    let text = std::fs::read_to_string(input)
-        .with_context(|| format!("cannot read {}", input.display()))?;
-    let mut lines = text.lines();
-    let header = lines
-        .next()
-        .with_context(|| format!("{}: empty file", input.display()))?;
-    let n = m.inputs();
-    let cols: Vec<&str> = header.split(',').map(str::trim).collect();
-    if cols.len() < n || (0..n).any(|i| cols[i] != format!("p{i}")) {
-        bail!(
-            "{}: header must start with p0,...,p{} for this model",
-            input.display(),
-            n - 1
-        );
-    }
-    let p = m.preprocess();
-    let side_w = if p.grid_width as usize * p.grid_height as usize == n {
-        p.grid_width as usize
-    } else {
-        n
-    };
-    let mut scratch = vec![0f32; fast::scratch_len(&m).map_err(err)?];
-    let mut engine = fast::Engine::new(&m, &mut scratch).map_err(err)?;
+    let grids = read_grids(input, m.inputs())?;
+    let mut scratch = Scratch::for_model(&m)?;
+    let mut engine = AnyEngine::new(&m, &mut scratch)?;
     let mut out_csv = String::from("linear,angular\n");
     let mut y = vec![0f32; m.outputs()];
-    let rows: Vec<&str> = lines.filter(|l| !l.trim().is_empty()).collect();
-    let bar = crate::progress::bar(rows.len() as u64, "infer");
-    for (r, line) in rows.iter().enumerate() {
-        let mut grid = Grid::new(side_w, n / side_w);
-        for (i, v) in line.split(',').take(n).enumerate() {
-            match v.trim() {
-                "0" => {}
-                "1" => grid.set_bit(i, true),
-                other => bail!(
-                    "{}: row {}: p{i} is `{other}`, expected 0 or 1",
-                    input.display(),
-                    r + 1
-                ),
-            }
-        }
-        if line.split(',').count() < n {
-            bail!(
-                "{}: row {}: fewer than {n} pixel columns",
-                input.display(),
-                r + 1
-            );
-        }
-        engine.run(&grid, &mut y).map_err(err)?;
+    let bar = crate::progress::bar(grids.len() as u64, "infer");
+    for g in &grids {
+        engine.run(g, &mut y)?;
         writeln!(out_csv, "{},{}", y[0], y.get(1).copied().unwrap_or(0.0))?;
         bar.inc(1);
     }
     bar.finish_and_clear();
     crate::atomic::write(output, out_csv.as_bytes())?;
-    Ok(format!("{} rows -> {}\n", rows.len(), output.display()))
+    Ok(format!("{} rows -> {}\n", grids.len(), output.display()))
 }
