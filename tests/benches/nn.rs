@@ -5,8 +5,24 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use trajguide_core::nn::format::PreprocessSettings;
-use trajguide_core::nn::{Model, fast, naive};
+use trajguide_core::nn::{Model, fast, int8, naive};
 use trajguide_core::preprocess::Grid;
+
+fn int8_file(name: &str, f32_file: &[u8]) -> Vec<u8> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/nn");
+    let bytes = std::fs::read(dir.join(format!("{name}.safetensors"))).expect("fixture");
+    let source = trajguide_tools::model::safetensors::read(&bytes).unwrap();
+    let layers = trajguide_tools::model::lower::lower(&source).unwrap();
+    let calibration = trajguide_tests::dataset_grids("nn/data_small.csv");
+    let q = trajguide_tools::model::quantize::quantize(&layers, f32_file, &calibration).unwrap();
+    let settings = PreprocessSettings {
+        grid_width: 32,
+        grid_height: 32,
+        blur: 5,
+        threshold: 127,
+    };
+    trajguide_tools::model::quantize::encode(&q, source.inputs, settings, "", "bench").unwrap()
+}
 
 fn model_file(name: &str) -> Vec<u8> {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/nn");
@@ -54,6 +70,27 @@ fn bench(c: &mut Criterion) {
         group.bench_function("naive", |b| {
             b.iter(|| {
                 naive::run(&model, black_box(&g), &mut ns, &mut out).unwrap();
+                black_box(out)
+            })
+        });
+        group.finish();
+
+        let qfile = int8_file(name, &file);
+        let qm = Model::parse(&qfile).unwrap();
+        let mut group = c.benchmark_group(format!("{name}_int8"));
+        let mut qs = vec![0i32; int8::scratch_len(&qm).unwrap()];
+        let mut qe = int8::Engine::new(&qm, &mut qs).unwrap();
+        group.bench_function("fast", |b| {
+            b.iter(|| {
+                qe.run(black_box(&g), &mut out).unwrap();
+                black_box(out)
+            })
+        });
+        let mut qn = vec![0i8; int8::naive_scratch_len(&qm)];
+        group.sample_size(10);
+        group.bench_function("naive", |b| {
+            b.iter(|| {
+                int8::run_naive(&qm, black_box(&g), &mut qn, &mut out).unwrap();
                 black_box(out)
             })
         });

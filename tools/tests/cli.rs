@@ -167,3 +167,169 @@ fn bad_input_gives_one_error_line_and_a_non_zero_exit() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn convert_inspect_infer_round_trip() {
+    let d = scratch("nn");
+    let nn = fixtures().join("nn");
+    let src = nn.join("mlp.safetensors");
+    let data = nn.join("data_small.csv");
+    let tree = fixtures().join("trees/rr_line.json");
+    for (precision, out) in [("f32", "mlp.tgm"), ("i8", "mlp_i8.tgm")] {
+        let mut args = vec![
+            "convert",
+            "--input",
+            src.to_str().unwrap(),
+            "--output",
+            out,
+            "--precision",
+            precision,
+            "--tree",
+            tree.to_str().unwrap(),
+        ];
+        if precision == "i8" {
+            args.extend(["--calibration", data.to_str().unwrap()]);
+        }
+        let o = trajguide(&args, &d);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            text.contains("409102"),
+            "Keras parameter count missing: {text}"
+        );
+        let o = trajguide(&["inspect", out], &d);
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            text.contains(if precision == "i8" { "int8" } else { "f32" })
+                && text.contains("tree \"rr_line\""),
+            "{text}"
+        );
+        let pred = format!("{precision}.csv");
+        let o = trajguide(
+            &[
+                "infer",
+                "--model",
+                out,
+                "--input",
+                data.to_str().unwrap(),
+                "--output",
+                &pred,
+            ],
+            &d,
+        );
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    // The CSV targets are the Keras MLP's outputs normalised to unit length: the predictions'
+    // direction must agree with them, and int8 must stay close to f32.
+    let read = |f: &str| -> Vec<(f32, f32)> {
+        std::fs::read_to_string(d.join(f))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let (a, b) = l.split_once(',').unwrap();
+                (a.parse().unwrap(), b.parse().unwrap())
+            })
+            .collect()
+    };
+    let (f, q) = (read("f32.csv"), read("i8.csv"));
+    let targets: Vec<(f32, f32)> = std::fs::read_to_string(&data)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let v: Vec<f32> = l
+                .split(',')
+                .skip(1024)
+                .take(2)
+                .map(|x| x.parse().unwrap())
+                .collect();
+            (v[0], v[1])
+        })
+        .collect();
+    assert_eq!(f.len(), 200);
+    for ((a, b), t) in f.iter().zip(&q).zip(&targets) {
+        let n = (a.0 * a.0 + a.1 * a.1).sqrt();
+        assert!(
+            (a.0 / n - t.0).abs() < 1e-4 && (a.1 / n - t.1).abs() < 1e-4,
+            "{a:?} vs target {t:?}"
+        );
+        assert!(
+            (a.0 - b.0).abs() < 0.05 && (a.1 - b.1).abs() < 0.05,
+            "int8 {b:?} vs f32 {a:?}"
+        );
+    }
+}
+
+#[test]
+fn bad_model_files_give_one_error_line() {
+    let d = scratch("nnerr");
+    std::fs::write(d.join("junk.tgm"), b"TGMODEL\0garbage").unwrap();
+    std::fs::write(d.join("junk.safetensors"), b"not safetensors").unwrap();
+    std::fs::write(d.join("bad.csv"), "p0,p1\n0,1\n").unwrap();
+    let src = fixtures().join("nn/mlp.safetensors");
+    let src = src.to_str().unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (&["inspect", "junk.tgm"], "truncated"),
+        (&["inspect", "missing.tgm"], "missing.tgm"),
+        (
+            &[
+                "convert",
+                "--input",
+                "junk.safetensors",
+                "--output",
+                "x.tgm",
+            ],
+            "safetensors",
+        ),
+        (
+            &[
+                "convert",
+                "--input",
+                src,
+                "--output",
+                "x.tgm",
+                "--precision",
+                "i8",
+            ],
+            "--calibration",
+        ),
+        (
+            &[
+                "convert",
+                "--input",
+                src,
+                "--output",
+                "x.tgm",
+                "--precision",
+                "f16",
+            ],
+            "precision `f16`",
+        ),
+        (
+            &[
+                "convert",
+                "--input",
+                src,
+                "--output",
+                "x.tgm",
+                "--precision",
+                "i8",
+                "--calibration",
+                "bad.csv",
+            ],
+            "header must start",
+        ),
+    ];
+    for (args, needle) in cases {
+        let o = trajguide(args, &d);
+        let err = stderr(&o);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+    assert!(
+        !d.join("x.tgm").exists(),
+        "a failed conversion left an output file"
+    );
+}

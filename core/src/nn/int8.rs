@@ -227,6 +227,8 @@ pub fn scratch_len(model: &Model<'_>) -> Result<usize, NnError> {
 }
 
 /// `y = finish(b + Σ_i (x[i] - z) W[i])` for one row, skipping inputs at the zero point.
+/// Each product fits in i16 (|x - z| ≤ 255, |w| ≤ 127), which lets it vectorise as 16-bit
+/// multiplies even on baseline x86-64.
 fn dense_row(l: &Layer<'_>, q: &Quant<'_>, x: &[i32], y: &mut [i32]) {
     let (ni, no) = (l.input.1, l.output.1);
     let y = &mut y[..no];
@@ -237,7 +239,7 @@ fn dense_row(l: &Layer<'_>, q: &Quant<'_>, x: &[i32], y: &mut [i32]) {
         let d = xi - q.input_zero_point;
         if d != 0 {
             for (v, &w) in y.iter_mut().zip(l.kernel_row_i8(i, no)) {
-                *v += d * (w as i8) as i32;
+                *v += (d as i16 * (w as i8) as i16) as i32;
             }
         }
     }
@@ -382,7 +384,7 @@ impl<'m, 's> Engine<'m, 's> {
                         if grid.bit(bit) {
                             for (v, &wv) in row_a[..no].iter_mut().zip(head.kernel_row_i8(bit, no))
                             {
-                                *v += 255 * (wv as i8) as i32;
+                                *v += (255 * (wv as i8) as i16) as i32;
                             }
                         }
                     }
@@ -418,7 +420,7 @@ impl<'m, 's> Engine<'m, 's> {
                             .iter_mut()
                             .zip(fd.kernel_row_i8(i * width + c, fo))
                         {
-                            *v += d * (wv as i8) as i32;
+                            *v += (d as i16 * (wv as i8) as i16) as i32;
                         }
                     }
                 }
