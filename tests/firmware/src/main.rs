@@ -7,7 +7,8 @@
 //!
 //! It runs on the Linux host (C start files and libc's `write`/`exit` only, nothing from Rust's
 //! std): it preprocesses an embedded 640x480 YUYV frame with static buffers, compares the grid
-//! with OpenCV's golden grid for the same frame, reports the stack it used (by painting the
+//! with OpenCV's golden grid for the same frame, runs the paper's int8 MLP and CNN on that grid
+//! and compares them with the f32 reference outputs, reports the stack it used (by painting the
 //! unused stack before each call and finding the deepest overwritten byte afterwards),
 //! and exits non-zero on any mismatch.
 //!
@@ -26,6 +27,18 @@ static FRAME: &[u8; WIDTH * HEIGHT * 2] = include_bytes!("../fixtures/frame_640x
 static TREE: &[u8] = include_bytes!("../fixtures/tree.json");
 static EXPECTED_GRID: &[u8; 1024] = include_bytes!("../fixtures/expected_grid.txt");
 static EXPECTED_LINE_PIXELS: &str = include_str!("../fixtures/expected_line_pixels.txt");
+/// The paper's MLP and CNN, int8, converted by `trajguide convert --precision i8` from the Keras
+/// fixtures (see fixtures/README.md), and the f32 naive engine's outputs on this frame's grid.
+static MLP: &[u8] = include_bytes!("../fixtures/mlp_i8.tgm");
+static CNN: &[u8] = include_bytes!("../fixtures/cnn_i8.tgm");
+static EXPECTED_MLP: &str = include_str!("../fixtures/expected_mlp.txt");
+static EXPECTED_CNN: &str = include_str!("../fixtures/expected_cnn.txt");
+/// int8 outputs may differ from f32 by this much on one frame.
+const TOLERANCE: f32 = 0.02;
+
+/// Scratch of the int8 engines (the paper's CNN needs 2,016 values, the MLP 900).
+static mut NN_SCRATCH: [i32; 2048] = [0; 2048];
+static mut GRID: Option<trajguide_core::Grid> = None;
 
 /// The preprocessor lives in static memory: 640-pixel rows, one colour, blur up to 5x5.
 static mut PRE: Preprocessor<WIDTH, 1, 5> = Preprocessor::new();
@@ -116,12 +129,42 @@ fn preprocess(trees: &TreeSet) -> Result<(usize, u32), trajguide_core::Preproces
     let Some(grid) = out.grid(0) else {
         return Ok((0, 0));
     };
+    // SAFETY: single-threaded; the only reference to GRID.
+    #[allow(clippy::deref_addrof)]
+    let slot = unsafe { &mut *(&raw mut GRID) };
+    *slot = Some(*grid);
     let matching = grid
         .iter()
         .zip(EXPECTED_GRID.iter())
         .filter(|&(bit, &want)| bit == (want == b'1'))
         .count();
     Ok((matching, out.line_pixels(0)))
+}
+
+/// Runs one int8 model on the preprocessed grid; returns its outputs or a short error.
+#[inline(never)]
+fn infer(file: &'static [u8]) -> Result<[f32; 2], &'static str> {
+    use trajguide_core::nn::{Model, int8};
+    let model = Model::parse(file).map_err(|_| "model file rejected")?;
+    model
+        .check_preprocess(&Config::new(), "rr_line")
+        .map_err(|_| "model preprocessing differs from the pipeline")?;
+    // SAFETY: single-threaded; the only references to these statics.
+    #[allow(clippy::deref_addrof)]
+    let (scratch, grid) = unsafe { (&mut *(&raw mut NN_SCRATCH), &*(&raw const GRID)) };
+    let grid = grid.as_ref().ok_or("no grid")?;
+    let mut engine = int8::Engine::new(&model, scratch).map_err(|_| "scratch too small")?;
+    let mut out = [0f32; 2];
+    engine.run(grid, &mut out).map_err(|_| "inference failed")?;
+    Ok(out)
+}
+
+fn expected(text: &str) -> [f32; 2] {
+    let mut it = text
+        .trim()
+        .split(',')
+        .map(|v| v.trim().parse::<f32>().unwrap_or(f32::NAN));
+    [it.next().unwrap_or(f32::NAN), it.next().unwrap_or(f32::NAN)]
 }
 
 #[unsafe(no_mangle)]
@@ -167,5 +210,37 @@ pub extern "C" fn main(_argc: i32, _argv: *const *const u8) -> i32 {
         core::mem::size_of::<Preprocessor<WIDTH, 1, 5>>()
     );
     print(&out);
+    let mut code = code;
+    for (name, file, want) in [("MLP", MLP, EXPECTED_MLP), ("CNN", CNN, EXPECTED_CNN)] {
+        let mut line: heapless::String<256> = heapless::String::new();
+        let lo = paint();
+        let base = stack_pointer();
+        let result = infer(file);
+        let stack = base - deepest(lo);
+        let want = expected(want);
+        match result {
+            Ok(y) => {
+                let ok = (y[0] - want[0]).abs() <= TOLERANCE && (y[1] - want[1]).abs() <= TOLERANCE;
+                let _ = writeln!(
+                    line,
+                    "firmware: int8 {name}: ({:.4}, {:.4}), f32 reference ({:.4}, {:.4}): {}; stack {stack} B, model {} B",
+                    y[0],
+                    y[1],
+                    want[0],
+                    want[1],
+                    if ok { "OK" } else { "MISMATCH" },
+                    file.len()
+                );
+                if !ok {
+                    code = 4;
+                }
+            }
+            Err(e) => {
+                let _ = writeln!(line, "firmware: int8 {name}: {e}");
+                code = 5;
+            }
+        }
+        print(&line);
+    }
     code
 }
