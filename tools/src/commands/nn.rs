@@ -53,7 +53,10 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
         "safetensors" => {
             safetensors::read(&bytes).with_context(|| o.input.display().to_string())?
         }
-        "keras" | "h5" | "onnx" => bail!(
+        "onnx" => {
+            crate::model::onnx::read(&bytes).with_context(|| o.input.display().to_string())?
+        }
+        "keras" | "h5" => bail!(
             "{}: reading .{ext} files is not implemented yet; export the weights in trajguide's \
              safetensors naming scheme (see `trajguide_tools::model::safetensors`)",
             o.input.display()

@@ -12,3 +12,4 @@ pub mod lower;
 pub mod quantize;
 pub mod safetensors;
 pub mod source;
+pub mod onnx;
