@@ -56,11 +56,11 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
         "onnx" => {
             crate::model::onnx::read(&bytes).with_context(|| o.input.display().to_string())?
         }
-        "keras" | "h5" => bail!(
-            "{}: reading .{ext} files is not implemented yet; export the weights in trajguide's \
-             safetensors naming scheme (see `trajguide_tools::model::safetensors`)",
-            o.input.display()
-        ),
+        "keras" => crate::model::keras::read_keras(&bytes)
+            .with_context(|| o.input.display().to_string())?,
+        "h5" => {
+            crate::model::keras::read_h5(&bytes).with_context(|| o.input.display().to_string())?
+        }
         _ => bail!(
             "{}: unknown model type (expected .safetensors, .keras, .h5 or .onnx)",
             o.input.display()

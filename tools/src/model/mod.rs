@@ -3,13 +3,16 @@
 //! - [`source`] — a sequential model in Keras terms (Dense, Conv1D, MaxPooling1D,
 //!   BatchNormalization, Dropout, Reshape, Flatten) with `f32` weights, and its Keras parameter
 //!   count.
-//! - [`safetensors`] — reads trajguide's safetensors naming scheme into a source model.
+//! - [`safetensors`], [`onnx`], [`keras`] (with [`hdf5`]) — pure-Rust readers of trajguide
+//!   safetensors, ONNX, Keras 3 `.keras` and legacy `.h5` files into a source model.
 //! - [`lower`] — folds BatchNorm, drops Dropout, fuses consecutive linear maps and encodes the
 //!   result as a `.tgm` file with the preprocessing settings and provenance.
 //! - [`quantize`] — post-training int8 quantisation calibrated on dataset rows.
 
+pub mod hdf5;
+pub mod keras;
 pub mod lower;
+pub mod onnx;
 pub mod quantize;
 pub mod safetensors;
 pub mod source;
-pub mod onnx;
