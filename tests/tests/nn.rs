@@ -226,7 +226,10 @@ fn random_grid(n: usize, seed: u64, density: u64) -> Grid {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(200))]
+    // TG_FUZZ_CASES=100000 for a long run of the corrupted-file property.
+    #![proptest_config(ProptestConfig::with_cases(
+        std::env::var("TG_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(200)
+    ))]
 
     #[test]
     fn fast_engine_equals_naive(seed in any::<u64>(), cnn in any::<bool>(), grid_seed in any::<u64>(), density in 0u64..=100) {

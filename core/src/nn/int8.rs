@@ -49,28 +49,7 @@ pub fn run_naive(
     scratch: &mut [i8],
     out: &mut [f32],
 ) -> Result<(), NnError> {
-    if !model.is_int8() {
-        return Err(NnError::WrongPrecision);
-    }
-    let n = model.inputs();
-    if grid.len() != n {
-        return Err(NnError::WrongIo {
-            inputs: n,
-            given: grid.len(),
-        });
-    }
-    let needed = naive_scratch_len(model);
-    if scratch.len() < needed {
-        return Err(NnError::ScratchTooSmall {
-            needed,
-            given: scratch.len(),
-        });
-    }
-    if out.len() < model.outputs() {
-        return Err(NnError::OutputTooSmall {
-            needed: model.outputs(),
-        });
-    }
+    let (n, needed) = super::naive::check_call(model, true, grid, scratch.len(), out.len())?;
     let (mut a, mut b) = scratch[..needed].split_at_mut(needed / 2);
     for (i, v) in a[..n].iter_mut().enumerate() {
         *v = if grid.bit(i) { 127 } else { -128 };

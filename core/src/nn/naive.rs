@@ -15,6 +15,40 @@ pub fn scratch_len(model: &Model<'_>) -> usize {
     2 * largest
 }
 
+/// Checks a naive-engine call: precision, input size, scratch and output lengths. Returns the
+/// number of inputs and the scratch values needed.
+pub(crate) fn check_call(
+    model: &Model<'_>,
+    int8: bool,
+    grid: &Grid,
+    scratch: usize,
+    out: usize,
+) -> Result<(usize, usize), NnError> {
+    if model.is_int8() != int8 {
+        return Err(NnError::WrongPrecision);
+    }
+    let n = model.inputs();
+    if grid.len() != n {
+        return Err(NnError::WrongIo {
+            inputs: n,
+            given: grid.len(),
+        });
+    }
+    let needed = scratch_len(model);
+    if scratch < needed {
+        return Err(NnError::ScratchTooSmall {
+            needed,
+            given: scratch,
+        });
+    }
+    if out < model.outputs() {
+        return Err(NnError::OutputTooSmall {
+            needed: model.outputs(),
+        });
+    }
+    Ok((n, needed))
+}
+
 /// Runs `model` on `grid` and writes its outputs to `out`.
 pub fn run(
     model: &Model<'_>,
@@ -34,28 +68,7 @@ pub fn run_observed(
     out: &mut [f32],
     observe: &mut dyn FnMut(usize, bool, &[f32]),
 ) -> Result<(), NnError> {
-    if model.is_int8() {
-        return Err(NnError::WrongPrecision);
-    }
-    let n = model.inputs();
-    if grid.len() != n {
-        return Err(NnError::WrongIo {
-            inputs: n,
-            given: grid.len(),
-        });
-    }
-    let needed = scratch_len(model);
-    if scratch.len() < needed {
-        return Err(NnError::ScratchTooSmall {
-            needed,
-            given: scratch.len(),
-        });
-    }
-    if out.len() < model.outputs() {
-        return Err(NnError::OutputTooSmall {
-            needed: model.outputs(),
-        });
-    }
+    let (n, needed) = check_call(model, false, grid, scratch.len(), out.len())?;
     let (mut a, mut b) = scratch[..needed].split_at_mut(needed / 2);
     for (i, v) in a[..n].iter_mut().enumerate() {
         *v = if grid.bit(i) { 1.0 } else { 0.0 };
