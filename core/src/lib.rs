@@ -13,7 +13,9 @@
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod control;
 pub mod frame;
+pub mod hal;
 pub mod nn;
 pub mod preprocess;
 pub mod tree;

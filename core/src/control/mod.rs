@@ -1,0 +1,139 @@
+//! From a steering direction to wheel speeds, safely.
+//!
+//! - [`RobotConfig`] — speeds, geometry and limits (JSON via `serde-json-core`, with defaults).
+//! - [`law`] — `(linear, angular)` on the unit circle → v, w → differential-drive wheel RPM,
+//!   clamped, acceleration-limited and optionally smoothed.
+//! - [`baseline`] — a classical controller (line centroid → PID) for comparison and fallback.
+//! - [`safety`] — the state machine that holds, slows or stops the robot and says why.
+
+pub mod baseline;
+pub mod law;
+pub mod safety;
+
+/// The robot's geometry, limits and safety timings. Units: metres, seconds, RPM.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[serde(default)]
+#[non_exhaustive]
+pub struct RobotConfig {
+    /// Linear speed at `linear = 1` (m/s).
+    pub v_max: f32,
+    /// Angular speed at `angular = 1` (rad/s, positive = turn left).
+    pub w_max: f32,
+    /// Distance between the wheels' contact points (m).
+    pub track_width: f32,
+    /// Wheel diameter (m).
+    pub wheel_diameter: f32,
+    /// Largest wheel speed commanded (RPM).
+    pub max_rpm: f32,
+    /// Largest change of a wheel's speed per second (RPM/s).
+    pub max_accel_rpm_s: f32,
+    /// Exponential smoothing of the target speeds, 0 = none, towards 1 = heavy.
+    pub smoothing: f32,
+    /// After the line is lost, keep the last command this long (s) ...
+    pub hold_s: f32,
+    /// ... then slow down at this rate (RPM/s) to a stop.
+    pub decel_rpm_s: f32,
+    /// Stop when no frame arrived for this long (s).
+    pub stale_s: f32,
+}
+
+impl Default for RobotConfig {
+    /// The paper's robot: 1.5 ft chassis (0.40 m track), wheelchair wheels (0.25 m), walking pace.
+    fn default() -> RobotConfig {
+        RobotConfig {
+            v_max: 0.5,
+            w_max: 1.5,
+            track_width: 0.40,
+            wheel_diameter: 0.25,
+            max_rpm: 120.0,
+            max_accel_rpm_s: 120.0,
+            smoothing: 0.0,
+            hold_s: 0.5,
+            decel_rpm_s: 150.0,
+            stale_s: 0.6,
+        }
+    }
+}
+
+/// Why a robot configuration was rejected.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ConfigError {
+    /// Malformed JSON or a field of the wrong type.
+    Json(serde_json_core::de::Error),
+    /// A value out of range (named).
+    OutOfRange(&'static str),
+}
+
+impl core::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            ConfigError::Json(e) => write!(f, "robot config JSON: {e}"),
+            ConfigError::OutOfRange(field) => write!(f, "robot config: `{field}` is out of range"),
+        }
+    }
+}
+
+impl core::error::Error for ConfigError {}
+
+impl RobotConfig {
+    /// Parses a JSON object; missing fields keep their defaults.
+    pub fn from_json(json: &[u8]) -> Result<RobotConfig, ConfigError> {
+        let (c, _): (RobotConfig, _) =
+            serde_json_core::from_slice(json).map_err(ConfigError::Json)?;
+        c.validate()
+    }
+
+    /// Checks every value is finite and in range.
+    pub fn validate(self) -> Result<RobotConfig, ConfigError> {
+        let positive = [
+            ("v_max", self.v_max),
+            ("w_max", self.w_max),
+            ("track_width", self.track_width),
+            ("wheel_diameter", self.wheel_diameter),
+            ("max_rpm", self.max_rpm),
+            ("max_accel_rpm_s", self.max_accel_rpm_s),
+            ("decel_rpm_s", self.decel_rpm_s),
+            ("stale_s", self.stale_s),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ConfigError::OutOfRange(name));
+            }
+        }
+        if !(self.hold_s.is_finite() && self.hold_s >= 0.0) {
+            return Err(ConfigError::OutOfRange("hold_s"));
+        }
+        if !(0.0..1.0).contains(&self.smoothing) {
+            return Err(ConfigError::OutOfRange("smoothing"));
+        }
+        Ok(self)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn json_overrides_defaults_and_is_validated() {
+        let c = RobotConfig::from_json(br#"{"v_max": 0.8, "hold_s": 1.0}"#).unwrap();
+        assert_eq!(
+            (c.v_max, c.hold_s, c.track_width),
+            (0.8, 1.0, RobotConfig::default().track_width)
+        );
+        assert_eq!(
+            RobotConfig::from_json(br#"{"v_max": -1}"#),
+            Err(ConfigError::OutOfRange("v_max"))
+        );
+        assert_eq!(
+            RobotConfig::from_json(br#"{"smoothing": 1.0}"#),
+            Err(ConfigError::OutOfRange("smoothing"))
+        );
+        assert!(matches!(
+            RobotConfig::from_json(br#"{"v_max": "fast"}"#),
+            Err(ConfigError::Json(_))
+        ));
+    }
+}
