@@ -6,6 +6,9 @@
 //! 2. [`preprocess`] — the fused streaming pass into a [`preprocess::Grid`], with row ring
 //!    buffers instead of full-frame copies.
 //! 3. [`tree`] — the learned per-colour decision trees, their JSON, and the choice of colour.
+//! 4. [`nn`] — the networks (MLP, 1D CNN; f32 and int8) from validated model files.
+//! 5. [`control`] — control law, PID baseline and the safety state machine.
+//! 6. [`hal`] — camera, drive and time; [`guide`] — the whole loop in one `step`.
 //!
 //! Nothing here panics on input data: every fallible step returns a small error enum that
 //! implements [`core::fmt::Display`] and [`core::error::Error`] and names what was wrong.
@@ -15,6 +18,7 @@
 
 pub mod control;
 pub mod frame;
+pub mod guide;
 pub mod hal;
 pub mod nn;
 pub mod preprocess;

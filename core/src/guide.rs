@@ -1,0 +1,259 @@
+//! The whole loop in one type: [`Guide::step`] takes `now` and the devices, and turns the newest
+//! camera frame into a wheel command — preprocessing, colour choice, steering (network or
+//! baseline), control law and safety. The firmware, the simulator and the Linux robot all call
+//! this same `step`.
+
+use embedded_hal::digital::InputPin;
+
+use crate::control::RobotConfig;
+use crate::control::baseline::Baseline;
+use crate::control::law::{Shaper, wheel_targets};
+use crate::control::safety::{Action, Inputs, Reason, Safety, State, Transition};
+use crate::hal::{Camera, Drive, Error as _, Instant, WheelSpeeds};
+use crate::nn::{NnError, fast, int8};
+use crate::preprocess::{Config, Grid, PreprocessError, Preprocessor};
+use crate::tree::{ColorSelector, Follow, TreeSet};
+
+/// Something that turns a grid into a direction `(linear, angular)` on the unit circle.
+pub trait Steer {
+    /// The direction, or `None` when the line is not visible.
+    fn steer(&mut self, grid: &Grid, now: Instant) -> Option<(f32, f32)>;
+}
+
+impl Steer for Baseline {
+    fn steer(&mut self, grid: &Grid, now: Instant) -> Option<(f32, f32)> {
+        Baseline::steer(self, grid, now)
+    }
+}
+
+/// A network (f32 or int8 fast engine) as a [`Steer`]: an empty grid means the line is lost.
+pub enum Network<'m, 's> {
+    /// f32 engine.
+    F32(fast::Engine<'m, 's>),
+    /// int8 engine.
+    Int8(int8::Engine<'m, 's>),
+}
+
+impl Network<'_, '_> {
+    fn run(&mut self, grid: &Grid) -> Result<[f32; 2], NnError> {
+        let mut out = [0f32; 2];
+        match self {
+            Network::F32(e) => e.run(grid, &mut out)?,
+            Network::Int8(e) => e.run(grid, &mut out)?,
+        }
+        Ok(out)
+    }
+}
+
+impl Steer for Network<'_, '_> {
+    fn steer(&mut self, grid: &Grid, _now: Instant) -> Option<(f32, f32)> {
+        if grid.count_ones() == 0 {
+            return None;
+        }
+        let [l, a] = self.run(grid).ok()?;
+        // The net is trained on unit-length targets; renormalise its output onto the circle.
+        let sq = l * l + a * a;
+        if !(sq.is_finite() && sq > 1e-12) {
+            return None;
+        }
+        let approx = micromath::F32Ext::sqrt(sq);
+        let n = 0.5 * (approx + sq / approx);
+        Some((l / n, a / n))
+    }
+}
+
+/// What one step did, for logging and tests.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepReport {
+    /// The safety state after the step.
+    pub state: State,
+    /// What the safety machine asked for.
+    pub action: Action,
+    /// A change of state, with its reason.
+    pub transition: Option<Transition>,
+    /// The wheel speeds commanded (zero when stopped).
+    pub command: WheelSpeeds,
+    /// Whether a new frame was processed.
+    pub new_frame: bool,
+    /// The steering direction from this frame, if any.
+    pub direction: Option<(f32, f32)>,
+    /// A frame that could not be preprocessed (treated as no frame).
+    pub frame_error: Option<PreprocessError>,
+}
+
+/// Preprocessing, steering, control and safety for one robot.
+pub struct Guide<S, const MAX_W: usize = 640, const MAX_COLORS: usize = 1, const MAX_K: usize = 5> {
+    pre: Preprocessor<MAX_W, MAX_COLORS, MAX_K>,
+    config: Config,
+    trees: TreeSet,
+    selector: ColorSelector,
+    steer: S,
+    robot: RobotConfig,
+    shaper: Shaper,
+    safety: Safety,
+    last_frame: Option<Instant>,
+    last_step: Option<Instant>,
+    line_visible: bool,
+    target: WheelSpeeds,
+    estop_active_low: bool,
+}
+
+impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
+    Guide<S, MAX_W, MAX_COLORS, MAX_K>
+{
+    /// A guide following `follow` among `trees`, steering with `steer`.
+    pub fn new(
+        config: Config,
+        trees: TreeSet,
+        follow: Follow,
+        steer: S,
+        robot: RobotConfig,
+    ) -> Self {
+        Guide {
+            pre: Preprocessor::new(),
+            config,
+            trees,
+            selector: ColorSelector::new(follow),
+            steer,
+            robot,
+            shaper: Shaper::default(),
+            safety: Safety::new(robot.hold_s, robot.stale_s),
+            last_frame: None,
+            last_step: None,
+            line_visible: false,
+            target: WheelSpeeds::ZERO,
+            estop_active_low: false,
+        }
+    }
+
+    /// Treat a low e-stop input as pressed (default: high = pressed).
+    pub fn with_estop_active_low(mut self, active_low: bool) -> Self {
+        self.estop_active_low = active_low;
+        self
+    }
+
+    /// The steering policy.
+    pub fn steering(&mut self) -> &mut S {
+        &mut self.steer
+    }
+
+    /// The safety state.
+    pub fn state(&self) -> State {
+        self.safety.state()
+    }
+
+    /// Clears a latched drive or camera fault; the guide resumes when the line is seen.
+    pub fn clear_fault(&mut self) {
+        self.safety.clear_fault();
+    }
+
+    /// One iteration of the loop at time `now`.
+    pub fn step<C: Camera, D: Drive, E: InputPin>(
+        &mut self,
+        now: Instant,
+        camera: &mut C,
+        drive: &mut D,
+        estop: &mut E,
+    ) -> StepReport {
+        // An unreadable e-stop input counts as pressed.
+        let estop = match estop.is_high() {
+            Ok(high) => high != self.estop_active_low,
+            Err(_) => true,
+        };
+        let mut fault = None;
+        let mut new_frame = false;
+        let mut direction = None;
+        let mut frame_error = None;
+        match camera.poll_frame() {
+            Ok(captured) => {
+                let trees = self.trees.trees();
+                let (first, count) = match self.selector.current() {
+                    _ if trees.len() <= MAX_COLORS => (0, trees.len()),
+                    Some(i) => (i.min(trees.len().saturating_sub(1)), 1),
+                    None => (0, 1),
+                };
+                match self
+                    .pre
+                    .process(&captured.frame, &trees[first..first + count], &self.config)
+                {
+                    Ok(out) => {
+                        let counts: [u32; 8] = out.line_pixel_counts();
+                        let pick = if count == 1 {
+                            0
+                        } else {
+                            self.selector.select(&counts[..count])
+                        };
+                        if let Some(grid) = out.grid(pick) {
+                            let grid = *grid;
+                            direction = self.steer.steer(&grid, captured.timestamp);
+                        }
+                        new_frame = true;
+                        self.last_frame = Some(captured.timestamp);
+                        self.line_visible = direction.is_some();
+                    }
+                    Err(e) => frame_error = Some(e),
+                }
+            }
+            Err(nb::Error::WouldBlock) => {}
+            Err(nb::Error::Other(e)) => fault = Some(Reason::Camera(e.kind())),
+        }
+        let dt = self.last_step.map_or(0.0, |t| now.seconds_since(t));
+        self.last_step = Some(now);
+        let inputs = Inputs {
+            last_frame: self.last_frame,
+            line_visible: self.line_visible,
+            new_frame,
+            estop,
+            fault,
+            stopped: self.shaper.output().is_stopped(),
+        };
+        let (mut action, mut transition) = self.safety.update(now, inputs);
+        let mut command = self.command(action, direction, dt);
+        let result = if action == Action::Stop {
+            drive.stop()
+        } else {
+            drive.set_wheels(command)
+        };
+        if let Err(e) = result {
+            let inputs = Inputs {
+                fault: Some(Reason::Drive(e.kind())),
+                ..inputs
+            };
+            let (a, t) = self.safety.update(now, inputs);
+            action = a;
+            transition = t.or(transition);
+            command = self.shaper.halt();
+            // Best effort: the drive just failed, but try to stop it anyway.
+            let _ = drive.stop();
+        }
+        StepReport {
+            state: self.safety.state(),
+            action,
+            transition,
+            command,
+            new_frame,
+            direction,
+            frame_error,
+        }
+    }
+
+    fn command(&mut self, action: Action, direction: Option<(f32, f32)>, dt: f32) -> WheelSpeeds {
+        match action {
+            Action::Follow => {
+                if let Some((l, a)) = direction {
+                    self.target = wheel_targets(l, a, &self.robot);
+                }
+                self.shaper.next(self.target, dt, &self.robot)
+            }
+            Action::Hold => self.shaper.next(self.target, dt, &self.robot),
+            Action::Decelerate => {
+                self.target = WheelSpeeds::ZERO;
+                self.shaper.decelerate(dt, &self.robot)
+            }
+            Action::Stop => {
+                self.target = WheelSpeeds::ZERO;
+                self.shaper.halt()
+            }
+        }
+    }
+}

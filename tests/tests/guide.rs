@@ -1,0 +1,225 @@
+//! The real `Guide::step` against scripted devices and a fake clock: following, steering
+//! towards the line, and stopping for a stale camera, an e-stop, a drive error and a lost line.
+
+use trajguide_core::control::RobotConfig;
+use trajguide_core::control::baseline::Baseline;
+use trajguide_core::control::safety::{Action, Reason, State};
+use trajguide_core::guide::Guide;
+use trajguide_core::hal::{ErrorKind, Instant};
+use trajguide_core::tree::Follow;
+use trajguide_core::{Config, PixelFormat, TreeSet};
+use trajguide_hal_mock::{DriveCall, FakeClock, MockPin, RecordingDrive, ScriptedCamera, Shot};
+use trajguide_tests::fixtures;
+
+const W: usize = 64;
+const H: usize = 48;
+
+/// A grey floor with a saturated yellow stripe starting at column `x` (none if `x >= W`).
+fn frame(x: usize, at: Instant) -> Shot {
+    let mut data = Vec::with_capacity(W * H * 3);
+    for _ in 0..H {
+        for c in 0..W {
+            let on = (x..x + 8).contains(&c);
+            data.extend_from_slice(if on { &[220, 230, 40] } else { &[90, 90, 90] });
+        }
+    }
+    Shot::Frame {
+        data,
+        width: W,
+        height: H,
+        format: PixelFormat::Rgb888,
+        at,
+    }
+}
+
+type TestGuide = Guide<Baseline, W, 1, 5>;
+
+fn guide() -> TestGuide {
+    let tree = std::fs::read(fixtures().join("trees/rr_line.json")).unwrap();
+    let trees = TreeSet::from_json(&tree).unwrap();
+    Guide::new(
+        Config::new(),
+        trees,
+        Follow::Index(0),
+        Baseline::default(),
+        RobotConfig::default(),
+    )
+}
+
+struct Rig {
+    guide: TestGuide,
+    camera: ScriptedCamera,
+    drive: RecordingDrive,
+    estop: MockPin,
+    clock: FakeClock,
+}
+
+impl Rig {
+    fn new() -> Rig {
+        Rig {
+            guide: guide(),
+            camera: ScriptedCamera::default(),
+            drive: RecordingDrive::default(),
+            estop: MockPin::default(),
+            clock: FakeClock::default(),
+        }
+    }
+
+    /// Advances 100 ms, queues `shot` (a frame captured now, if `Some(x)`) and steps.
+    fn step(&mut self, stripe: Option<usize>) -> trajguide_core::guide::StepReport {
+        let now = self.clock.advance_ms(100);
+        self.camera.push(match stripe {
+            Some(x) => frame(x, now),
+            None => Shot::Nothing,
+        });
+        self.guide
+            .step(now, &mut self.camera, &mut self.drive, &mut self.estop)
+    }
+}
+
+#[test]
+fn follows_a_centred_line_and_ramps_up() {
+    let mut r = Rig::new();
+    let first = r.step(Some(28));
+    assert_eq!(first.state, State::Following);
+    let mut last = first.command;
+    for _ in 0..20 {
+        let s = r.step(Some(28));
+        assert_eq!(s.action, Action::Follow);
+        assert!(
+            s.command.left_rpm >= last.left_rpm - 1e-3,
+            "acceleration must be gradual"
+        );
+        assert!(
+            s.command.left_rpm - last.left_rpm <= 12.0 + 1e-3,
+            "at most 120 RPM/s"
+        );
+        last = s.command;
+    }
+    assert!(
+        last.left_rpm > 10.0 && (last.left_rpm - last.right_rpm).abs() < 0.2 * last.left_rpm,
+        "{last:?}"
+    );
+}
+
+#[test]
+fn steers_towards_the_line() {
+    for (x, right_turn) in [(50, true), (6, false)] {
+        let mut r = Rig::new();
+        let mut s = r.step(Some(x));
+        for _ in 0..15 {
+            s = r.step(Some(x));
+        }
+        let (l, rr) = (s.command.left_rpm, s.command.right_rpm);
+        assert_eq!(l > rr, right_turn, "stripe at {x}: {l} vs {rr}");
+    }
+}
+
+#[test]
+fn stale_camera_stops_within_the_limit() {
+    let mut r = Rig::new();
+    for _ in 0..5 {
+        r.step(Some(28));
+    }
+    // stale_s = 0.6: the 7th silent 100 ms step is past the limit.
+    let mut stopped_at = None;
+    for k in 1..=10 {
+        let s = r.step(None);
+        if s.action == Action::Stop {
+            stopped_at = Some(k);
+            assert_eq!(s.state, State::Stopped(Reason::StaleFrame));
+            assert_eq!(s.transition.unwrap().reason, Reason::StaleFrame);
+            break;
+        }
+        assert_ne!(r.drive.last(), Some(DriveCall::Stop));
+    }
+    assert_eq!(stopped_at, Some(7));
+    assert_eq!(r.drive.last(), Some(DriveCall::Stop));
+    // Frames again: resume.
+    assert_eq!(r.step(Some(28)).action, Action::Follow);
+}
+
+#[test]
+fn estop_stops_at_once_until_released() {
+    let mut r = Rig::new();
+    for _ in 0..5 {
+        r.step(Some(28));
+    }
+    r.estop.high = true;
+    let s = r.step(Some(28));
+    assert_eq!(
+        (s.action, s.state),
+        (Action::Stop, State::Stopped(Reason::EStop))
+    );
+    assert_eq!(r.drive.last(), Some(DriveCall::Stop));
+    assert_eq!(r.step(Some(28)).action, Action::Stop);
+    r.estop.high = false;
+    assert_eq!(r.step(Some(28)).action, Action::Follow);
+}
+
+#[test]
+fn drive_error_stops_and_latches() {
+    let mut r = Rig::new();
+    r.drive.fail_on = vec![(3, ErrorKind::Timeout)];
+    for _ in 0..3 {
+        r.step(Some(28));
+    }
+    let s = r.step(Some(28));
+    assert_eq!(s.state, State::Stopped(Reason::Drive(ErrorKind::Timeout)));
+    assert_eq!(s.command.left_rpm, 0.0);
+    assert_eq!(
+        r.drive.last(),
+        Some(DriveCall::Stop),
+        "the guide tries to stop the failed drive"
+    );
+    assert_eq!(
+        r.step(Some(28)).action,
+        Action::Stop,
+        "a drive fault latches"
+    );
+    r.guide.clear_fault();
+    assert_eq!(r.step(Some(28)).action, Action::Follow);
+}
+
+#[test]
+fn camera_error_stops() {
+    let mut r = Rig::new();
+    r.step(Some(28));
+    let now = r.clock.advance_ms(100);
+    r.camera.push(Shot::Fail(ErrorKind::Disconnected));
+    let s = r.guide.step(now, &mut r.camera, &mut r.drive, &mut r.estop);
+    assert_eq!(
+        s.state,
+        State::Stopped(Reason::Camera(ErrorKind::Disconnected))
+    );
+}
+
+#[test]
+fn lost_line_holds_then_slows_to_a_stop() {
+    let mut r = Rig::new();
+    for _ in 0..20 {
+        r.step(Some(28));
+    }
+    let cruising = r.step(Some(28)).command;
+    let empty = W; // no stripe
+    let s = r.step(Some(empty));
+    assert_eq!(
+        (s.action, s.transition.unwrap().reason),
+        (Action::Hold, Reason::LineLost)
+    );
+    assert_eq!(s.command, cruising, "holds the last command");
+    let mut actions = vec![];
+    let mut last = s.command;
+    for _ in 0..30 {
+        let s = r.step(Some(empty));
+        actions.push(s.action);
+        if s.action == Action::Decelerate {
+            assert!(s.command.left_rpm <= last.left_rpm);
+        }
+        last = s.command;
+    }
+    assert!(actions.contains(&Action::Hold) && actions.contains(&Action::Decelerate));
+    assert_eq!(r.guide.state(), State::Stopped(Reason::LineLostTimeout));
+    assert_eq!(last.left_rpm, 0.0);
+    assert_eq!(r.step(Some(28)).action, Action::Follow);
+}
