@@ -159,6 +159,99 @@ fn infer(file: &'static [u8]) -> Result<[f32; 2], &'static str> {
     Ok(out)
 }
 
+/// The embedded frame as a camera that delivers it once.
+struct OnceCamera(bool);
+
+impl trajguide_core::hal::Camera for OnceCamera {
+    type Error = trajguide_core::hal::ErrorKind;
+    fn poll_frame(&mut self) -> nb::Result<trajguide_core::hal::Captured<'_>, Self::Error> {
+        if core::mem::replace(&mut self.0, false) {
+            let frame = Frame::new(FRAME, WIDTH, HEIGHT, PixelFormat::Yuyv422)
+                .map_err(|_| nb::Error::Other(trajguide_core::hal::ErrorKind::Protocol))?;
+            Ok(trajguide_core::hal::Captured {
+                frame,
+                timestamp: trajguide_core::hal::Instant(0),
+            })
+        } else {
+            Err(nb::Error::WouldBlock)
+        }
+    }
+}
+
+/// A drive that remembers the last command.
+struct LastCommand(trajguide_core::hal::WheelSpeeds);
+
+impl trajguide_core::hal::Drive for LastCommand {
+    type Error = trajguide_core::hal::ErrorKind;
+    fn set_wheels(&mut self, s: trajguide_core::hal::WheelSpeeds) -> Result<(), Self::Error> {
+        self.0 = s;
+        Ok(())
+    }
+    fn stop(&mut self) -> Result<(), Self::Error> {
+        self.0 = trajguide_core::hal::WheelSpeeds::ZERO;
+        Ok(())
+    }
+}
+
+/// An e-stop that is never pressed.
+struct Released;
+
+impl embedded_hal::digital::ErrorType for Released {
+    type Error = core::convert::Infallible;
+}
+
+impl embedded_hal::digital::InputPin for Released {
+    fn is_high(&mut self) -> Result<bool, Self::Error> {
+        Ok(false)
+    }
+    fn is_low(&mut self) -> Result<bool, Self::Error> {
+        Ok(true)
+    }
+}
+
+/// One `Guide::step` — the same call the simulator and the robot make — with the int8 MLP.
+#[inline(never)]
+fn guide_step(trees: &TreeSet) -> Result<trajguide_core::hal::WheelSpeeds, &'static str> {
+    use trajguide_core::control::RobotConfig;
+    use trajguide_core::guide::{Guide, Network};
+    use trajguide_core::nn::{Model, int8};
+    let model = Model::parse(MLP).map_err(|_| "model file rejected")?;
+    // SAFETY: single-threaded; the only reference to NN_SCRATCH at this point.
+    #[allow(clippy::deref_addrof)]
+    let scratch = unsafe { &mut *(&raw mut NN_SCRATCH) };
+    let engine = int8::Engine::new(&model, scratch).map_err(|_| "scratch too small")?;
+    let robot = RobotConfig::default();
+    let mut guide: Guide<Network<'_, '_>, WIDTH, 1, 5> = Guide::new(
+        Config::new(),
+        trees.clone(),
+        trajguide_core::tree::Follow::Index(0),
+        Network::Int8(engine),
+        robot,
+    );
+    let (mut cam, mut drive) = (
+        OnceCamera(true),
+        LastCommand(trajguide_core::hal::WheelSpeeds::ZERO),
+    );
+    let report = guide.step(
+        trajguide_core::hal::Instant(0),
+        &mut cam,
+        &mut drive,
+        &mut Released,
+    );
+    if report.direction.is_none() {
+        return Err("no steering direction");
+    }
+    // A second step 100 ms later: the shaper lets the wheels accelerate by 12 RPM at most.
+    let report = guide.step(
+        trajguide_core::hal::Instant(100_000),
+        &mut cam,
+        &mut drive,
+        &mut Released,
+    );
+    let _ = report;
+    Ok(drive.0)
+}
+
 fn expected(text: &str) -> [f32; 2] {
     let mut it = text
         .trim()
@@ -242,5 +335,29 @@ pub extern "C" fn main(_argc: i32, _argv: *const *const u8) -> i32 {
         }
         print(&line);
     }
+    let mut line: heapless::String<256> = heapless::String::new();
+    let lo = paint();
+    let base = stack_pointer();
+    let result = guide_step(&trees);
+    let stack = base - deepest(lo);
+    match result {
+        // The MLP steers this frame to (0.32, -0.72): a right turn, so left > right.
+        Ok(w) if w.left_rpm > w.right_rpm && w.left_rpm > 0.0 => {
+            let _ = writeln!(
+                line,
+                "firmware: Guide::step with the int8 MLP: wheels {:.2} / {:.2} RPM (right turn): OK; stack {stack} B",
+                w.left_rpm, w.right_rpm
+            );
+        }
+        Ok(w) => {
+            let _ = writeln!(line, "firmware: Guide::step: unexpected wheels {w:?}");
+            code = 6;
+        }
+        Err(e) => {
+            let _ = writeln!(line, "firmware: Guide::step: {e}");
+            code = 7;
+        }
+    }
+    print(&line);
     code
 }
