@@ -8,9 +8,12 @@
 //! - [`MockPin`] — an e-stop input whose level the test sets;
 //! - [`FakeClock`] — time that only moves when the test says so.
 //!
-//! The simulated world (tracks, camera renderer, physics) is not written yet.
+//! and [`sim`], a simulated world behind the same traits (tracks, camera renderer, physics,
+//! expert demonstrator, metrics).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
+
+pub mod sim;
 
 use std::collections::VecDeque;
 use std::convert::Infallible;

@@ -1,0 +1,353 @@
+//! A simulated world behind the same HAL traits as the robot, so the real
+//! [`Guide`](trajguide_core::guide::Guide) drives in it unchanged.
+//!
+//! - [`track`] — closed tracks: oval, figure eight, S-curves, random from a seed;
+//! - [`render`] — floor texture (concrete noise, coloured tape) and a pinhole camera with D415
+//!   colour intrinsics, mounted at a height and tilt, with lighting gain and sensor noise;
+//! - here — differential-drive physics with motor lag and limits, the expert demonstrator (pure
+//!   pursuit on the ground truth), and the run loop with its metrics.
+//!
+//! Not yet: clutter objects, occluders, lighting gradients and shadows, other floor textures,
+//! YUYV output, frame latency.
+
+pub mod render;
+pub mod track;
+
+use std::cell::Cell;
+use std::rc::Rc;
+
+use trajguide_core::control::RobotConfig;
+use trajguide_core::control::safety::{Reason, State};
+use trajguide_core::guide::{Guide, Steer};
+use trajguide_core::hal::{Camera, Captured, Drive, ErrorKind, Instant, WheelSpeeds};
+use trajguide_core::preprocess::Grid;
+use trajguide_core::{Frame, PixelFormat};
+
+use render::{CameraModel, Floor};
+use track::Track;
+
+/// A robot pose: x, y (m) and heading (rad, counter-clockwise from +x).
+pub type Pose = (f32, f32, f32);
+
+/// Simulation settings.
+#[derive(Clone, Debug)]
+pub struct SimConfig {
+    /// Camera frames per second.
+    pub fps: f32,
+    /// Physics and control steps per second.
+    pub rate: f32,
+    /// Lighting gain (1 = full light, ~0.45 = low light).
+    pub light: f32,
+    /// Sensor noise amplitude (± levels).
+    pub noise: u8,
+    /// Tape colour (RGB) and width (m).
+    pub tape: [u8; 3],
+    /// Tape width (m).
+    pub tape_width: f32,
+    /// Camera image size.
+    pub image: (usize, usize),
+    /// Camera height (m) and downward tilt (degrees).
+    pub mount: (f32, f32),
+    /// Motor time constant (s).
+    pub motor_lag: f32,
+    /// Give up after this many seconds.
+    pub seconds: f32,
+    /// Laps to complete.
+    pub laps: u32,
+    /// Abort when the robot is this far from the line (m).
+    pub max_cte: f32,
+    /// Noise seed.
+    pub seed: u64,
+}
+
+impl Default for SimConfig {
+    fn default() -> SimConfig {
+        SimConfig {
+            fps: 6.0,
+            rate: 50.0,
+            light: 1.0,
+            noise: 6,
+            tape: [215, 225, 45],
+            tape_width: 0.05,
+            image: (640, 480),
+            mount: (0.5, 40.0),
+            motor_lag: 0.1,
+            seconds: 120.0,
+            laps: 1,
+            max_cte: 0.6,
+            seed: 1,
+        }
+    }
+}
+
+/// The camera: holds the latest rendered frame until the guide polls it.
+pub struct SimCamera {
+    buffer: Vec<u8>,
+    size: (usize, usize),
+    pending: Option<Instant>,
+}
+
+impl Camera for SimCamera {
+    type Error = ErrorKind;
+
+    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, ErrorKind> {
+        let at = self.pending.take().ok_or(nb::Error::WouldBlock)?;
+        let frame = Frame::new(&self.buffer, self.size.0, self.size.1, PixelFormat::Rgb888)
+            .map_err(|_| nb::Error::Other(ErrorKind::Protocol))?;
+        Ok(Captured {
+            frame,
+            timestamp: at,
+        })
+    }
+}
+
+/// The drive: remembers the commanded wheel speeds for the physics.
+#[derive(Default)]
+pub struct SimDrive {
+    command: WheelSpeeds,
+}
+
+impl Drive for SimDrive {
+    type Error = ErrorKind;
+
+    fn set_wheels(&mut self, speeds: WheelSpeeds) -> Result<(), ErrorKind> {
+        self.command = speeds;
+        Ok(())
+    }
+
+    fn stop(&mut self) -> Result<(), ErrorKind> {
+        self.command = WheelSpeeds::ZERO;
+        Ok(())
+    }
+}
+
+/// The expert demonstrator: pure pursuit on the true track, slowing in curves.
+pub struct Expert {
+    track: Rc<Track>,
+    pose: Rc<Cell<Pose>>,
+    /// Look-ahead distance (m).
+    pub lookahead: f32,
+    robot: RobotConfig,
+}
+
+impl Expert {
+    /// An expert that sees `pose` (shared with the world) on `track`.
+    pub fn new(track: Rc<Track>, pose: Rc<Cell<Pose>>, robot: RobotConfig) -> Expert {
+        Expert {
+            track,
+            pose,
+            lookahead: 0.5,
+            robot,
+        }
+    }
+
+    /// The direction on the unit circle for the current pose.
+    pub fn direction(&self) -> (f32, f32) {
+        let (x, y, th) = self.pose.get();
+        let (i, _) = self.track.nearest((x, y));
+        let (tx, ty) = self.track.ahead(i, self.lookahead);
+        let (dx, dy) = (tx - x, ty - y);
+        let (s, c) = th.sin_cos();
+        let (fx, ly) = (dx * c + dy * s, -dx * s + dy * c);
+        let kappa = 2.0 * ly / (fx * fx + ly * ly).max(1e-6);
+        let v = self.robot.v_max * (1.0 - 0.5 * (kappa.abs() * 0.5).min(1.0));
+        let w = (v * kappa).clamp(-self.robot.w_max, self.robot.w_max);
+        let (l, a) = (v / self.robot.v_max, w / self.robot.w_max);
+        let n = (l * l + a * a).sqrt().max(1e-6);
+        (l / n, a / n)
+    }
+}
+
+impl Steer for Expert {
+    fn steer(&mut self, _grid: &Grid, _now: Instant) -> Option<(f32, f32)> {
+        Some(self.direction())
+    }
+}
+
+/// What a run measured.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Report {
+    /// All laps asked for were completed.
+    pub completed: bool,
+    /// Laps completed.
+    pub laps: u32,
+    /// Distance progressed along the track (m).
+    pub progress_m: f32,
+    /// Mean distance from the line (m).
+    pub mean_cte_m: f32,
+    /// Largest distance from the line (m).
+    pub max_cte_m: f32,
+    /// Mean speed over the run (m/s).
+    pub mean_speed_mps: f32,
+    /// Times the guide entered `LineLost`.
+    pub line_lost_events: u32,
+    /// Every stop, with its reason.
+    pub stops: Vec<String>,
+    /// Camera frames rendered.
+    pub frames: u32,
+    /// Simulated seconds.
+    pub seconds: f32,
+    /// The driven path (x, y, cross-track error), one point per step.
+    pub path: Vec<(f32, f32, f32)>,
+}
+
+/// A world: track, floor, camera, robot.
+pub struct World {
+    /// The track.
+    pub track: Rc<Track>,
+    floor: Floor,
+    camera_model: CameraModel,
+    /// The settings.
+    pub config: SimConfig,
+    /// The robot's pose, shared with an expert if there is one.
+    pub pose: Rc<Cell<Pose>>,
+    wheels: WheelSpeeds,
+}
+
+impl World {
+    /// A world around `track`.
+    pub fn new(track: Track, config: SimConfig) -> World {
+        let floor = Floor::new(&track, config.tape_width, config.tape, config.seed);
+        let camera_model = CameraModel::d415(
+            config.image.0,
+            config.image.1,
+            config.mount.0,
+            config.mount.1,
+        );
+        let pose = Rc::new(Cell::new(track.start()));
+        World {
+            track: Rc::new(track),
+            floor,
+            camera_model,
+            config,
+            pose,
+            wheels: WheelSpeeds::ZERO,
+        }
+    }
+
+    /// Renders the camera's view from the current pose into `out` (RGB).
+    pub fn render(&self, out: &mut [u8], seed: u64) {
+        self.camera_model.render(
+            &self.floor,
+            self.pose.get(),
+            self.config.light,
+            self.config.noise,
+            seed,
+            out,
+        );
+    }
+
+    fn physics(&mut self, command: WheelSpeeds, dt: f32, robot: &RobotConfig) {
+        let k = (dt / self.config.motor_lag.max(1e-3)).min(1.0);
+        let lag = |w: f32, c: f32| w + (c.clamp(-robot.max_rpm, robot.max_rpm) - w) * k;
+        self.wheels = WheelSpeeds {
+            left_rpm: lag(self.wheels.left_rpm, command.left_rpm),
+            right_rpm: lag(self.wheels.right_rpm, command.right_rpm),
+        };
+        let to_mps = std::f32::consts::PI * robot.wheel_diameter / 60.0;
+        let (vl, vr) = (
+            self.wheels.left_rpm * to_mps,
+            self.wheels.right_rpm * to_mps,
+        );
+        let (v, w) = ((vl + vr) / 2.0, (vr - vl) / robot.track_width);
+        let (x, y, th) = self.pose.get();
+        let th2 = th + w * dt;
+        let mid = th + w * dt / 2.0;
+        self.pose
+            .set((x + v * mid.cos() * dt, y + v * mid.sin() * dt, th2));
+    }
+
+    /// Drives `guide` until the laps are done, the time is up, or the robot leaves the line.
+    pub fn run<S: Steer, const W: usize, const C: usize, const K: usize>(
+        &mut self,
+        guide: &mut Guide<S, W, C, K>,
+        robot: &RobotConfig,
+        mut on_step: impl FnMut(f32),
+    ) -> Report {
+        let (w, h) = self.config.image;
+        let mut camera = SimCamera {
+            buffer: vec![0; w * h * 3],
+            size: (w, h),
+            pending: None,
+        };
+        let mut drive = SimDrive::default();
+        let mut estop = crate::MockPin::default();
+        let dt = 1.0 / self.config.rate;
+        let frame_every = (self.config.rate / self.config.fps).max(1.0).round() as u64;
+        let mut report = Report::default();
+        let (i0, _) = self.track.nearest((self.pose.get().0, self.pose.get().1));
+        let mut last_arc = self.track.arc(i0);
+        let (mut cte_sum, mut speed_sum) = (0.0f64, 0.0f64);
+        let steps = (self.config.seconds * self.config.rate) as u64;
+        let mut step = 0;
+        while step < steps {
+            let now = Instant((step as f64 * dt as f64 * 1e6) as u64);
+            if step % frame_every == 0 {
+                let mut buffer = std::mem::take(&mut camera.buffer);
+                self.render(&mut buffer, self.config.seed ^ step);
+                camera.buffer = buffer;
+                camera.pending = Some(now);
+                report.frames += 1;
+            }
+            let r = guide.step(now, &mut camera, &mut drive, &mut estop);
+            if let Some(t) = r.transition {
+                match t.to {
+                    State::LineLost { .. } => report.line_lost_events += 1,
+                    State::Stopped(reason) if step > 0 => report.stops.push(format!(
+                        "{:.1} s: {}",
+                        now.seconds_since(Instant(0)),
+                        describe(reason)
+                    )),
+                    _ => {}
+                }
+            }
+            self.physics(drive.command, dt, robot);
+            let (x, y, _) = self.pose.get();
+            let (i, cte) = self.track.nearest((x, y));
+            let arc = self.track.arc(i);
+            let len = self.track.length();
+            let mut d = arc - last_arc;
+            if d > len / 2.0 {
+                d -= len;
+            } else if d < -len / 2.0 {
+                d += len;
+            }
+            last_arc = arc;
+            report.progress_m += d;
+            cte_sum += cte as f64;
+            let to_mps = std::f32::consts::PI * robot.wheel_diameter / 60.0;
+            speed_sum += ((self.wheels.left_rpm + self.wheels.right_rpm) / 2.0 * to_mps) as f64;
+            report.max_cte_m = report.max_cte_m.max(cte);
+            report.path.push((x, y, cte));
+            step += 1;
+            on_step(step as f32 / steps as f32);
+            report.laps = (report.progress_m / len).max(0.0) as u32;
+            if report.laps >= self.config.laps || cte > self.config.max_cte {
+                break;
+            }
+        }
+        report.seconds = step as f32 * dt;
+        report.completed = report.laps >= self.config.laps;
+        report.mean_cte_m = (cte_sum / step.max(1) as f64) as f32;
+        report.mean_speed_mps = (speed_sum / step.max(1) as f64) as f32;
+        if !report.completed && report.max_cte_m > self.config.max_cte {
+            report.stops.push(format!(
+                "{:.1} s: left the line (cross-track error over {} m)",
+                report.seconds, self.config.max_cte
+            ));
+        }
+        report
+    }
+}
+
+fn describe(r: Reason) -> String {
+    match r {
+        Reason::LineLost => "line lost".into(),
+        Reason::LineLostTimeout => "line lost: held and slowed to a stop".into(),
+        Reason::StaleFrame => "stale camera frame".into(),
+        Reason::EStop => "e-stop".into(),
+        Reason::Drive(k) => format!("drive: {k}"),
+        Reason::Camera(k) => format!("camera: {k}"),
+        Reason::Resumed => "resumed".into(),
+    }
+}

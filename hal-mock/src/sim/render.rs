@@ -1,0 +1,180 @@
+//! The camera's view: a top-down floor texture (concrete noise plus the tape) and a pinhole
+//! camera on the robot looking down at it, with D415 colour intrinsics.
+
+use super::track::Track;
+
+/// Texels per metre of the floor texture (5 mm texels).
+const TEXELS_PER_M: f32 = 200.0;
+
+/// The floor as a top-down RGB texture.
+pub struct Floor {
+    origin: (f32, f32),
+    width: usize,
+    height: usize,
+    texels: Vec<[u8; 3]>,
+    wall: [u8; 3],
+    concrete: [u8; 3],
+}
+
+fn hash(mut x: u64) -> u64 {
+    x ^= x >> 33;
+    x = x.wrapping_mul(0xff51afd7ed558ccd);
+    x ^= x >> 33;
+    x
+}
+
+impl Floor {
+    /// Paints `track` with tape of `tape_width` metres and colour `tape` on noisy concrete.
+    pub fn new(track: &Track, tape_width: f32, tape: [u8; 3], seed: u64) -> Floor {
+        let (x0, y0, x1, y1) = track.bounds();
+        let margin = 2.0;
+        let origin = (x0 - margin, y0 - margin);
+        let width = ((x1 - x0 + 2.0 * margin) * TEXELS_PER_M) as usize;
+        let height = ((y1 - y0 + 2.0 * margin) * TEXELS_PER_M) as usize;
+        let concrete = [118, 116, 110];
+        let mut texels: Vec<[u8; 3]> = (0..width * height)
+            .map(|i| {
+                let n = (hash(i as u64 ^ seed) % 25) as i32 - 12;
+                concrete.map(|c| (c as i32 + n).clamp(0, 255) as u8)
+            })
+            .collect();
+        let r = (tape_width / 2.0 * TEXELS_PER_M).ceil() as i64;
+        let r2 = (tape_width / 2.0 * TEXELS_PER_M).powi(2);
+        for &(px, py) in track.points() {
+            let (cx, cy) = (
+                (px - origin.0) * TEXELS_PER_M,
+                (py - origin.1) * TEXELS_PER_M,
+            );
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (tx, ty) = (cx as i64 + dx, cy as i64 + dy);
+                    let d2 = (tx as f32 - cx).powi(2) + (ty as f32 - cy).powi(2);
+                    if d2 <= r2
+                        && tx >= 0
+                        && ty >= 0
+                        && (tx as usize) < width
+                        && (ty as usize) < height
+                    {
+                        texels[ty as usize * width + tx as usize] = tape;
+                    }
+                }
+            }
+        }
+        Floor {
+            origin,
+            width,
+            height,
+            texels,
+            wall: [150, 150, 145],
+            concrete,
+        }
+    }
+
+    /// The floor colour at world point `(x, y)` (concrete beyond the texture).
+    #[inline]
+    pub fn at(&self, x: f32, y: f32) -> [u8; 3] {
+        let tx = ((x - self.origin.0) * TEXELS_PER_M) as isize;
+        let ty = ((y - self.origin.1) * TEXELS_PER_M) as isize;
+        if tx < 0 || ty < 0 || tx as usize >= self.width || ty as usize >= self.height {
+            return self.concrete;
+        }
+        self.texels[ty as usize * self.width + tx as usize]
+    }
+
+    /// The colour of whatever lies above the horizon.
+    pub fn wall(&self) -> [u8; 3] {
+        self.wall
+    }
+}
+
+/// A pinhole camera fixed on the robot.
+#[derive(Clone, Debug)]
+pub struct CameraModel {
+    /// Image width.
+    pub width: usize,
+    /// Image height.
+    pub height: usize,
+    /// Focal length in pixels (D415 colour at 640x480: ~610).
+    pub focal: f32,
+    /// Height of the lens above the floor (m).
+    pub mount_height: f32,
+    /// Downward tilt of the optical axis (radians).
+    pub tilt: f32,
+    /// How far in front of the wheel axle the camera sits (m).
+    pub mount_forward: f32,
+    /// Per pixel: the floor point in the robot frame (forward, left), or `None` above the
+    /// horizon / beyond 8 m.
+    rays: Vec<Option<(f32, f32)>>,
+}
+
+impl CameraModel {
+    /// A camera of `width` x `height` with the D415's field of view (fx = fy = 610 at 640 px).
+    pub fn d415(width: usize, height: usize, mount_height: f32, tilt_deg: f32) -> CameraModel {
+        let mut c = CameraModel {
+            width,
+            height,
+            focal: 610.0 * width as f32 / 640.0,
+            mount_height,
+            tilt: tilt_deg.to_radians(),
+            mount_forward: 0.2,
+            rays: vec![],
+        };
+        c.rays = c.cast();
+        c
+    }
+
+    fn cast(&self) -> Vec<Option<(f32, f32)>> {
+        let (cx, cy) = (
+            (self.width as f32 - 1.0) / 2.0,
+            (self.height as f32 - 1.0) / 2.0,
+        );
+        let (sp, cp) = self.tilt.sin_cos();
+        let mut rays = Vec::with_capacity(self.width * self.height);
+        for v in 0..self.height {
+            for u in 0..self.width {
+                let (xn, yn) = ((u as f32 - cx) / self.focal, (v as f32 - cy) / self.focal);
+                // Ray in (forward, left, up): optical axis (cos, 0, -sin), image down
+                // (-sin, 0, -cos), image right (0, -1, 0).
+                let (f, l, up) = (cp - yn * sp, -xn, -sp - yn * cp);
+                rays.push(if up < -1e-3 {
+                    let t = self.mount_height / -up;
+                    let (gf, gl) = (t * f + self.mount_forward, t * l);
+                    (gf * gf + gl * gl < 64.0).then_some((gf, gl))
+                } else {
+                    None
+                });
+            }
+        }
+        rays
+    }
+
+    /// Renders the view from pose `(x, y, heading)` into `out` (RGB, `width * height * 3`),
+    /// with `gain` for the lighting and `noise` (± levels) of sensor noise seeded by `seed`.
+    pub fn render(
+        &self,
+        floor: &Floor,
+        pose: (f32, f32, f32),
+        gain: f32,
+        noise: u8,
+        seed: u64,
+        out: &mut [u8],
+    ) {
+        let (x, y, th) = pose;
+        let (s, c) = th.sin_cos();
+        let wall = floor.wall();
+        for (i, (ray, px)) in self.rays.iter().zip(out.chunks_exact_mut(3)).enumerate() {
+            let rgb = match ray {
+                Some((f, l)) => floor.at(x + f * c - l * s, y + f * s + l * c),
+                None => wall,
+            };
+            let n = if noise > 0 {
+                (hash(i as u64 ^ seed) % (2 * noise as u64 + 1)) as f32 - noise as f32
+            } else {
+                0.0
+            };
+            for k in 0..3 {
+                px[k] = (rgb[k] as f32 * gain + n).clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+}

@@ -1,0 +1,89 @@
+//! Closed loop in the simulator through the real `Guide::step`: the PID baseline (camera only)
+//! and the expert (ground truth) each complete a lap of the default oval.
+
+use trajguide_core::control::RobotConfig;
+use trajguide_core::control::baseline::Baseline;
+use trajguide_core::guide::Guide;
+use trajguide_core::tree::Follow;
+use trajguide_core::{Config, TreeSet};
+use trajguide_hal_mock::sim::track::Track;
+use trajguide_hal_mock::sim::{Expert, SimConfig, World};
+use trajguide_tests::fixtures;
+
+fn trees() -> TreeSet {
+    TreeSet::from_json(&std::fs::read(fixtures().join("trees/rr_line.json")).unwrap()).unwrap()
+}
+
+fn sim() -> SimConfig {
+    SimConfig {
+        image: (320, 240),
+        seconds: 90.0,
+        ..SimConfig::default()
+    }
+}
+
+#[test]
+fn baseline_completes_a_lap_of_the_oval() {
+    let robot = RobotConfig::default();
+    let mut world = World::new(Track::oval(2.0, 1.3), sim());
+    let mut guide: Guide<Baseline, 320, 1, 5> = Guide::new(
+        Config::new(),
+        trees(),
+        Follow::Index(0),
+        Baseline::default(),
+        robot,
+    );
+    let r = world.run(&mut guide, &robot, |_| {});
+    eprintln!(
+        "baseline: {r:?}",
+        r = (
+            r.completed,
+            r.seconds,
+            r.mean_cte_m,
+            r.max_cte_m,
+            r.mean_speed_mps,
+            &r.stops
+        )
+    );
+    assert!(
+        r.completed,
+        "baseline did not finish: {:?}",
+        (r.progress_m, r.max_cte_m, &r.stops)
+    );
+    assert!(
+        r.mean_cte_m < 0.1,
+        "mean cross-track error {}",
+        r.mean_cte_m
+    );
+}
+
+#[test]
+fn expert_completes_a_lap_of_the_oval() {
+    let robot = RobotConfig::default();
+    let mut world = World::new(Track::oval(2.0, 1.3), sim());
+    let expert = Expert::new(world.track.clone(), world.pose.clone(), robot);
+    let mut guide: Guide<Expert, 320, 1, 5> =
+        Guide::new(Config::new(), trees(), Follow::Index(0), expert, robot);
+    let r = world.run(&mut guide, &robot, |_| {});
+    eprintln!(
+        "expert: {:?}",
+        (
+            r.completed,
+            r.seconds,
+            r.mean_cte_m,
+            r.max_cte_m,
+            r.mean_speed_mps,
+            &r.stops
+        )
+    );
+    assert!(
+        r.completed,
+        "expert did not finish: {:?}",
+        (r.progress_m, r.max_cte_m, &r.stops)
+    );
+    assert!(
+        r.mean_cte_m < 0.05,
+        "mean cross-track error {}",
+        r.mean_cte_m
+    );
+}
