@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_hal_linux::files::RawSpec;
-use trajguide_tools::commands::{nn, preprocess};
+use trajguide_tools::commands::{nn, preprocess, sim};
 
 #[derive(Parser)]
 #[command(
@@ -50,6 +50,45 @@ enum Command {
         /// Grid size used for the training data.
         #[arg(long, default_value = "32x32")]
         grid: String,
+    },
+    /// Runs the closed loop in the simulated world, headless, and reports how it drove.
+    Sim {
+        /// oval, figure8, s-curve or random:SEED.
+        #[arg(long, default_value = "oval")]
+        track: String,
+        /// baseline, expert, or a model file (.tgm).
+        #[arg(long, default_value = "baseline")]
+        controller: String,
+        /// Colour tree; default: the bundled tree for the simulator's yellow tape.
+        #[arg(long)]
+        tree: Option<PathBuf>,
+        /// full or low.
+        #[arg(long, default_value = "full")]
+        light: String,
+        /// Camera frames per second.
+        #[arg(long, default_value_t = 6.0)]
+        fps: f32,
+        /// Top speed v_max (m/s).
+        #[arg(long, default_value_t = 0.5)]
+        speed: f32,
+        /// Laps to drive.
+        #[arg(long, default_value_t = 1)]
+        laps: u32,
+        /// Time limit (simulated seconds).
+        #[arg(long, default_value_t = 120.0)]
+        seconds: f32,
+        /// Noise seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Write REPORT.json.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Write a top view of the run (PNG).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Save the first camera frame into this directory.
+        #[arg(long)]
+        frames: Option<PathBuf>,
     },
     /// Prints a model file's header, layers, parameters, sizes and preprocessing settings.
     Inspect {
@@ -150,6 +189,33 @@ fn run(cli: Cli) -> Result<String> {
             })
         }
         Command::Inspect { model } => nn::inspect(&model),
+        Command::Sim {
+            track,
+            controller,
+            tree,
+            light,
+            fps,
+            speed,
+            laps,
+            seconds,
+            seed,
+            report,
+            plot,
+            frames,
+        } => sim::run(&sim::SimOptions {
+            track,
+            controller,
+            tree,
+            light,
+            fps,
+            speed,
+            laps,
+            seconds,
+            seed,
+            report,
+            plot,
+            frames,
+        }),
         Command::Infer {
             model,
             input,

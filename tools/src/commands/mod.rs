@@ -2,3 +2,4 @@
 
 pub mod nn;
 pub mod preprocess;
+pub mod sim;

@@ -1,0 +1,250 @@
+//! `trajguide sim`: the closed loop in the simulated world, headless.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use image::{Rgb, RgbImage};
+use trajguide_core::control::RobotConfig;
+use trajguide_core::control::baseline::Baseline;
+use trajguide_core::guide::{Guide, Network, Steer};
+use trajguide_core::nn::{Model, fast, int8};
+use trajguide_core::tree::Follow;
+use trajguide_core::{Config, TreeSet};
+use trajguide_hal_mock::sim::track::Track;
+use trajguide_hal_mock::sim::{Expert, Report, SimConfig, World};
+
+/// Options of `trajguide sim`.
+#[derive(Clone, Debug)]
+pub struct SimOptions {
+    /// `oval`, `figure8`, `s-curve` or `random:SEED`.
+    pub track: String,
+    /// `baseline`, `expert` or a `.tgm` model.
+    pub controller: String,
+    /// Tree file; default the bundled sample tree (for the simulator's yellow tape).
+    pub tree: Option<PathBuf>,
+    /// `full` or `low`.
+    pub light: String,
+    /// Frames per second.
+    pub fps: f32,
+    /// `v_max` (m/s).
+    pub speed: f32,
+    /// Laps.
+    pub laps: u32,
+    /// Time limit (s).
+    pub seconds: f32,
+    /// Seed of the noise.
+    pub seed: u64,
+    /// REPORT.json.
+    pub report: Option<PathBuf>,
+    /// RUN.png.
+    pub plot: Option<PathBuf>,
+    /// Save the first frames here.
+    pub frames: Option<PathBuf>,
+}
+
+/// Parses a track name.
+pub fn track(name: &str) -> Result<Track> {
+    Ok(match name {
+        "oval" => Track::oval(2.0, 1.3),
+        "figure8" => Track::figure8(2.0),
+        "s-curve" => Track::s_curve(2.0),
+        other => match other.strip_prefix("random:") {
+            Some(seed) => Track::random(
+                seed.parse()
+                    .with_context(|| format!("track seed `{seed}` is not a number"))?,
+                2.0,
+            ),
+            None => bail!("track `{other}` is not one of oval, figure8, s-curve, random:SEED"),
+        },
+    })
+}
+
+/// Runs the command.
+pub fn run(o: &SimOptions) -> Result<String> {
+    let tree_bytes = match &o.tree {
+        Some(p) => std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?,
+        None => super::preprocess::SAMPLE_TREE.to_vec(),
+    };
+    let trees = TreeSet::from_json(&tree_bytes).map_err(|e| anyhow::anyhow!("tree: {e}"))?;
+    let light = match o.light.as_str() {
+        "full" => 1.0,
+        "low" => 0.45,
+        l => bail!("light `{l}` is not one of full, low"),
+    };
+    if !(o.fps > 0.0 && o.fps <= 60.0) {
+        bail!("--fps must be in (0, 60]");
+    }
+    let sim = SimConfig {
+        light,
+        fps: o.fps,
+        laps: o.laps,
+        seconds: o.seconds,
+        seed: o.seed,
+        ..SimConfig::default()
+    };
+    let mut robot = RobotConfig::default();
+    robot.v_max = o.speed;
+    let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut world = World::new(track(&o.track)?, sim);
+    if let Some(dir) = &o.frames {
+        save_frames(&world, dir)?;
+    }
+    let bar = crate::progress::bar(1000, "sim");
+    let progress = |f: f32| bar.set_position((f * 1000.0) as u64);
+    let report = match o.controller.as_str() {
+        "baseline" => drive(&mut world, Baseline::default(), &trees, &robot, progress),
+        "expert" => {
+            let e = Expert::new(world.track.clone(), world.pose.clone(), robot);
+            drive(&mut world, e, &trees, &robot, progress)
+        }
+        path => {
+            let bytes = std::fs::read(path).with_context(|| format!("cannot read model {path}"))?;
+            let model = Model::parse(&bytes).map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
+            model
+                .check_preprocess(&Config::new(), trees.trees()[0].name())
+                .map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
+            let e = |e: trajguide_core::nn::NnError| anyhow::anyhow!("{path}: {e}");
+            let mut is = vec![
+                0i32;
+                if model.is_int8() {
+                    int8::scratch_len(&model).map_err(e)?
+                } else {
+                    0
+                }
+            ];
+            let mut fs = vec![
+                0f32;
+                if model.is_int8() {
+                    0
+                } else {
+                    fast::scratch_len(&model).map_err(e)?
+                }
+            ];
+            let net = if model.is_int8() {
+                Network::Int8(int8::Engine::new(&model, &mut is).map_err(e)?)
+            } else {
+                Network::F32(fast::Engine::new(&model, &mut fs).map_err(e)?)
+            };
+            drive(&mut world, net, &trees, &robot, progress)
+        }
+    };
+    bar.finish_and_clear();
+    if let Some(p) = &o.report {
+        crate::atomic::write(p, report_json(&report).as_bytes())?;
+    }
+    if let Some(p) = &o.plot {
+        crate::pictures::save_png(&plot(&world, &report), p)?;
+    }
+    let mut s = String::new();
+    writeln!(
+        s,
+        "{} on {}: {} ({} of {} laps, {:.2} m in {:.1} s, {} frames)",
+        o.controller,
+        o.track,
+        if report.completed {
+            "completed"
+        } else {
+            "NOT completed"
+        },
+        report.laps,
+        o.laps,
+        report.progress_m,
+        report.seconds,
+        report.frames
+    )?;
+    writeln!(
+        s,
+        "cross-track error mean {:.3} m, max {:.3} m; mean speed {:.2} m/s; line lost {} times",
+        report.mean_cte_m, report.max_cte_m, report.mean_speed_mps, report.line_lost_events
+    )?;
+    for stop in &report.stops {
+        writeln!(s, "stop: {stop}")?;
+    }
+    Ok(s)
+}
+
+fn drive<S: Steer>(
+    world: &mut World,
+    steer: S,
+    trees: &TreeSet,
+    robot: &RobotConfig,
+    progress: impl FnMut(f32),
+) -> Report {
+    let mut guide: Box<Guide<S, 640, 1, 5>> = Box::new(Guide::new(
+        Config::new(),
+        trees.clone(),
+        Follow::Index(0),
+        steer,
+        *robot,
+    ));
+    world.run(&mut guide, robot, progress)
+}
+
+/// REPORT.json.
+pub fn report_json(r: &Report) -> String {
+    serde_json::json!({
+        "completed": r.completed,
+        "laps": r.laps,
+        "progress_m": r.progress_m,
+        "mean_cte_m": r.mean_cte_m,
+        "max_cte_m": r.max_cte_m,
+        "mean_speed_mps": r.mean_speed_mps,
+        "line_lost_events": r.line_lost_events,
+        "stops": r.stops,
+        "frames": r.frames,
+        "seconds": r.seconds,
+    })
+    .to_string()
+}
+
+/// Top view: the track in grey, the driven path coloured from green (on the line) to red
+/// (10 cm or more off).
+fn plot(world: &World, r: &Report) -> RgbImage {
+    let (x0, y0, x1, y1) = world.track.bounds();
+    let scale = 150.0;
+    let (w, h) = (
+        ((x1 - x0) * scale) as u32 + 60,
+        ((y1 - y0) * scale) as u32 + 60,
+    );
+    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    let to_px = |x: f32, y: f32| {
+        (
+            ((x - x0) * scale) as i64 + 30,
+            (h as i64 - 30) - ((y - y0) * scale) as i64,
+        )
+    };
+    let mut dot = |x: f32, y: f32, c: Rgb<u8>, r: i64| {
+        let (px, py) = to_px(x, y);
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (qx, qy) = (px + dx, py + dy);
+                if qx >= 0 && qy >= 0 && (qx as u32) < w && (qy as u32) < h {
+                    img.put_pixel(qx as u32, qy as u32, c);
+                }
+            }
+        }
+    };
+    for &(x, y) in world.track.points() {
+        dot(x, y, Rgb([190, 190, 190]), 3);
+    }
+    for &(x, y, e) in &r.path {
+        let t = (e / 0.1).min(1.0);
+        dot(
+            x,
+            y,
+            Rgb([(255.0 * t) as u8, (180.0 * (1.0 - t)) as u8, 40]),
+            1,
+        );
+    }
+    img
+}
+
+fn save_frames(world: &World, dir: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let (w, h) = world.config.image;
+    let mut buf = vec![0u8; w * h * 3];
+    world.render(&mut buf, 0);
+    let img = RgbImage::from_raw(w as u32, h as u32, buf).context("frame size")?;
+    crate::pictures::save_png(&img, &dir.join("frame_0000.png"))
+}
