@@ -8,10 +8,9 @@ use trajguide_core::tree::Follow;
 use trajguide_core::{Config, TreeSet};
 use trajguide_hal_mock::sim::track::Track;
 use trajguide_hal_mock::sim::{Expert, SimConfig, World};
-use trajguide_tests::fixtures;
 
 fn trees() -> TreeSet {
-    TreeSet::from_json(&std::fs::read(fixtures().join("trees/rr_line.json")).unwrap()).unwrap()
+    TreeSet::from_json(trajguide_tools::commands::sim::SIM_TREE).unwrap()
 }
 
 fn sim() -> SimConfig {
@@ -33,7 +32,7 @@ fn baseline_completes_a_lap_of_the_oval() {
         Baseline::default(),
         robot,
     );
-    let r = world.run(&mut guide, &robot, |_| {});
+    let r = world.run(&mut guide, &robot, |_| {}, &mut |_, _| {});
     eprintln!(
         "baseline: {r:?}",
         r = (
@@ -64,7 +63,7 @@ fn expert_completes_a_lap_of_the_oval() {
     let expert = Expert::new(world.track.clone(), world.pose.clone(), robot);
     let mut guide: Guide<Expert, 320, 1, 5> =
         Guide::new(Config::new(), trees(), Follow::Index(0), expert, robot);
-    let r = world.run(&mut guide, &robot, |_| {});
+    let r = world.run(&mut guide, &robot, |_| {}, &mut |_, _| {});
     eprintln!(
         "expert: {:?}",
         (

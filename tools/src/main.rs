@@ -80,6 +80,12 @@ enum Command {
         /// Noise seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Objects on the floor beside the track (a third of them of the tape's hue).
+        #[arg(long, default_value_t = 0)]
+        clutter: usize,
+        /// Objects lying across the tape.
+        #[arg(long, default_value_t = 0)]
+        occlusion: usize,
         /// Write REPORT.json.
         #[arg(long)]
         report: Option<PathBuf>,
@@ -199,6 +205,8 @@ fn run(cli: Cli) -> Result<String> {
             laps,
             seconds,
             seed,
+            clutter,
+            occlusion,
             report,
             plot,
             frames,
@@ -212,6 +220,8 @@ fn run(cli: Cli) -> Result<String> {
             laps,
             seconds,
             seed,
+            clutter,
+            occlusion,
             report,
             plot,
             frames,

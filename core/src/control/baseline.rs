@@ -42,22 +42,43 @@ impl Default for Baseline {
 impl Baseline {
     /// The line's lateral offset in the bottom `rows` rows: -1 = left edge, +1 = right edge,
     /// weighted towards nearer (lower) rows; `None` when no cell is set there.
+    ///
+    /// In each row only the run of set cells nearest the previous offset (the centre at first)
+    /// counts, so a separate blob — clutter of a similar colour — does not pull the estimate.
     pub fn offset(&self, grid: &Grid) -> Option<f32> {
         let (w, h) = (grid.width(), grid.height());
+        let half = (w as f32 - 1.0).max(1.0) / 2.0;
+        let mut expect = self.previous.map_or(half, |(e, _)| e * half + half);
         let (mut sum, mut weight) = (0.0f32, 0.0f32);
-        for y in h.saturating_sub(self.rows)..h {
-            let row_weight = 1.0 + (y + 1) as f32 / h as f32;
-            for x in 0..w {
-                if grid.get(x, y) {
-                    sum += row_weight * x as f32;
-                    weight += row_weight;
+        // From the nearest row upwards, following the line as it moves across the rows.
+        for y in (h.saturating_sub(self.rows)..h).rev() {
+            let mut best: Option<(f32, f32)> = None; // (distance, centre)
+            let mut x = 0;
+            while x < w {
+                if !grid.get(x, y) {
+                    x += 1;
+                    continue;
                 }
+                let start = x;
+                while x < w && grid.get(x, y) {
+                    x += 1;
+                }
+                let centre = (start + x - 1) as f32 / 2.0;
+                let d = (centre - expect).abs();
+                if best.is_none_or(|(bd, _)| d < bd) {
+                    best = Some((d, centre));
+                }
+            }
+            if let Some((_, centre)) = best {
+                let row_weight = 1.0 + (y + 1) as f32 / h as f32;
+                sum += row_weight * centre;
+                weight += row_weight;
+                expect = centre;
             }
         }
         if weight == 0.0 {
             return None;
         }
-        let half = (w as f32 - 1.0).max(1.0) / 2.0;
         Some((sum / weight - half) / half)
     }
 
@@ -125,5 +146,17 @@ mod tests {
                 .steer(&Grid::new(32, 32), Instant(0))
                 .is_none()
         );
+    }
+
+    #[test]
+    fn a_separate_blob_does_not_pull_the_estimate() {
+        let mut g = column(16);
+        for y in 20..32 {
+            for x in 26..32 {
+                g.set_bit(y * 32 + x, true);
+            }
+        }
+        let e = Baseline::default().offset(&g).unwrap();
+        assert!(e.abs() < 0.05, "offset {e} pulled by the blob");
     }
 }

@@ -2,13 +2,12 @@
 //! [`Guide`](trajguide_core::guide::Guide) drives in it unchanged.
 //!
 //! - [`track`] — closed tracks: oval, figure eight, S-curves, random from a seed;
-//! - [`render`] — floor texture (concrete noise, coloured tape) and a pinhole camera with D415
+//! - [`render`] — floor texture (concrete noise, coloured tape, clutter, occluders) and a pinhole camera with D415
 //!   colour intrinsics, mounted at a height and tilt, with lighting gain and sensor noise;
 //! - here — differential-drive physics with motor lag and limits, the expert demonstrator (pure
 //!   pursuit on the ground truth), and the run loop with its metrics.
 //!
-//! Not yet: clutter objects, occluders, lighting gradients and shadows, other floor textures,
-//! YUYV output, frame latency.
+//! Not yet: lighting gradients and shadows, other floor textures, YUYV output, frame latency.
 
 pub mod render;
 pub mod track;
@@ -58,6 +57,10 @@ pub struct SimConfig {
     pub max_cte: f32,
     /// Noise seed.
     pub seed: u64,
+    /// Objects on the floor beside the track.
+    pub clutter: usize,
+    /// Objects lying across the tape.
+    pub occlusion: usize,
 }
 
 impl Default for SimConfig {
@@ -76,6 +79,8 @@ impl Default for SimConfig {
             laps: 1,
             max_cte: 0.6,
             seed: 1,
+            clutter: 0,
+            occlusion: 0,
         }
     }
 }
@@ -207,7 +212,14 @@ pub struct World {
 impl World {
     /// A world around `track`.
     pub fn new(track: Track, config: SimConfig) -> World {
-        let floor = Floor::new(&track, config.tape_width, config.tape, config.seed);
+        let floor = Floor::new(
+            &track,
+            config.tape_width,
+            config.tape,
+            config.seed,
+            config.clutter,
+            config.occlusion,
+        );
         let camera_model = CameraModel::d415(
             config.image.0,
             config.image.1,
@@ -258,11 +270,14 @@ impl World {
     }
 
     /// Drives `guide` until the laps are done, the time is up, or the robot leaves the line.
+    /// `on_step` gets the fraction of the time limit used; `on_frame` every rendered frame
+    /// (number, RGB bytes).
     pub fn run<S: Steer, const W: usize, const C: usize, const K: usize>(
         &mut self,
         guide: &mut Guide<S, W, C, K>,
         robot: &RobotConfig,
         mut on_step: impl FnMut(f32),
+        on_frame: &mut dyn FnMut(u32, &[u8]),
     ) -> Report {
         let (w, h) = self.config.image;
         let mut camera = SimCamera {
@@ -285,6 +300,7 @@ impl World {
             if step % frame_every == 0 {
                 let mut buffer = std::mem::take(&mut camera.buffer);
                 self.render(&mut buffer, self.config.seed ^ step);
+                on_frame(report.frames, &buffer);
                 camera.buffer = buffer;
                 camera.pending = Some(now);
                 report.frames += 1;

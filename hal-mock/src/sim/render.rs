@@ -24,8 +24,17 @@ fn hash(mut x: u64) -> u64 {
 }
 
 impl Floor {
-    /// Paints `track` with tape of `tape_width` metres and colour `tape` on noisy concrete.
-    pub fn new(track: &Track, tape_width: f32, tape: [u8; 3], seed: u64) -> Floor {
+    /// Paints `track` with tape of `tape_width` metres and colour `tape` on noisy concrete,
+    /// then `clutter` objects beside the track (a third of them of a hue like the tape's) and
+    /// `occlusion` dark objects lying across the tape.
+    pub fn new(
+        track: &Track,
+        tape_width: f32,
+        tape: [u8; 3],
+        seed: u64,
+        clutter: usize,
+        occlusion: usize,
+    ) -> Floor {
         let (x0, y0, x1, y1) = track.bounds();
         let margin = 2.0;
         let origin = (x0 - margin, y0 - margin);
@@ -60,13 +69,66 @@ impl Floor {
                 }
             }
         }
-        Floor {
+        let mut floor = Floor {
             origin,
             width,
             height,
             texels,
             wall: [150, 150, 145],
             concrete,
+        };
+        let mut state = hash(seed ^ 0xC1u64) | 1;
+        let mut rnd = move || {
+            state = hash(state);
+            (state >> 11) as f32 / (1u64 << 53) as f32
+        };
+        let mut placed = 0;
+        let mut tries = 0;
+        while placed < clutter && tries < clutter * 50 {
+            tries += 1;
+            let (x, y) = (
+                x0 - 0.5 + rnd() * (x1 - x0 + 1.0),
+                y0 - 0.5 + rnd() * (y1 - y0 + 1.0),
+            );
+            let r = 0.04 + rnd() * 0.12;
+            if track.nearest((x, y)).1 < r + tape_width + 0.05 {
+                continue;
+            }
+            let colour = if placed % 3 == 0 {
+                // Similar hue to the tape, a little duller.
+                tape.map(|c| (c as f32 * (0.75 + 0.2 * rnd())) as u8)
+            } else {
+                [
+                    (rnd() * 255.0) as u8,
+                    (rnd() * 255.0) as u8,
+                    (rnd() * 255.0) as u8,
+                ]
+            };
+            floor.disc(x, y, r, colour);
+            placed += 1;
+        }
+        let n = track.points().len();
+        for k in 0..occlusion {
+            let i =
+                ((k as f32 + 0.3 + 0.4 * rnd()) / occlusion.max(1) as f32 * n as f32) as usize % n;
+            let (x, y) = track.points()[i];
+            floor.disc(x, y, 0.05 + rnd() * 0.05, [55, 52, 50]);
+        }
+        floor
+    }
+
+    fn disc(&mut self, x: f32, y: f32, r: f32, colour: [u8; 3]) {
+        let (cx, cy) = (
+            (x - self.origin.0) * TEXELS_PER_M,
+            (y - self.origin.1) * TEXELS_PER_M,
+        );
+        let rt = r * TEXELS_PER_M;
+        for ty in (cy - rt).max(0.0) as usize..((cy + rt) as usize + 1).min(self.height) {
+            for tx in (cx - rt).max(0.0) as usize..((cx + rt) as usize + 1).min(self.width) {
+                if (tx as f32 - cx).powi(2) + (ty as f32 - cy).powi(2) <= rt * rt {
+                    self.texels[ty * self.width + tx] = colour;
+                }
+            }
         }
     }
 

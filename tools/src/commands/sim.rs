@@ -14,6 +14,9 @@ use trajguide_core::{Config, TreeSet};
 use trajguide_hal_mock::sim::track::Track;
 use trajguide_hal_mock::sim::{Expert, Report, SimConfig, World};
 
+/// The hand-made tree for the simulator's default yellow tape (see the file's note).
+pub const SIM_TREE: &[u8] = include_bytes!("../../../assets/trees/sim_yellow.json");
+
 /// Options of `trajguide sim`.
 #[derive(Clone, Debug)]
 pub struct SimOptions {
@@ -21,7 +24,7 @@ pub struct SimOptions {
     pub track: String,
     /// `baseline`, `expert` or a `.tgm` model.
     pub controller: String,
-    /// Tree file; default the bundled sample tree (for the simulator's yellow tape).
+    /// Tree file; default the bundled hand-made tree for the simulator's yellow tape.
     pub tree: Option<PathBuf>,
     /// `full` or `low`.
     pub light: String,
@@ -35,6 +38,10 @@ pub struct SimOptions {
     pub seconds: f32,
     /// Seed of the noise.
     pub seed: u64,
+    /// Clutter objects.
+    pub clutter: usize,
+    /// Occluders across the tape.
+    pub occlusion: usize,
     /// REPORT.json.
     pub report: Option<PathBuf>,
     /// RUN.png.
@@ -64,7 +71,7 @@ pub fn track(name: &str) -> Result<Track> {
 pub fn run(o: &SimOptions) -> Result<String> {
     let tree_bytes = match &o.tree {
         Some(p) => std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?,
-        None => super::preprocess::SAMPLE_TREE.to_vec(),
+        None => SIM_TREE.to_vec(),
     };
     let trees = TreeSet::from_json(&tree_bytes).map_err(|e| anyhow::anyhow!("tree: {e}"))?;
     let light = match o.light.as_str() {
@@ -81,6 +88,8 @@ pub fn run(o: &SimOptions) -> Result<String> {
         laps: o.laps,
         seconds: o.seconds,
         seed: o.seed,
+        clutter: o.clutter,
+        occlusion: o.occlusion,
         ..SimConfig::default()
     };
     let mut robot = RobotConfig::default();
@@ -88,15 +97,23 @@ pub fn run(o: &SimOptions) -> Result<String> {
     let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut world = World::new(track(&o.track)?, sim);
     if let Some(dir) = &o.frames {
-        save_frames(&world, dir)?;
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
+    let frames = o.frames.as_deref();
     let bar = crate::progress::bar(1000, "sim");
     let progress = |f: f32| bar.set_position((f * 1000.0) as u64);
     let report = match o.controller.as_str() {
-        "baseline" => drive(&mut world, Baseline::default(), &trees, &robot, progress),
+        "baseline" => drive(
+            &mut world,
+            Baseline::default(),
+            &trees,
+            &robot,
+            progress,
+            frames,
+        ),
         "expert" => {
             let e = Expert::new(world.track.clone(), world.pose.clone(), robot);
-            drive(&mut world, e, &trees, &robot, progress)
+            drive(&mut world, e, &trees, &robot, progress, frames)
         }
         path => {
             let bytes = std::fs::read(path).with_context(|| format!("cannot read model {path}"))?;
@@ -126,7 +143,7 @@ pub fn run(o: &SimOptions) -> Result<String> {
             } else {
                 Network::F32(fast::Engine::new(&model, &mut fs).map_err(e)?)
             };
-            drive(&mut world, net, &trees, &robot, progress)
+            drive(&mut world, net, &trees, &robot, progress, frames)
         }
     };
     bar.finish_and_clear();
@@ -170,6 +187,7 @@ fn drive<S: Steer>(
     trees: &TreeSet,
     robot: &RobotConfig,
     progress: impl FnMut(f32),
+    frames: Option<&std::path::Path>,
 ) -> Report {
     let mut guide: Box<Guide<S, 640, 1, 5>> = Box::new(Guide::new(
         Config::new(),
@@ -178,7 +196,16 @@ fn drive<S: Steer>(
         steer,
         *robot,
     ));
-    world.run(&mut guide, robot, progress)
+    let (w, h) = world.config.image;
+    let mut save = |n: u32, rgb: &[u8]| {
+        // Every 6th frame (one per second at the default rate), the first 60 of them.
+        if let Some(dir) = frames.filter(|_| n % 6 == 0 && n < 360) {
+            if let Some(img) = RgbImage::from_raw(w as u32, h as u32, rgb.to_vec()) {
+                let _ = crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}.png")));
+            }
+        }
+    };
+    world.run(&mut guide, robot, progress, &mut save)
 }
 
 /// REPORT.json.
@@ -238,13 +265,4 @@ fn plot(world: &World, r: &Report) -> RgbImage {
         );
     }
     img
-}
-
-fn save_frames(world: &World, dir: &std::path::Path) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let (w, h) = world.config.image;
-    let mut buf = vec![0u8; w * h * 3];
-    world.render(&mut buf, 0);
-    let img = RgbImage::from_raw(w as u32, h as u32, buf).context("frame size")?;
-    crate::pictures::save_png(&img, &dir.join("frame_0000.png"))
 }
