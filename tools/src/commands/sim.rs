@@ -199,10 +199,10 @@ fn drive<S: Steer>(
     let (w, h) = world.config.image;
     let mut save = |n: u32, rgb: &[u8]| {
         // Every 6th frame (one per second at the default rate), the first 60 of them.
-        if let Some(dir) = frames.filter(|_| n % 6 == 0 && n < 360) {
-            if let Some(img) = RgbImage::from_raw(w as u32, h as u32, rgb.to_vec()) {
-                let _ = crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}.png")));
-            }
+        let dir = frames.filter(|_| n.is_multiple_of(6) && n < 360);
+        if let (Some(dir), Some(img)) = (dir, RgbImage::from_raw(w as u32, h as u32, rgb.to_vec()))
+        {
+            let _ = crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}.png")));
         }
     };
     world.run(&mut guide, robot, progress, &mut save)
