@@ -292,6 +292,7 @@ impl World {
         let mut report = Report::default();
         let (i0, _) = self.track.nearest((self.pose.get().0, self.pose.get().1));
         let mut last_arc = self.track.arc(i0);
+        let mut last_index = i0;
         let (mut cte_sum, mut speed_sum) = (0.0f64, 0.0f64);
         let steps = (self.config.seconds * self.config.rate) as u64;
         let mut step = 0;
@@ -319,7 +320,8 @@ impl World {
             }
             self.physics(drive.command, dt, robot);
             let (x, y, _) = self.pose.get();
-            let (i, cte) = self.track.nearest((x, y));
+            let (i, cte) = self.track.nearest_near((x, y), last_index, 150);
+            last_index = i;
             let arc = self.track.arc(i);
             let len = self.track.length();
             let mut d = arc - last_arc;

@@ -102,6 +102,22 @@ impl Track {
         (best.0, best.1.sqrt())
     }
 
+    /// Like [`nearest`](Track::nearest) but only within `window` points of `hint`, so that
+    /// progress follows the robot through the crossing of a figure eight.
+    pub fn nearest_near(&self, p: (f32, f32), hint: usize, window: usize) -> (usize, f32) {
+        let n = self.points.len();
+        let mut best = (hint % n, f32::MAX);
+        for k in 0..=2 * window {
+            let i = (hint + n + k - window.min(n)) % n;
+            let q = self.points[i];
+            let d = (q.0 - p.0).powi(2) + (q.1 - p.1).powi(2);
+            if d < best.1 {
+                best = (i, d);
+            }
+        }
+        (best.0, best.1.sqrt())
+    }
+
     /// Arc length at point `i`.
     pub fn arc(&self, i: usize) -> f32 {
         self.arc[i % self.arc.len()]
