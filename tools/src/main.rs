@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_hal_linux::files::RawSpec;
-use trajguide_tools::commands::{nn, preprocess, sim};
+use trajguide_tools::commands::{dataset, nn, preprocess, sim};
 
 #[derive(Parser)]
 #[command(
@@ -96,6 +96,9 @@ enum Command {
         #[arg(long)]
         frames: Option<PathBuf>,
     },
+    /// Datasets for training.
+    #[command(subcommand)]
+    Dataset(DatasetCommand),
     /// Prints a model file's header, layers, parameters, sizes and preprocessing settings.
     Inspect {
         /// Model file (.tgm).
@@ -163,6 +166,33 @@ enum Command {
     },
 }
 
+#[derive(Subcommand)]
+enum DatasetCommand {
+    /// The expert drives generated tracks in varied conditions (light, camera tilt and height,
+    /// frame rate, clutter, occlusion); every frame is preprocessed as on the robot and written
+    /// with the expert's unit-length (linear, angular) command. Uses all cores.
+    Synth {
+        /// Generated tracks.
+        #[arg(long, default_value_t = 20)]
+        tracks: usize,
+        /// Frames in all.
+        #[arg(long, default_value_t = 2000)]
+        frames: usize,
+        /// mixed, full or low.
+        #[arg(long, default_value = "mixed")]
+        light: String,
+        /// Seed of tracks and conditions.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Also write every row mirrored left-right with the angular velocity negated.
+        #[arg(long)]
+        mirror: bool,
+        /// Output CSV.
+        #[arg(long)]
+        output: PathBuf,
+    },
+}
+
 fn run(cli: Cli) -> Result<String> {
     match cli.command {
         Command::Convert {
@@ -195,6 +225,28 @@ fn run(cli: Cli) -> Result<String> {
             })
         }
         Command::Inspect { model } => nn::inspect(&model),
+        Command::Dataset(DatasetCommand::Synth {
+            tracks,
+            frames,
+            light,
+            seed,
+            mirror,
+            output,
+        }) => {
+            let trees = trajguide_core::TreeSet::from_json(sim::SIM_TREE)
+                .map_err(|e| anyhow::anyhow!("sim tree: {e}"))?;
+            dataset::synth(
+                &dataset::SynthOptions {
+                    tracks,
+                    frames,
+                    light,
+                    seed,
+                    mirror,
+                    output,
+                },
+                &trees,
+            )
+        }
         Command::Sim {
             track,
             controller,

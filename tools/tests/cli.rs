@@ -333,3 +333,81 @@ fn bad_model_files_give_one_error_line() {
         "a failed conversion left an output file"
     );
 }
+
+#[test]
+fn sim_writes_a_report_and_a_plot() {
+    let d = scratch("sim");
+    let o = trajguide(
+        &[
+            "sim",
+            "--track",
+            "s-curve",
+            "--report",
+            "r.json",
+            "--plot",
+            "run.png",
+            "--seconds",
+            "60",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("r.json")).unwrap()).unwrap();
+    for key in [
+        "completed",
+        "laps",
+        "progress_m",
+        "mean_cte_m",
+        "max_cte_m",
+        "mean_speed_mps",
+        "line_lost_events",
+        "stops",
+        "frames",
+    ] {
+        assert!(!r[key].is_null(), "{key} missing in {r}");
+    }
+    assert_eq!(r["completed"], true, "{r}");
+    assert!(d.join("run.png").is_file());
+    let o = trajguide(&["sim", "--track", "spiral"], &d);
+    assert!(!o.status.success() && stderr(&o).contains("track `spiral`"));
+}
+
+#[test]
+fn dataset_synth_writes_unit_targets_and_mirrors() {
+    let d = scratch("synth");
+    let o = trajguide(
+        &[
+            "dataset", "synth", "--tracks", "2", "--frames", "24", "--mirror", "--output", "d.csv",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(d.join("d.csv")).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    assert!(header.starts_with("p0,p1,") && header.ends_with("p1023,linear,angular,run"));
+    let rows: Vec<Vec<f32>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert!(rows.len() >= 48, "{} rows", rows.len());
+    for pair in rows.chunks_exact(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        assert!(
+            ((a[1024].powi(2) + a[1025].powi(2)).sqrt() - 1.0).abs() < 1e-4,
+            "target not unit length"
+        );
+        assert_eq!(a[1025], -b[1025], "mirrored row negates angular");
+        for y in 0..32 {
+            for x in 0..32 {
+                assert_eq!(a[y * 32 + x], b[y * 32 + 31 - x], "mirrored grid");
+            }
+        }
+    }
+    let ones: f32 = rows
+        .iter()
+        .map(|r| r[..1024].iter().sum::<f32>())
+        .sum::<f32>()
+        / rows.len() as f32;
+    assert!(ones > 10.0 && ones < 300.0, "mean set bits {ones}");
+}

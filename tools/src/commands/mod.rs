@@ -1,5 +1,6 @@
 //! The subcommands of `trajguide`, one module each; `main.rs` only parses arguments.
 
+pub mod dataset;
 pub mod nn;
 pub mod preprocess;
 pub mod sim;

@@ -1,0 +1,157 @@
+//! `trajguide dataset synth`: the expert drives generated tracks in varied conditions; every
+//! camera frame is preprocessed exactly as on the robot and written with the expert's command.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use trajguide_core::control::RobotConfig;
+use trajguide_core::guide::Guide;
+use trajguide_core::preprocess::Grid;
+use trajguide_core::tree::Follow;
+use trajguide_core::{Config, Frame, PixelFormat, Preprocessor, TreeSet};
+use trajguide_hal_mock::sim::track::Track;
+use trajguide_hal_mock::sim::{Expert, SimConfig, World};
+
+/// Options of `trajguide dataset synth`.
+#[derive(Clone, Debug)]
+pub struct SynthOptions {
+    /// Number of generated tracks.
+    pub tracks: usize,
+    /// Frames in all (spread over the tracks).
+    pub frames: usize,
+    /// `mixed`, `full` or `low`.
+    pub light: String,
+    /// Seed of the tracks and conditions.
+    pub seed: u64,
+    /// Add each row mirrored left-right with the angular velocity negated.
+    pub mirror: bool,
+    /// Output CSV.
+    pub output: PathBuf,
+}
+
+fn rng(seed: u64) -> impl FnMut() -> f32 {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f32 / (1u64 << 53) as f32
+    }
+}
+
+fn row(out: &mut String, grid: &Grid, l: f32, a: f32, run: usize, mirror: bool) {
+    let (w, h) = (grid.width(), grid.height());
+    for y in 0..h {
+        for x in 0..w {
+            let src = if mirror { w - 1 - x } else { x };
+            out.push(if grid.get(src, y) { '1' } else { '0' });
+            out.push(',');
+        }
+    }
+    let _ = writeln!(out, "{l},{},{run}", if mirror { -a } else { a });
+}
+
+/// Rows (CSV text) for track number `k`.
+fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet) -> String {
+    let mut r = rng(o.seed ^ (k as u64 * 7919));
+    let light = match o.light.as_str() {
+        "full" => 1.0,
+        "low" => 0.45,
+        _ => 0.45 + 0.55 * r(),
+    };
+    let fps = [6.0, 10.0, 15.0][(r() * 3.0) as usize % 3];
+    let sim = SimConfig {
+        light,
+        fps,
+        mount: (0.45 + 0.1 * r(), 35.0 + 10.0 * r()),
+        clutter: (r() * 20.0) as usize,
+        occlusion: (r() * 4.0) as usize,
+        laps: 100,
+        seconds: frames as f32 / fps,
+        seed: o.seed ^ k as u64,
+        ..SimConfig::default()
+    };
+    let robot = RobotConfig::default();
+    let mut world = World::new(Track::random(o.seed.wrapping_add(k as u64), 1.6 + r()), sim);
+    let expert = Expert::new(world.track.clone(), world.pose.clone(), robot);
+    let probe = Expert::new(world.track.clone(), world.pose.clone(), robot);
+    let mut guide: Box<Guide<Expert, 640, 1, 5>> = Box::new(Guide::new(
+        Config::new(),
+        trees.clone(),
+        Follow::Index(0),
+        expert,
+        robot,
+    ));
+    let mut pre: Box<Preprocessor<640, 1, 5>> = Box::default();
+    let config = Config::new();
+    let (w, h) = world.config.image;
+    let mut text = String::new();
+    let mut record = |_: u32, rgb: &[u8]| {
+        let Ok(frame) = Frame::new(rgb, w, h, PixelFormat::Rgb888) else {
+            return;
+        };
+        let Ok(out) = pre.process(&frame, &trees.trees()[..1], &config) else {
+            return;
+        };
+        let Some(grid) = out.grid(0) else { return };
+        let (l, a) = probe.direction();
+        row(&mut text, grid, l, a, k, false);
+        if o.mirror {
+            row(&mut text, grid, l, a, k, true);
+        }
+    };
+    world.run(&mut guide, &robot, |_| {}, &mut record);
+    text
+}
+
+/// Runs the command on both cores.
+pub fn synth(o: &SynthOptions, trees: &TreeSet) -> Result<String> {
+    if o.tracks == 0 || o.frames == 0 {
+        bail!("--tracks and --frames must be positive");
+    }
+    if !matches!(o.light.as_str(), "mixed" | "full" | "low") {
+        bail!("light `{}` is not one of mixed, full, low", o.light);
+    }
+    let per_track = o.frames.div_ceil(o.tracks);
+    let bar = crate::progress::bar(o.tracks as u64, "dataset");
+    let workers = std::thread::available_parallelism()
+        .map_or(2, |n| n.get())
+        .clamp(1, 8);
+    let mut parts: Vec<String> = vec![String::new(); o.tracks];
+    std::thread::scope(|scope| {
+        let chunks: Vec<(usize, &mut [String])> = {
+            let mut v = Vec::new();
+            let size = o.tracks.div_ceil(workers);
+            for (c, chunk) in parts.chunks_mut(size).enumerate() {
+                v.push((c * size, chunk));
+            }
+            v
+        };
+        for (first, chunk) in chunks {
+            let bar = bar.clone();
+            scope.spawn(move || {
+                for (j, slot) in chunk.iter_mut().enumerate() {
+                    *slot = one_track(o, first + j, per_track, trees);
+                    bar.inc(1);
+                }
+            });
+        }
+    });
+    bar.finish_and_clear();
+    let mut csv = (0..1024)
+        .map(|i| format!("p{i}"))
+        .collect::<Vec<_>>()
+        .join(",");
+    csv.push_str(",linear,angular,run\n");
+    let rows: usize = parts.iter().map(|p| p.lines().count()).sum();
+    for p in &parts {
+        csv.push_str(p);
+    }
+    crate::atomic::write(&o.output, csv.as_bytes())?;
+    Ok(format!(
+        "{rows} rows from {} tracks -> {}\n",
+        o.tracks,
+        o.output.display()
+    ))
+}
