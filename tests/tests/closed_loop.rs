@@ -86,3 +86,30 @@ fn expert_completes_a_lap_of_the_oval() {
         r.mean_cte_m
     );
 }
+
+/// The survey mask marks exactly the pixels that show tape.
+#[test]
+fn survey_mask_matches_the_rendered_tape() {
+    use trajguide_hal_mock::sim::tape_colour;
+    let blue = tape_colour("blue").unwrap();
+    let cfg = SimConfig {
+        tape: blue,
+        noise: 0,
+        clutter: 10,
+        occlusion: 3,
+        image: (320, 240),
+        ..SimConfig::default()
+    };
+    let world = World::new(Track::oval(2.0, 1.3), cfg);
+    let (mut rgb, mut mask) = (vec![0u8; 320 * 240 * 3], vec![0u8; 320 * 240]);
+    world.render(&mut rgb, 1);
+    world.render_mask(&mut mask);
+    let tape_pixels = mask.iter().filter(|&&m| m == 255).count();
+    assert!(
+        tape_pixels > 1000,
+        "the start view shows the tape ({tape_pixels} pixels)"
+    );
+    for (m, px) in mask.iter().zip(rgb.chunks_exact(3)) {
+        assert_eq!(*m == 255, px == blue, "mask and image disagree at {px:?}");
+    }
+}

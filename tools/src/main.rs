@@ -191,6 +191,21 @@ enum DatasetCommand {
         #[arg(long)]
         output: PathBuf,
     },
+    /// Renders survey images with ground-truth line masks (white = line) for threshold training.
+    Survey {
+        /// Tape colour: yellow, blue, red, green or black.
+        #[arg(long, default_value = "yellow")]
+        color: String,
+        /// Number of images.
+        #[arg(long, default_value_t = 20)]
+        count: usize,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output directory.
+        #[arg(long)]
+        output: PathBuf,
+    },
 }
 
 fn run(cli: Cli) -> Result<String> {
@@ -225,6 +240,17 @@ fn run(cli: Cli) -> Result<String> {
             })
         }
         Command::Inspect { model } => nn::inspect(&model),
+        Command::Dataset(DatasetCommand::Survey {
+            color,
+            count,
+            seed,
+            output,
+        }) => dataset::survey(&dataset::SurveyOptions {
+            color,
+            count,
+            seed,
+            output,
+        }),
         Command::Dataset(DatasetCommand::Synth {
             tracks,
             frames,

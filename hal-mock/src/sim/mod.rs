@@ -25,6 +25,18 @@ use trajguide_core::{Frame, PixelFormat};
 use render::{CameraModel, Floor};
 use track::Track;
 
+/// Tape colours by name (RGB).
+pub fn tape_colour(name: &str) -> Option<[u8; 3]> {
+    Some(match name {
+        "yellow" => [215, 225, 45],
+        "blue" => [30, 70, 200],
+        "red" => [200, 35, 40],
+        "green" => [40, 170, 70],
+        "black" => [25, 25, 28],
+        _ => return None,
+    })
+}
+
 /// A robot pose: x, y (m) and heading (rad, counter-clockwise from +x).
 pub type Pose = (f32, f32, f32);
 
@@ -247,6 +259,12 @@ impl World {
             seed,
             out,
         );
+    }
+
+    /// The ground-truth mask (255 = tape) of the camera's view from the current pose.
+    pub fn render_mask(&self, out: &mut [u8]) {
+        self.camera_model
+            .render_mask(&self.floor, self.pose.get(), out);
     }
 
     fn physics(&mut self, command: WheelSpeeds, dt: f32, robot: &RobotConfig) {

@@ -14,6 +14,8 @@ pub struct Floor {
     texels: Vec<[u8; 3]>,
     wall: [u8; 3],
     concrete: [u8; 3],
+    /// Ground truth: which texels show tape (after clutter and occluders are painted).
+    tape_mask: Vec<bool>,
 }
 
 fn hash(mut x: u64) -> u64 {
@@ -47,6 +49,7 @@ impl Floor {
                 concrete.map(|c| (c as i32 + n).clamp(0, 255) as u8)
             })
             .collect();
+        let mut tape_mask = vec![false; width * height];
         let r = (tape_width / 2.0 * TEXELS_PER_M).ceil() as i64;
         let r2 = (tape_width / 2.0 * TEXELS_PER_M).powi(2);
         for &(px, py) in track.points() {
@@ -65,6 +68,7 @@ impl Floor {
                         && (ty as usize) < height
                     {
                         texels[ty as usize * width + tx as usize] = tape;
+                        tape_mask[ty as usize * width + tx as usize] = true;
                     }
                 }
             }
@@ -76,6 +80,7 @@ impl Floor {
             texels,
             wall: [150, 150, 145],
             concrete,
+            tape_mask,
         };
         let mut state = hash(seed ^ 0xC1u64) | 1;
         let mut rnd = move || {
@@ -127,6 +132,7 @@ impl Floor {
             for tx in (cx - rt).max(0.0) as usize..((cx + rt) as usize + 1).min(self.width) {
                 if (tx as f32 - cx).powi(2) + (ty as f32 - cy).powi(2) <= rt * rt {
                     self.texels[ty * self.width + tx] = colour;
+                    self.tape_mask[ty * self.width + tx] = false;
                 }
             }
         }
@@ -141,6 +147,18 @@ impl Floor {
             return self.concrete;
         }
         self.texels[ty as usize * self.width + tx as usize]
+    }
+
+    /// Whether world point `(x, y)` shows tape.
+    #[inline]
+    pub fn is_tape(&self, x: f32, y: f32) -> bool {
+        let tx = ((x - self.origin.0) * TEXELS_PER_M) as isize;
+        let ty = ((y - self.origin.1) * TEXELS_PER_M) as isize;
+        tx >= 0
+            && ty >= 0
+            && (tx as usize) < self.width
+            && (ty as usize) < self.height
+            && self.tape_mask[ty as usize * self.width + tx as usize]
     }
 
     /// The colour of whatever lies above the horizon.
@@ -208,6 +226,18 @@ impl CameraModel {
             }
         }
         rays
+    }
+
+    /// The ground-truth line mask of the view from `pose`: 255 where the pixel sees tape.
+    pub fn render_mask(&self, floor: &Floor, pose: (f32, f32, f32), out: &mut [u8]) {
+        let (x, y, th) = pose;
+        let (s, c) = th.sin_cos();
+        for (ray, m) in self.rays.iter().zip(out.iter_mut()) {
+            *m = match ray {
+                Some((f, l)) if floor.is_tape(x + f * c - l * s, y + f * s + l * c) => 255,
+                _ => 0,
+            };
+        }
     }
 
     /// Renders the view from pose `(x, y, heading)` into `out` (RGB, `width * height * 3`),

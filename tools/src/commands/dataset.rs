@@ -155,3 +155,73 @@ pub fn synth(o: &SynthOptions, trees: &TreeSet) -> Result<String> {
         o.output.display()
     ))
 }
+
+/// Options of `trajguide dataset survey`.
+#[derive(Clone, Debug)]
+pub struct SurveyOptions {
+    /// Tape colour name (yellow, blue, red, green, black).
+    pub color: String,
+    /// Number of images.
+    pub count: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Output directory.
+    pub output: PathBuf,
+}
+
+/// Renders survey images with their ground-truth line masks (white = line): the input of the
+/// threshold trainer. Poses are near the line in varied light, with clutter and occluders.
+pub fn survey(o: &SurveyOptions) -> Result<String> {
+    let Some(tape) = trajguide_hal_mock::sim::tape_colour(&o.color) else {
+        bail!(
+            "colour `{}` is not one of yellow, blue, red, green, black",
+            o.color
+        );
+    };
+    std::fs::create_dir_all(&o.output)?;
+    let bar = crate::progress::bar(o.count as u64, "survey");
+    for i in 0..o.count {
+        let mut r = rng(o.seed ^ (i as u64 * 104_729));
+        let sim = SimConfig {
+            tape,
+            light: 0.45 + 0.55 * r(),
+            mount: (0.45 + 0.1 * r(), 35.0 + 10.0 * r()),
+            clutter: 10 + (r() * 20.0) as usize,
+            occlusion: (r() * 4.0) as usize,
+            seed: o.seed ^ i as u64,
+            ..SimConfig::default()
+        };
+        let world = World::new(Track::random(o.seed.wrapping_add(i as u64), 1.6 + r()), sim);
+        let pts = world.track.points();
+        let k = (r() * pts.len() as f32) as usize % pts.len();
+        let (p, q) = (pts[k], pts[(k + 5) % pts.len()]);
+        let heading = (q.1 - p.1).atan2(q.0 - p.0) + (r() - 0.5) * 0.7;
+        let side = (r() - 0.5) * 0.3;
+        world.pose.set((
+            p.0 - side * heading.sin(),
+            p.1 + side * heading.cos(),
+            heading,
+        ));
+        let (w, h) = world.config.image;
+        let (mut rgb, mut mask) = (vec![0u8; w * h * 3], vec![0u8; w * h]);
+        world.render(&mut rgb, o.seed ^ i as u64);
+        world.render_mask(&mut mask);
+        let img = image::RgbImage::from_raw(w as u32, h as u32, rgb).expect("sizes agree");
+        let m = image::GrayImage::from_raw(w as u32, h as u32, mask).expect("sizes agree");
+        crate::pictures::save_png(&img, &o.output.join(format!("survey_{i:04}.png")))?;
+        let mut bytes = Vec::new();
+        m.write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )?;
+        crate::atomic::write(&o.output.join(format!("survey_{i:04}_mask.png")), &bytes)?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(format!(
+        "{} survey images and masks ({} tape) in {}\n",
+        o.count,
+        o.color,
+        o.output.display()
+    ))
+}
