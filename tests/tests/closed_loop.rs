@@ -21,21 +21,19 @@ fn sim() -> SimConfig {
     }
 }
 
-#[test]
-fn baseline_completes_a_lap_of_the_oval() {
+/// Drives one lap of the default oval with `steer` through the real `Guide::step`.
+fn lap<S: trajguide_core::guide::Steer>(
+    make: impl FnOnce(&World, RobotConfig) -> S,
+) -> trajguide_hal_mock::sim::Report {
     let robot = RobotConfig::default();
     let mut world = World::new(Track::oval(2.0, 1.3), sim());
-    let mut guide: Guide<Baseline, 320, 1, 5> = Guide::new(
-        Config::new(),
-        trees(),
-        Follow::Index(0),
-        Baseline::default(),
-        robot,
-    );
+    let steer = make(&world, robot);
+    let mut guide: Guide<S, 320, 1, 5> =
+        Guide::new(Config::new(), trees(), Follow::Index(0), steer, robot);
     let r = world.run(&mut guide, &robot, |_| {}, &mut |_, _| {});
     eprintln!(
-        "baseline: {r:?}",
-        r = (
+        "{:?}",
+        (
             r.completed,
             r.seconds,
             r.mean_cte_m,
@@ -44,6 +42,12 @@ fn baseline_completes_a_lap_of_the_oval() {
             &r.stops
         )
     );
+    r
+}
+
+#[test]
+fn baseline_completes_a_lap_of_the_oval() {
+    let r = lap(|_, _| Baseline::default());
     assert!(
         r.completed,
         "baseline did not finish: {:?}",
@@ -58,23 +62,7 @@ fn baseline_completes_a_lap_of_the_oval() {
 
 #[test]
 fn expert_completes_a_lap_of_the_oval() {
-    let robot = RobotConfig::default();
-    let mut world = World::new(Track::oval(2.0, 1.3), sim());
-    let expert = Expert::new(world.track.clone(), world.pose.clone(), robot);
-    let mut guide: Guide<Expert, 320, 1, 5> =
-        Guide::new(Config::new(), trees(), Follow::Index(0), expert, robot);
-    let r = world.run(&mut guide, &robot, |_| {}, &mut |_, _| {});
-    eprintln!(
-        "expert: {:?}",
-        (
-            r.completed,
-            r.seconds,
-            r.mean_cte_m,
-            r.max_cte_m,
-            r.mean_speed_mps,
-            &r.stops
-        )
-    );
+    let r = lap(|w, robot| Expert::new(w.track.clone(), w.pose.clone(), robot));
     assert!(
         r.completed,
         "expert did not finish: {:?}",
