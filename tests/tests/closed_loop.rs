@@ -75,6 +75,22 @@ fn expert_completes_a_lap_of_the_oval() {
     );
 }
 
+#[test]
+fn a_human_like_expert_still_completes_the_lap() {
+    let r = lap(|w, robot| {
+        let mut e = Expert::new(w.track.clone(), w.pose.clone(), robot);
+        e.reaction_s = 0.25;
+        e.noise = 0.1;
+        e
+    });
+    assert!(r.completed, "{:?}", (r.progress_m, r.max_cte_m));
+    let crisp = lap(|w, robot| Expert::new(w.track.clone(), w.pose.clone(), robot));
+    assert!(
+        r.mean_cte_m > crisp.mean_cte_m,
+        "delay and noise must cost accuracy"
+    );
+}
+
 /// The survey mask marks exactly the pixels that show tape.
 #[test]
 fn survey_mask_matches_the_rendered_tape() {

@@ -80,6 +80,9 @@ enum Command {
         /// Noise seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Tape colour: yellow, blue, red, green or black (all but yellow need --tree).
+        #[arg(long, default_value = "yellow")]
+        color: String,
         /// Objects on the floor beside the track (a third of them of the tape's hue).
         #[arg(long, default_value_t = 0)]
         clutter: usize,
@@ -285,6 +288,7 @@ fn run(cli: Cli) -> Result<String> {
             seed,
             clutter,
             occlusion,
+            color,
             report,
             plot,
             frames,
@@ -300,6 +304,7 @@ fn run(cli: Cli) -> Result<String> {
             seed,
             clutter,
             occlusion,
+            color,
             report,
             plot,
             frames,

@@ -145,6 +145,13 @@ pub struct Expert {
     /// Look-ahead distance (m).
     pub lookahead: f32,
     robot: RobotConfig,
+    /// Human-like reaction delay (s): the command answers the view this long ago.
+    pub reaction_s: f32,
+    /// Human-like noise: uniform ± this much added to the angular command (before
+    /// renormalising).
+    pub noise: f32,
+    history: std::collections::VecDeque<(Instant, (f32, f32))>,
+    rng: u64,
 }
 
 impl Expert {
@@ -155,6 +162,10 @@ impl Expert {
             pose,
             lookahead: 0.5,
             robot,
+            reaction_s: 0.0,
+            noise: 0.0,
+            history: std::collections::VecDeque::new(),
+            rng: 0x2545_F491_4F6C_DD1D,
         }
     }
 
@@ -176,8 +187,22 @@ impl Expert {
 }
 
 impl Steer for Expert {
-    fn steer(&mut self, _grid: &Grid, _now: Instant) -> Option<(f32, f32)> {
-        Some(self.direction())
+    fn steer(&mut self, _grid: &Grid, now: Instant) -> Option<(f32, f32)> {
+        self.history.push_back((now, self.direction()));
+        // The newest command that is at least `reaction_s` old (the oldest one at first).
+        while self.history.len() > 1 && now.seconds_since(self.history[1].0) >= self.reaction_s {
+            self.history.pop_front();
+        }
+        let (l, mut a) = self.history[0].1;
+        if self.noise > 0.0 {
+            self.rng ^= self.rng << 13;
+            self.rng ^= self.rng >> 7;
+            self.rng ^= self.rng << 17;
+            let u = (self.rng >> 11) as f32 / (1u64 << 53) as f32;
+            a += (2.0 * u - 1.0) * self.noise;
+        }
+        let n = (l * l + a * a).sqrt().max(1e-6);
+        Some((l / n, a / n))
     }
 }
 

@@ -48,6 +48,8 @@ pub struct SimOptions {
     pub plot: Option<PathBuf>,
     /// Save the first frames here.
     pub frames: Option<PathBuf>,
+    /// Tape colour name.
+    pub color: String,
 }
 
 /// Parses a track name.
@@ -69,9 +71,19 @@ pub fn track(name: &str) -> Result<Track> {
 
 /// Runs the command.
 pub fn run(o: &SimOptions) -> Result<String> {
+    let Some(tape) = trajguide_hal_mock::sim::tape_colour(&o.color) else {
+        bail!(
+            "colour `{}` is not one of yellow, blue, red, green, black",
+            o.color
+        );
+    };
     let tree_bytes = match &o.tree {
         Some(p) => std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?,
-        None => SIM_TREE.to_vec(),
+        None if o.color == "yellow" => SIM_TREE.to_vec(),
+        None => bail!(
+            "no built-in tree for `{}` tape yet (only yellow has a hand-made one): pass --tree",
+            o.color
+        ),
     };
     let trees = TreeSet::from_json(&tree_bytes).map_err(|e| anyhow::anyhow!("tree: {e}"))?;
     let light = match o.light.as_str() {
@@ -90,6 +102,7 @@ pub fn run(o: &SimOptions) -> Result<String> {
         seed: o.seed,
         clutter: o.clutter,
         occlusion: o.occlusion,
+        tape,
         ..SimConfig::default()
     };
     let mut robot = RobotConfig::default();
@@ -197,12 +210,23 @@ fn drive<S: Steer>(
         *robot,
     ));
     let (w, h) = world.config.image;
+    let mut pre: Box<trajguide_core::Preprocessor<640, 1, 5>> = Box::default();
     let mut save = |n: u32, rgb: &[u8]| {
         // Every 6th frame (one per second at the default rate), the first 60 of them.
-        let dir = frames.filter(|_| n.is_multiple_of(6) && n < 360);
-        if let (Some(dir), Some(img)) = (dir, RgbImage::from_raw(w as u32, h as u32, rgb.to_vec()))
-        {
+        let Some(dir) = frames.filter(|_| n.is_multiple_of(6) && n < 360) else {
+            return;
+        };
+        if let Some(img) = RgbImage::from_raw(w as u32, h as u32, rgb.to_vec()) {
             let _ = crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}.png")));
+        }
+        // The grid the robot sees in that frame, through the same preprocessing.
+        if let Ok(frame) =
+            trajguide_core::Frame::new(rgb, w, h, trajguide_core::PixelFormat::Rgb888)
+            && let Ok(out) = pre.process(&frame, &trees.trees()[..1], &Config::new())
+            && let Some(grid) = out.grid(0)
+        {
+            let img = crate::pictures::grid_image(grid, 12);
+            let _ = crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}_grid.png")));
         }
     };
     world.run(&mut guide, robot, progress, &mut save)
