@@ -117,3 +117,46 @@ fn survey_mask_matches_the_rendered_tape() {
         assert_eq!(*m == 255, px == blue, "mask and image disagree at {px:?}");
     }
 }
+
+/// YUYV frames with latency, on wood in a light gradient with shadows: the baseline still laps.
+#[test]
+fn baseline_laps_with_yuyv_latency_wood_and_shadows() {
+    use trajguide_hal_mock::sim::render::{Look, Material};
+    let robot = RobotConfig::default();
+    let cfg = SimConfig {
+        yuyv: true,
+        latency_s: 0.08,
+        look: Look {
+            material: Material::Wood,
+            gradient: 0.4,
+            shadows: 6,
+        },
+        ..sim()
+    };
+    let mut world = World::new(Track::s_curve(2.0), cfg);
+    let mut guide: Guide<Baseline, 320, 1, 5> = Guide::new(
+        Config::new(),
+        trees(),
+        Follow::Index(0),
+        Baseline::default(),
+        robot,
+    );
+    let r = world.run(&mut guide, &robot, |_| {}, &mut |_, _| {});
+    assert!(r.completed, "{:?}", (r.progress_m, r.max_cte_m, &r.stops));
+}
+
+#[test]
+fn yuyv_conversion_round_trips_through_the_core_decoder() {
+    let rgb: Vec<u8> = (0..64 * 3).map(|i| ((i * 37) % 256) as u8).collect();
+    let mut yuyv = vec![0u8; 64 * 2];
+    trajguide_hal_mock::sim::rgb_to_yuyv(&rgb, &mut yuyv);
+    // Grey pixels survive to within the rounding of 8-bit limited range.
+    let grey = vec![128u8; 6];
+    let mut m = vec![0u8; 4];
+    trajguide_hal_mock::sim::rgb_to_yuyv(&grey, &mut m);
+    let back = trajguide_core::preprocess::color::yuv_to_rgb(m[0], m[1], m[3]);
+    assert!(
+        back.iter().all(|&c| (c as i32 - 128).abs() <= 1),
+        "{back:?}"
+    );
+}

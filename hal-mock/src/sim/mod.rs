@@ -7,7 +7,8 @@
 //! - here — differential-drive physics with motor lag and limits, the expert demonstrator (pure
 //!   pursuit on the ground truth), and the run loop with its metrics.
 //!
-//! Not yet: lighting gradients and shadows, other floor textures, YUYV output, frame latency.
+//! Floors can be concrete, wood or tiles, lit with a gradient and shadows; frames can be RGB or
+//! YUYV (as a D415 delivers them) and arrive after a configurable latency.
 
 pub mod render;
 pub mod track;
@@ -73,6 +74,12 @@ pub struct SimConfig {
     pub clutter: usize,
     /// Objects lying across the tape.
     pub occlusion: usize,
+    /// Floor material and lighting (gradient, shadows).
+    pub look: render::Look,
+    /// Deliver YUYV frames (what a D415 sends) instead of RGB.
+    pub yuyv: bool,
+    /// Time from capture until the frame reaches the guide (s).
+    pub latency_s: f32,
 }
 
 impl Default for SimConfig {
@@ -93,6 +100,9 @@ impl Default for SimConfig {
             seed: 1,
             clutter: 0,
             occlusion: 0,
+            look: render::Look::default(),
+            yuyv: false,
+            latency_s: 0.0,
         }
     }
 }
@@ -101,15 +111,22 @@ impl Default for SimConfig {
 pub struct SimCamera {
     buffer: Vec<u8>,
     size: (usize, usize),
-    pending: Option<Instant>,
+    /// Capture time of the frame in `buffer`, and when it becomes available.
+    pending: Option<(Instant, Instant)>,
+    format: PixelFormat,
+    now: Instant,
 }
 
 impl Camera for SimCamera {
     type Error = ErrorKind;
 
     fn poll_frame(&mut self) -> nb::Result<Captured<'_>, ErrorKind> {
-        let at = self.pending.take().ok_or(nb::Error::WouldBlock)?;
-        let frame = Frame::new(&self.buffer, self.size.0, self.size.1, PixelFormat::Rgb888)
+        let (at, ready) = self.pending.ok_or(nb::Error::WouldBlock)?;
+        if self.now < ready {
+            return Err(nb::Error::WouldBlock);
+        }
+        self.pending = None;
+        let frame = Frame::new(&self.buffer, self.size.0, self.size.1, self.format)
             .map_err(|_| nb::Error::Other(ErrorKind::Protocol))?;
         Ok(Captured {
             frame,
@@ -249,13 +266,14 @@ pub struct World {
 impl World {
     /// A world around `track`.
     pub fn new(track: Track, config: SimConfig) -> World {
-        let floor = Floor::new(
+        let floor = Floor::with_look(
             &track,
             config.tape_width,
             config.tape,
             config.seed,
             config.clutter,
             config.occlusion,
+            &config.look,
         );
         let camera_model = CameraModel::d415(
             config.image.0,
@@ -323,11 +341,19 @@ impl World {
         on_frame: &mut dyn FnMut(u32, &[u8]),
     ) -> Report {
         let (w, h) = self.config.image;
+        let format = if self.config.yuyv {
+            PixelFormat::Yuyv422
+        } else {
+            PixelFormat::Rgb888
+        };
         let mut camera = SimCamera {
-            buffer: vec![0; w * h * 3],
+            buffer: vec![0; w * h * format.bytes_per_pixel()],
             size: (w, h),
             pending: None,
+            format,
+            now: Instant(0),
         };
+        let mut rgb = vec![0u8; w * h * 3];
         let mut drive = SimDrive::default();
         let mut estop = crate::MockPin::default();
         let dt = 1.0 / self.config.rate;
@@ -341,12 +367,17 @@ impl World {
         let mut step = 0;
         while step < steps {
             let now = Instant((step as f64 * dt as f64 * 1e6) as u64);
+            camera.now = now;
             if step % frame_every == 0 {
-                let mut buffer = std::mem::take(&mut camera.buffer);
-                self.render(&mut buffer, self.config.seed ^ step);
-                on_frame(report.frames, &buffer);
-                camera.buffer = buffer;
-                camera.pending = Some(now);
+                self.render(&mut rgb, self.config.seed ^ step);
+                on_frame(report.frames, &rgb);
+                if self.config.yuyv {
+                    rgb_to_yuyv(&rgb, &mut camera.buffer);
+                } else {
+                    camera.buffer.copy_from_slice(&rgb);
+                }
+                let ready = Instant(now.0 + (self.config.latency_s.max(0.0) * 1e6) as u64);
+                camera.pending = Some((now, ready));
                 report.frames += 1;
             }
             let r = guide.step(now, &mut camera, &mut drive, &mut estop);
@@ -398,6 +429,23 @@ impl World {
             ));
         }
         report
+    }
+}
+
+/// RGB to YUYV 4:2:2 with BT.601 limited range (what a UVC camera sends); each pair of pixels
+/// shares the mean of their chroma.
+pub fn rgb_to_yuyv(rgb: &[u8], out: &mut [u8]) {
+    for (px, m) in rgb.chunks_exact(6).zip(out.chunks_exact_mut(4)) {
+        let f = |i: usize| (px[i] as f32, px[i + 1] as f32, px[i + 2] as f32);
+        let (a, b) = (f(0), f(3));
+        let y = |(r, g, b): (f32, f32, f32)| 16.0 + (65.481 * r + 128.553 * g + 24.966 * b) / 255.0;
+        let u = |(r, g, b): (f32, f32, f32)| 128.0 + (-37.797 * r - 74.203 * g + 112.0 * b) / 255.0;
+        let v = |(r, g, b): (f32, f32, f32)| 128.0 + (112.0 * r - 93.786 * g - 18.214 * b) / 255.0;
+        let q = |x: f32| x.round().clamp(0.0, 255.0) as u8;
+        m[0] = q(y(a));
+        m[1] = q((u(a) + u(b)) / 2.0);
+        m[2] = q(y(b));
+        m[3] = q((v(a) + v(b)) / 2.0);
     }
 }
 

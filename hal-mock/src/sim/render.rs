@@ -6,6 +6,29 @@ use super::track::Track;
 /// Texels per metre of the floor texture (5 mm texels).
 const TEXELS_PER_M: f32 = 200.0;
 
+/// What the floor is made of.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Material {
+    /// Grey concrete with noise.
+    #[default]
+    Concrete,
+    /// Wooden planks.
+    Wood,
+    /// Light tiles with grout lines.
+    Tiles,
+}
+
+/// Floor material and lighting.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Look {
+    /// Material.
+    pub material: Material,
+    /// Light falls off linearly by this fraction from one side of the floor to the other.
+    pub gradient: f32,
+    /// Number of shadows.
+    pub shadows: usize,
+}
+
 /// The floor as a top-down RGB texture.
 pub struct Floor {
     origin: (f32, f32),
@@ -37,6 +60,28 @@ impl Floor {
         clutter: usize,
         occlusion: usize,
     ) -> Floor {
+        Floor::with_look(
+            track,
+            tape_width,
+            tape,
+            seed,
+            clutter,
+            occlusion,
+            &Look::default(),
+        )
+    }
+
+    /// [`Floor::new`] with a floor material and lighting: a gradient across the floor and
+    /// shadows (both baked into the texture).
+    pub fn with_look(
+        track: &Track,
+        tape_width: f32,
+        tape: [u8; 3],
+        seed: u64,
+        clutter: usize,
+        occlusion: usize,
+        look: &Look,
+    ) -> Floor {
         let (x0, y0, x1, y1) = track.bounds();
         let margin = 2.0;
         let origin = (x0 - margin, y0 - margin);
@@ -46,7 +91,32 @@ impl Floor {
         let mut texels: Vec<[u8; 3]> = (0..width * height)
             .map(|i| {
                 let n = (hash(i as u64 ^ seed) % 25) as i32 - 12;
-                concrete.map(|c| (c as i32 + n).clamp(0, 255) as u8)
+                let (tx, ty) = (i % width, i / width);
+                let base = match look.material {
+                    Material::Concrete => concrete,
+                    Material::Wood => {
+                        // Planks 15 cm wide along x, each its own shade, with a grain.
+                        let plank = ty / 30;
+                        let shade = (hash(plank as u64 ^ seed) % 40) as i32 - 20;
+                        let grain = (((tx as f32) * 0.07 + plank as f32).sin() * 8.0) as i32;
+                        let gap = ty % 30 == 0;
+                        if gap {
+                            [60, 40, 25]
+                        } else {
+                            [150, 105, 65]
+                                .map(|c: u8| (c as i32 + shade + grain).clamp(0, 255) as u8)
+                        }
+                    }
+                    Material::Tiles => {
+                        // 30 cm tiles with 1 cm grout.
+                        if tx % 60 < 2 || ty % 60 < 2 {
+                            [110, 110, 108]
+                        } else {
+                            [200, 200, 195]
+                        }
+                    }
+                };
+                base.map(|c| (c as i32 + n).clamp(0, 255) as u8)
             })
             .collect();
         let mut tape_mask = vec![false; width * height];
@@ -119,7 +189,40 @@ impl Floor {
             let (x, y) = track.points()[i];
             floor.disc(x, y, 0.05 + rnd() * 0.05, [55, 52, 50]);
         }
+        floor.light(look, seed);
         floor
+    }
+
+    /// Multiplies the texture by the lighting: a linear gradient across x and dark shadows.
+    fn light(&mut self, look: &Look, seed: u64) {
+        let mut shadows = Vec::new();
+        for k in 0..look.shadows {
+            let h = |j: u64| (hash(seed ^ (k as u64 * 31 + j)) % 10_000) as f32 / 10_000.0;
+            shadows.push((
+                h(1) * self.width as f32,
+                h(2) * self.height as f32,
+                40.0 + h(3) * 120.0,
+                0.2 + h(4) * 0.3,
+            ));
+        }
+        if look.gradient == 0.0 && shadows.is_empty() {
+            return;
+        }
+        for ty in 0..self.height {
+            for tx in 0..self.width {
+                let u = tx as f32 / self.width.max(1) as f32;
+                let mut gain = 1.0 - look.gradient * u;
+                for &(sx, sy, r, dx) in &shadows {
+                    // Elliptical shadows, twice as long as wide.
+                    let (ex, ey) = ((tx as f32 - sx) / (2.0 * r), (ty as f32 - sy) / r);
+                    if ex * ex + ey * ey < 1.0 {
+                        gain *= 1.0 - dx;
+                    }
+                }
+                let t = &mut self.texels[ty * self.width + tx];
+                *t = t.map(|c| (c as f32 * gain) as u8);
+            }
+        }
     }
 
     fn disc(&mut self, x: f32, y: f32, r: f32, colour: [u8; 3]) {

@@ -1,4 +1,6 @@
-//! `trajguide dataset synth`: the expert drives generated tracks in varied conditions; every
+//! `trajguide dataset synth`: the expert drives generated tracks in varied conditions (light,
+//! floor material, light gradient and shadows, camera height and tilt, frame rate, clutter,
+//! occlusion, RGB or YUYV frames); every
 //! camera frame is preprocessed exactly as on the robot and written with the expert's command.
 
 use std::fmt::Write as _;
@@ -10,6 +12,7 @@ use trajguide_core::guide::Guide;
 use trajguide_core::preprocess::Grid;
 use trajguide_core::tree::Follow;
 use trajguide_core::{Config, Frame, PixelFormat, Preprocessor, TreeSet};
+use trajguide_hal_mock::sim::render::Material;
 use trajguide_hal_mock::sim::track::Track;
 use trajguide_hal_mock::sim::{Expert, SimConfig, World};
 
@@ -67,6 +70,13 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet) -> Stri
         mount: (0.45 + 0.1 * r(), 35.0 + 10.0 * r()),
         clutter: (r() * 20.0) as usize,
         occlusion: (r() * 4.0) as usize,
+        look: trajguide_hal_mock::sim::render::Look {
+            material: [Material::Concrete, Material::Wood, Material::Tiles]
+                [(r() * 3.0) as usize % 3],
+            gradient: 0.4 * r(),
+            shadows: (r() * 5.0) as usize,
+        },
+        yuyv: r() < 0.5,
         laps: 100,
         seconds: frames as f32 / fps,
         seed: o.seed ^ k as u64,
