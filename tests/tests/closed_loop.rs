@@ -10,7 +10,7 @@ use trajguide_hal_mock::sim::track::Track;
 use trajguide_hal_mock::sim::{Expert, SimConfig, World};
 
 fn trees() -> TreeSet {
-    TreeSet::from_json(trajguide_tools::commands::sim::SIM_TREE).unwrap()
+    trajguide_tools::commands::sim::sim_tree("yellow").unwrap()
 }
 
 fn sim() -> SimConfig {

@@ -80,7 +80,7 @@ enum Command {
         /// Noise seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Tape colour: yellow, blue, red, green or black (all but yellow need --tree).
+        /// Tape colour: yellow, blue, red, green or black.
         #[arg(long, default_value = "yellow")]
         color: String,
         /// Objects on the floor beside the track (a third of them of the tape's hue).
@@ -190,6 +190,9 @@ enum DatasetCommand {
         /// Also write every row mirrored left-right with the angular velocity negated.
         #[arg(long)]
         mirror: bool,
+        /// Tape colours, comma-separated, used in turn from track to track.
+        #[arg(long, value_delimiter = ',', default_value = "yellow")]
+        colors: Vec<String>,
         /// Output CSV.
         #[arg(long)]
         output: PathBuf,
@@ -260,22 +263,17 @@ fn run(cli: Cli) -> Result<String> {
             light,
             seed,
             mirror,
+            colors,
             output,
-        }) => {
-            let trees = trajguide_core::TreeSet::from_json(sim::SIM_TREE)
-                .map_err(|e| anyhow::anyhow!("sim tree: {e}"))?;
-            dataset::synth(
-                &dataset::SynthOptions {
-                    tracks,
-                    frames,
-                    light,
-                    seed,
-                    mirror,
-                    output,
-                },
-                &trees,
-            )
-        }
+        }) => dataset::synth(&dataset::SynthOptions {
+            tracks,
+            frames,
+            light,
+            seed,
+            mirror,
+            colors,
+            output,
+        }),
         Command::Sim {
             track,
             controller,

@@ -6,7 +6,7 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use trajguide_core::control::RobotConfig;
 use trajguide_core::guide::Guide;
 use trajguide_core::preprocess::Grid;
@@ -29,6 +29,8 @@ pub struct SynthOptions {
     pub seed: u64,
     /// Add each row mirrored left-right with the angular velocity negated.
     pub mirror: bool,
+    /// Tape colours, used in turn from track to track (each with its built-in tree).
+    pub colors: Vec<String>,
     /// Output CSV.
     pub output: PathBuf,
 }
@@ -56,7 +58,7 @@ fn row(out: &mut String, grid: &Grid, l: f32, a: f32, run: usize, mirror: bool) 
 }
 
 /// Rows (CSV text) for track number `k`.
-fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet) -> String {
+fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [u8; 3]) -> String {
     let mut r = rng(o.seed ^ (k as u64 * 7919));
     let light = match o.light.as_str() {
         "full" => 1.0,
@@ -65,6 +67,7 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet) -> Stri
     };
     let fps = [6.0, 10.0, 15.0][(r() * 3.0) as usize % 3];
     let sim = SimConfig {
+        tape,
         light,
         fps,
         mount: (0.45 + 0.1 * r(), 35.0 + 10.0 * r()),
@@ -115,8 +118,19 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet) -> Stri
     text
 }
 
-/// Runs the command on both cores.
-pub fn synth(o: &SynthOptions, trees: &TreeSet) -> Result<String> {
+/// Runs the command on all cores.
+pub fn synth(o: &SynthOptions) -> Result<String> {
+    let mut colours = Vec::new();
+    for c in &o.colors {
+        let tape = trajguide_hal_mock::sim::tape_colour(c).with_context(|| {
+            format!("colour `{c}` is not one of yellow, blue, red, green, black")
+        })?;
+        colours.push((tape, super::sim::sim_tree(c)?));
+    }
+    if colours.is_empty() {
+        bail!("--colors needs at least one colour");
+    }
+    let colours = &colours;
     if o.tracks == 0 || o.frames == 0 {
         bail!("--tracks and --frames must be positive");
     }
@@ -142,7 +156,8 @@ pub fn synth(o: &SynthOptions, trees: &TreeSet) -> Result<String> {
             let bar = bar.clone();
             scope.spawn(move || {
                 for (j, slot) in chunk.iter_mut().enumerate() {
-                    *slot = one_track(o, first + j, per_track, trees);
+                    let (tape, trees) = &colours[(first + j) % colours.len()];
+                    *slot = one_track(o, first + j, per_track, trees, *tape);
                     bar.inc(1);
                 }
             });

@@ -14,8 +14,20 @@ use trajguide_core::{Config, TreeSet};
 use trajguide_hal_mock::sim::track::Track;
 use trajguide_hal_mock::sim::{Expert, Report, SimConfig, World};
 
-/// The hand-made tree for the simulator's default yellow tape (see the file's note).
-pub const SIM_TREE: &[u8] = include_bytes!("../../../assets/trees/sim_yellow.json");
+/// Hand-made trees for the simulator's tape colours, named `sim_<colour>` (see the file's note).
+pub const SIM_TREES: &[u8] = include_bytes!("../../../assets/trees/sim_colors.json");
+
+/// The built-in tree for a tape colour, as a one-tree set.
+pub fn sim_tree(color: &str) -> Result<TreeSet> {
+    let all = TreeSet::from_json(SIM_TREES).map_err(|e| anyhow::anyhow!("built-in trees: {e}"))?;
+    let (_, tree) = all
+        .get(&format!("sim_{color}"))
+        .with_context(|| format!("no built-in tree for `{color}` tape"))?;
+    let mut one = TreeSet::new();
+    one.push(tree.clone())
+        .map_err(|(_, e)| anyhow::anyhow!("{e}"))?;
+    Ok(one)
+}
 
 /// Options of `trajguide sim`.
 #[derive(Clone, Debug)]
@@ -24,7 +36,7 @@ pub struct SimOptions {
     pub track: String,
     /// `baseline`, `expert` or a `.tgm` model.
     pub controller: String,
-    /// Tree file; default the bundled hand-made tree for the simulator's yellow tape.
+    /// Tree file; default the built-in hand-made tree for the tape colour.
     pub tree: Option<PathBuf>,
     /// `full` or `low`.
     pub light: String,
@@ -77,15 +89,13 @@ pub fn run(o: &SimOptions) -> Result<String> {
             o.color
         );
     };
-    let tree_bytes = match &o.tree {
-        Some(p) => std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?,
-        None if o.color == "yellow" => SIM_TREE.to_vec(),
-        None => bail!(
-            "no built-in tree for `{}` tape yet (only yellow has a hand-made one): pass --tree",
-            o.color
-        ),
+    let trees = match &o.tree {
+        Some(p) => {
+            let b = std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
+            TreeSet::from_json(&b).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
+        }
+        None => sim_tree(&o.color)?,
     };
-    let trees = TreeSet::from_json(&tree_bytes).map_err(|e| anyhow::anyhow!("tree: {e}"))?;
     let light = match o.light.as_str() {
         "full" => 1.0,
         "low" => 0.45,
