@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_hal_linux::files::RawSpec;
-use trajguide_tools::commands::{dataset, nn, preprocess, sim};
+use trajguide_tools::commands::{dataset, nn, preprocess, sim, threshold};
 
 #[derive(Parser)]
 #[command(
@@ -99,6 +99,9 @@ enum Command {
         #[arg(long)]
         frames: Option<PathBuf>,
     },
+    /// Colour trees.
+    #[command(subcommand)]
+    Threshold(ThresholdCommand),
     /// Datasets for training.
     #[command(subcommand)]
     Dataset(DatasetCommand),
@@ -166,6 +169,36 @@ enum Command {
         /// Directory for stage pictures (frame, blur, HSV, mask, grid, overview).
         #[arg(long)]
         stages: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum ThresholdCommand {
+    /// Learns a colour tree (CART, Gini, balanced classes) from survey images and masks
+    /// (white = line), after the same blur and HSV conversion the robot uses; prints the tree
+    /// and its train and held-out pixel accuracy.
+    Train {
+        /// Directory of survey images.
+        #[arg(long)]
+        images: PathBuf,
+        /// Directory of masks (`<stem>_mask.png` or `<stem>.png`); may be the images directory.
+        #[arg(long)]
+        masks: PathBuf,
+        /// Tree depth.
+        #[arg(long, default_value_t = 2)]
+        max_depth: usize,
+        /// Colour name.
+        #[arg(long, default_value = "line")]
+        name: String,
+        /// Blur kernel size the robot uses.
+        #[arg(long, default_value_t = 5)]
+        blur: usize,
+        /// Add the tree to this set file (replacing a tree of the same name).
+        #[arg(long)]
+        append: Option<PathBuf>,
+        /// Output JSON.
+        #[arg(long)]
+        output: PathBuf,
     },
 }
 
@@ -246,6 +279,23 @@ fn run(cli: Cli) -> Result<String> {
             })
         }
         Command::Inspect { model } => nn::inspect(&model),
+        Command::Threshold(ThresholdCommand::Train {
+            images,
+            masks,
+            max_depth,
+            name,
+            blur,
+            append,
+            output,
+        }) => threshold::train(&threshold::TrainOptions {
+            images,
+            masks,
+            max_depth,
+            name,
+            blur: preprocess::parse_blur(blur)?,
+            append,
+            output,
+        }),
         Command::Dataset(DatasetCommand::Survey {
             color,
             count,

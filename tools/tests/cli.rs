@@ -411,3 +411,60 @@ fn dataset_synth_writes_unit_targets_and_mirrors() {
         / rows.len() as f32;
     assert!(ones > 10.0 && ones < 300.0, "mean set bits {ones}");
 }
+
+#[test]
+fn threshold_train_learns_the_survey_tape() {
+    let d = scratch("thr");
+    let o = trajguide(
+        &[
+            "dataset", "survey", "--color", "green", "--count", "5", "--output", "s",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = trajguide(
+        &[
+            "threshold",
+            "train",
+            "--images",
+            "s",
+            "--masks",
+            "s",
+            "--name",
+            "green",
+            "--output",
+            "t.json",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    let held: f64 = text
+        .split("held-out ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .expect("held-out accuracy printed");
+    assert!(held > 95.0, "held-out accuracy {held}: {text}");
+    let set =
+        trajguide_core::TreeSet::from_json(&std::fs::read(d.join("t.json")).unwrap()).unwrap();
+    assert_eq!(set.trees()[0].name(), "green");
+    let o = trajguide(
+        &[
+            "threshold",
+            "train",
+            "--images",
+            "s",
+            "--masks",
+            "missing",
+            "--output",
+            "u.json",
+        ],
+        &d,
+    );
+    assert!(
+        !o.status.success() && stderr(&o).contains("no mask"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -4,3 +4,4 @@ pub mod dataset;
 pub mod nn;
 pub mod preprocess;
 pub mod sim;
+pub mod threshold;
