@@ -323,9 +323,6 @@ pub fn encode(
     tree: &str,
     provenance: &str,
 ) -> Result<Vec<u8>> {
-    if tree.len() > 32 {
-        bail!("tree name `{tree}` is longer than 32 bytes");
-    }
     let specs: Vec<LayerSpec<'_>> = layers
         .iter()
         .map(|l| LayerSpec {
@@ -336,15 +333,32 @@ pub fn encode(
             quant: None,
         })
         .collect();
+    write_file(&specs, inputs, preprocess, tree, provenance, false)
+}
+
+/// Encodes layer specs (f32 or int8) with their header into a `.tgm` file's bytes.
+pub fn write_file(
+    specs: &[LayerSpec<'_>],
+    inputs: usize,
+    preprocess: PreprocessSettings,
+    tree: &str,
+    provenance: &str,
+    int8: bool,
+) -> Result<Vec<u8>> {
+    if tree.len() > 32 {
+        bail!("tree name `{tree}` is longer than 32 bytes");
+    }
+    let inputs =
+        u16::try_from(inputs).map_err(|_| anyhow::anyhow!("{inputs} inputs is too many"))?;
     let header = Header {
-        input: (1, inputs as u16),
+        input: (1, inputs),
         preprocess,
         tree,
         provenance,
-        int8: false,
+        int8,
     };
-    let mut buf = vec![0u8; format::encoded_len(&header, &specs)];
-    let n = format::encode(&header, &specs, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut buf = vec![0u8; format::encoded_len(&header, specs)];
+    let n = format::encode(&header, specs, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
     buf.truncate(n);
     Ok(buf)
 }

@@ -9,7 +9,7 @@
 //! pre-activation range and map through a 256-entry table to the output range.
 
 use anyhow::{Result, bail};
-use trajguide_core::nn::format::{self, Header, LayerSpec, PreprocessSettings, QuantSpec};
+use trajguide_core::nn::format::{self, LayerSpec, PreprocessSettings, QuantSpec};
 use trajguide_core::nn::{Activation, LayerKind, Model, naive};
 use trajguide_core::preprocess::Grid;
 
@@ -213,17 +213,7 @@ pub fn encode(
             }),
         })
         .collect();
-    let header = Header {
-        input: (1, inputs as u16),
-        preprocess,
-        tree,
-        provenance,
-        int8: true,
-    };
-    let mut buf = vec![0u8; format::encoded_len(&header, &specs)];
-    let n = format::encode(&header, &specs, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
-    buf.truncate(n);
-    Ok(buf)
+    super::lower::write_file(&specs, inputs, preprocess, tree, provenance, true)
 }
 
 #[cfg(test)]
