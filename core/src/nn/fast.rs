@@ -138,7 +138,12 @@ fn plan(model: &Model<'_>) -> Result<Layout, NnError> {
         colsum = take(out2);
         bias = take(out_last);
         s = take(patterns * out2);
-        u = take(patterns * out_last);
+        // Without a push the per-pattern rows are S itself.
+        u = if last == 2 {
+            s
+        } else {
+            take(patterns * out_last)
+        };
     }
     let row_a = take(width);
     // row_b and the Flatten accumulator follow row_a.
@@ -167,8 +172,8 @@ pub fn scratch_len(model: &Model<'_>) -> Result<usize, NnError> {
 pub const PAPER_MLP_SCRATCH: usize = 3 * 300;
 /// Scratch (`f32` values) for the paper's CNN as `trajguide convert` lowers it (Dense 207 and the
 /// kernel-1 Conv1D fused into one Dense 1022 → 100): pattern tables (102 x 8), column sums (100),
-/// bias (100), S (8 x 100), U (8 x 100) and three rows of 100.
-pub const PAPER_CNN_SCRATCH: usize = 102 * 8 + 100 + 100 + 8 * 100 + 8 * 100 + 3 * 100;
+/// bias (100), S (8 x 100) and three rows of 100.
+pub const PAPER_CNN_SCRATCH: usize = 102 * 8 + 100 + 100 + 8 * 100 + 3 * 100;
 
 /// `y[..out] = b + Σ_i x[i] W[i]` for one row through a Dense layer (no activation).
 #[inline]
@@ -411,7 +416,7 @@ fn frame_patterns(
     let d2 = &layers[2];
     let out2 = d2.output.1;
     let (head, s_u) = pre.split_at_mut(lay.s);
-    let (s, u) = s_u.split_at_mut(lay.u - lay.s);
+    let (s, u) = s_u.split_at_mut(patterns * out2);
     let s = &mut s[..patterns * out2];
     s.fill(0.0);
     let positions = d2.input.1;
@@ -438,7 +443,7 @@ fn frame_patterns(
         }
     }
     if last == 2 {
-        u[..patterns * out2].copy_from_slice(s);
+        // U aliases S (see `plan`).
         return;
     }
     // Push through layers 3..=last: U[q] = W^T ... W^T S[q]. Only one push is supported in
