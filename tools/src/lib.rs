@@ -5,16 +5,24 @@
 //! - [`stages`] — the plain, full-frame, stage-by-stage preprocessing: the test oracle for the
 //!   fused streaming pass of `trajguide-core`, and the source of the `--stages` pictures.
 //! - [`pictures`] — PNG renderings of frames, masks and grids.
+//! - [`chart`] — line charts (loss curves, predictions) as PNG-ready images.
 //! - [`commands`] — the subcommands.
 //! - [`model`] — Keras-style source models, readers and their conversion to `.tgm` files.
 //! - [`progress`] — progress bars.
+//! - [`data`] — labelled dataset CSVs: reading, splitting, mirroring.
+//! - [`train`] — the paper's networks trained with candle.
+//! - [`metrics`] — MAE, RMSE and argmax agreement beside the paper's numbers.
 //! - [`atomic`] — files written to a temporary name and renamed into place.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
 pub mod atomic;
+pub mod chart;
 pub mod commands;
+pub mod data;
+pub mod metrics;
 pub mod model;
 pub mod pictures;
 pub mod progress;
 pub mod stages;
+pub mod train;

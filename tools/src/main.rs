@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_hal_linux::files::RawSpec;
 use trajguide_tools::commands::{dataset, nn, preprocess, sim, threshold};
+use trajguide_tools::train;
 
 #[derive(Parser)]
 #[command(
@@ -102,6 +103,44 @@ enum Command {
     /// Colour trees.
     #[command(subcommand)]
     Threshold(ThresholdCommand),
+    /// Trains the paper's MLP or 1D CNN (candle, CPU) on a dataset CSV; writes the model
+    /// (.safetensors, for `convert`), the loss curves (.loss.csv, .loss.png) and the test
+    /// metrics (.metrics.json) beside it.
+    Train {
+        /// mlp or cnn.
+        #[arg(long, default_value = "mlp")]
+        arch: String,
+        /// Dataset CSV (p0..p1023,linear,angular[,...]).
+        #[arg(long)]
+        data: PathBuf,
+        /// Most epochs.
+        #[arg(long, default_value_t = 50)]
+        epochs: usize,
+        /// Batch size.
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        /// Adam learning rate.
+        #[arg(long, default_value_t = 1e-4)]
+        lr: f64,
+        /// Seed of weights, split, shuffling and dropout.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Add each training row mirrored left-right with angular velocity negated.
+        #[arg(long)]
+        mirror: bool,
+        /// Train/test/validation percentages.
+        #[arg(long, default_value = "72/20/8")]
+        split: String,
+        /// Stop after this many epochs without a better validation loss.
+        #[arg(long, default_value_t = 5)]
+        patience: usize,
+        /// Use only the first N rows of the file.
+        #[arg(long)]
+        max_rows: Option<usize>,
+        /// Output model (.safetensors).
+        #[arg(long)]
+        output: PathBuf,
+    },
     /// Datasets for training.
     #[command(subcommand)]
     Dataset(DatasetCommand),
@@ -279,6 +318,35 @@ fn run(cli: Cli) -> Result<String> {
             })
         }
         Command::Inspect { model } => nn::inspect(&model),
+        Command::Train {
+            arch,
+            data,
+            epochs,
+            batch,
+            lr,
+            seed,
+            mirror,
+            split,
+            patience,
+            max_rows,
+            output,
+        } => train::run(&train::Options {
+            arch: match arch.as_str() {
+                "mlp" => train::Arch::Mlp,
+                "cnn" => train::Arch::Cnn,
+                a => anyhow::bail!("--arch `{a}` is not one of mlp, cnn"),
+            },
+            data,
+            epochs,
+            batch,
+            lr,
+            seed,
+            mirror,
+            split: train::parse_split(&split)?,
+            patience,
+            max_rows,
+            output,
+        }),
         Command::Threshold(ThresholdCommand::Train {
             images,
             masks,

@@ -87,7 +87,12 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
     };
     let robot = RobotConfig::default();
     let mut world = World::new(Track::random(o.seed.wrapping_add(k as u64), 1.6 + r()), sim);
-    let expert = Expert::new(world.track.clone(), world.pose.clone(), robot);
+    // The driver is a human-like expert (late and noisy), so the robot also visits poses off
+    // the line; every row is labelled by an ideal expert at the pose the frame was taken from,
+    // so the network learns how to come back (DART-style noise injection).
+    let mut expert = Expert::new(world.track.clone(), world.pose.clone(), robot);
+    expert.reaction_s = 0.1 + 0.2 * r();
+    expert.noise = 0.4 * r();
     let probe = Expert::new(world.track.clone(), world.pose.clone(), robot);
     let mut guide: Box<Guide<Expert, 640, 1, 5>> = Box::new(Guide::new(
         Config::new(),

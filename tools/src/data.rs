@@ -1,0 +1,266 @@
+//! Labelled datasets (SPEC section 5): `p0..pN-1,linear,angular[,extra...]`, one row per frame.
+//!
+//! Rows are read whole into memory (1 byte per pixel), with their targets normalised to unit
+//! length as the networks are trained on. Splitting and mirroring are deterministic for a seed.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+
+/// Rows of a dataset: binary grids and their unit-length `(linear, angular)` targets.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Rows {
+    /// Pixels per row.
+    pub inputs: usize,
+    /// Grid width (for mirroring); `inputs` is `width * height`.
+    pub width: usize,
+    /// `rows * inputs` values, each 0 or 1.
+    pub pixels: Vec<u8>,
+    /// One `(linear, angular)` per row, unit length.
+    pub targets: Vec<[f32; 2]>,
+    /// Rows dropped while reading because their target was (0, 0) and has no direction.
+    pub dropped: usize,
+}
+
+impl Rows {
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.targets.len()
+    }
+
+    /// No rows.
+    pub fn is_empty(&self) -> bool {
+        self.targets.is_empty()
+    }
+
+    /// Row `i`'s pixels.
+    pub fn row(&self, i: usize) -> &[u8] {
+        &self.pixels[i * self.inputs..(i + 1) * self.inputs]
+    }
+
+    /// The rows at `indices`, in that order.
+    pub fn select(&self, indices: &[usize]) -> Rows {
+        let mut out = Rows {
+            inputs: self.inputs,
+            width: self.width,
+            ..Rows::default()
+        };
+        for &i in indices {
+            out.pixels.extend_from_slice(self.row(i));
+            out.targets.push(self.targets[i]);
+        }
+        out
+    }
+
+    /// These rows followed by each one mirrored left-right with its angular velocity negated
+    /// (the paper's augmentation).
+    pub fn with_mirrored(&self) -> Rows {
+        let mut out = self.clone();
+        for i in 0..self.len() {
+            for line in self.row(i).chunks_exact(self.width) {
+                out.pixels.extend(line.iter().rev());
+            }
+            let [l, a] = self.targets[i];
+            out.targets.push([l, -a]);
+        }
+        out
+    }
+
+    /// Splits into (train, test, validation) by the percentages `split` (summing to 100), after a
+    /// seeded shuffle of the row order.
+    pub fn split(&self, split: [u32; 3], seed: u64) -> Result<(Rows, Rows, Rows)> {
+        if split.iter().sum::<u32>() != 100 {
+            bail!(
+                "split {}/{}/{} does not add up to 100",
+                split[0],
+                split[1],
+                split[2]
+            );
+        }
+        let mut order: Vec<usize> = (0..self.len()).collect();
+        shuffle(&mut order, seed);
+        let n = self.len();
+        let a = n * split[0] as usize / 100;
+        let b = a + n * split[1] as usize / 100;
+        Ok((
+            self.select(&order[..a]),
+            self.select(&order[a..b]),
+            self.select(&order[b..]),
+        ))
+    }
+}
+
+/// A small, fast, seedable generator (SplitMix64), so that runs repeat for a seed.
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+impl Rng {
+    /// A generator for `seed`.
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed ^ 0x5851_F42D_4C95_7F2D)
+    }
+
+    /// The next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    /// Uniform in [0, n).
+    pub fn below(&mut self, n: usize) -> usize {
+        (((self.next_u64() >> 32) * n as u64) >> 32) as usize
+    }
+}
+
+/// Fisher–Yates shuffle with [`Rng`].
+pub fn shuffle<T>(items: &mut [T], seed: u64) {
+    let mut rng = Rng::new(seed);
+    for i in (1..items.len()).rev() {
+        items.swap(i, rng.below(i + 1));
+    }
+}
+
+/// Reads a dataset CSV with `inputs` pixel columns. Errors name the row and the column.
+pub fn read(path: &Path, inputs: usize) -> Result<Rows> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    parse(&text, inputs).with_context(|| path.display().to_string())
+}
+
+/// Parses dataset CSV text (see [`read`]).
+pub fn parse(text: &str, inputs: usize) -> Result<Rows> {
+    let mut lines = text.lines();
+    let header = lines.next().context("empty file")?;
+    let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+    if cols.len() < inputs + 2
+        || (0..inputs).any(|i| cols[i] != format!("p{i}"))
+        || cols[inputs] != "linear"
+        || cols[inputs + 1] != "angular"
+    {
+        bail!("header must be p0,...,p{},linear,angular[,...]", inputs - 1);
+    }
+    let side = (inputs as f64).sqrt() as usize;
+    let width = if side * side == inputs { side } else { inputs };
+    let mut rows = Rows {
+        inputs,
+        width,
+        ..Rows::default()
+    };
+    for (r, line) in lines.enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let row = r + 1;
+        let mut fields = line.split(',');
+        for i in 0..inputs {
+            match fields.next().map(str::trim) {
+                Some("0") => rows.pixels.push(0),
+                Some("1") => rows.pixels.push(1),
+                Some(other) => bail!("row {row}: p{i} is `{other}`, expected 0 or 1"),
+                None => bail!("row {row}: only {i} of {inputs} pixel columns"),
+            }
+        }
+        let mut number = |name: &str| -> Result<f32> {
+            let v = fields
+                .next()
+                .with_context(|| format!("row {row}: `{name}` is missing"))?;
+            let x: f32 = v
+                .trim()
+                .parse()
+                .with_context(|| format!("row {row}: `{name}` is `{v}`, not a number"))?;
+            if !x.is_finite() {
+                bail!("row {row}: `{name}` is not finite");
+            }
+            Ok(x)
+        };
+        let (l, a) = (number("linear")?, number("angular")?);
+        let norm = l.hypot(a);
+        if norm < 1e-6 {
+            rows.pixels.truncate(rows.pixels.len() - inputs);
+            rows.dropped += 1;
+            continue;
+        }
+        rows.targets.push([l / norm, a / norm]);
+    }
+    if rows.is_empty() {
+        bail!("no labelled rows");
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn csv(rows: &[(&[u8], f32, f32)]) -> String {
+        let n = rows[0].0.len();
+        let mut s = (0..n).map(|i| format!("p{i},")).collect::<String>();
+        s.push_str("linear,angular,run\n");
+        for (px, l, a) in rows {
+            for p in *px {
+                s.push_str(&format!("{p},"));
+            }
+            s.push_str(&format!("{l},{a},7\n"));
+        }
+        s
+    }
+
+    #[test]
+    fn targets_are_normalised_and_zero_rows_dropped() {
+        let text = csv(&[(&[1, 0, 0, 1], 3.0, 4.0), (&[0, 0, 0, 0], 0.0, 0.0)]);
+        let rows = parse(&text, 4).unwrap();
+        assert_eq!(rows.len(), 1);
+        assert_eq!(rows.dropped, 1);
+        assert_eq!(rows.targets[0], [0.6, 0.8]);
+        assert_eq!(rows.row(0), &[1, 0, 0, 1]);
+    }
+
+    #[test]
+    fn mirroring_reverses_each_grid_row_and_negates_angular() {
+        let text = csv(&[(&[1, 0, 0, 0], 0.6, 0.8)]);
+        let rows = parse(&text, 4).unwrap().with_mirrored();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows.row(1), &[0, 1, 0, 0]);
+        assert_eq!(rows.targets[1], [0.6, -0.8]);
+    }
+
+    #[test]
+    fn split_is_a_seeded_partition() {
+        let px: Vec<[u8; 4]> = (0..50u8).map(|i| [i & 1, i >> 1 & 1, 0, 1]).collect();
+        let list: Vec<(&[u8], f32, f32)> = px
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (&p[..], 1.0, i as f32))
+            .collect();
+        let rows = parse(&csv(&list), 4).unwrap();
+        let (a, b, c) = rows.split([72, 20, 8], 3).unwrap();
+        assert_eq!((a.len(), b.len(), c.len()), (36, 10, 4));
+        let mut all: Vec<u32> = [&a, &b, &c]
+            .iter()
+            .flat_map(|r| r.targets.iter().map(|t| (t[1] / t[0]).round() as u32))
+            .collect();
+        all.sort_unstable();
+        assert_eq!(all, (0..50).collect::<Vec<_>>());
+        assert_eq!(rows.split([72, 20, 8], 3).unwrap().0, a);
+        assert_ne!(rows.split([72, 20, 8], 4).unwrap().0, a);
+        assert!(rows.split([70, 20, 8], 3).is_err());
+    }
+
+    #[test]
+    fn errors_name_row_and_column() {
+        let e = parse("p0,p1,linear,angular\n0,2,1,0\n", 2).unwrap_err();
+        assert_eq!(e.to_string(), "row 1: p1 is `2`, expected 0 or 1");
+        let e = parse("p0,p1,linear,angular\n0,1,x,0\n", 2).unwrap_err();
+        assert_eq!(e.to_string(), "row 1: `linear` is `x`, not a number");
+        let e = parse("p0,p1,linear\n", 2).unwrap_err();
+        assert!(e.to_string().contains("header"));
+    }
+}

@@ -1,0 +1,388 @@
+//! `trajguide train`: the paper's networks trained with candle on the CPU.
+//!
+//! Decisions (where the paper is silent):
+//! - The split shuffles rows with the seed, then takes train / test / validation in that order
+//!   (72 / 20 / 8 by default). Mirroring (`--mirror`) augments the training rows only, after
+//!   the split, so that no mirrored twin of a test row is trained on.
+//! - Early stopping watches the validation loss and restores the best epoch's weights
+//!   (`restore_best_weights`), so the written model is the one the curves point at.
+//! - The reported train loss is the mean over the epoch's batches in training mode (dropout on),
+//!   as Keras reports it; the validation loss is computed in inference mode.
+//! - Adam is candle-nn's `AdamW` with weight decay 0 (which is Adam), learning rate 1e-4,
+//!   betas 0.9 / 0.999 and epsilon 1e-7 as Keras. candle adds epsilon to `sqrt(v_hat)`; Keras
+//!   adds it to `sqrt(v)` with the bias correction folded into the step size — the two differ
+//!   only by a rescaling of epsilon early in training.
+
+pub mod net;
+pub mod pool;
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use candle_core::Tensor;
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+
+use crate::data::{self, Rows};
+use crate::metrics::{self, Metrics};
+pub use net::{Arch, Net};
+
+/// Options of `trajguide train`.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Architecture.
+    pub arch: Arch,
+    /// Dataset CSV.
+    pub data: PathBuf,
+    /// Most epochs.
+    pub epochs: usize,
+    /// Batch size.
+    pub batch: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Seed of initial weights, split, shuffling and dropout.
+    pub seed: u64,
+    /// Add mirrored training rows.
+    pub mirror: bool,
+    /// Train / test / validation percentages.
+    pub split: [u32; 3],
+    /// Stop after this many epochs without a better validation loss.
+    pub patience: usize,
+    /// Use at most this many rows of the file (all when `None`).
+    pub max_rows: Option<usize>,
+    /// Model output (`.safetensors`); the loss curves (`.loss.csv`, `.loss.png`) and the test
+    /// metrics (`.metrics.json`) are written beside it.
+    pub output: PathBuf,
+}
+
+/// One epoch's numbers.
+#[derive(Clone, Copy, Debug)]
+pub struct Epoch {
+    /// Mean training loss (dropout on).
+    pub train_loss: f64,
+    /// Validation loss.
+    pub val_loss: f64,
+    /// Validation argmax agreement.
+    pub val_argmax: f64,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+}
+
+/// What a training run produced.
+pub struct Trained {
+    /// The network, with the best epoch's weights.
+    pub net: Net,
+    /// Per epoch.
+    pub history: Vec<Epoch>,
+    /// Index of the best epoch.
+    pub best: usize,
+    /// Metrics on the test split.
+    pub test: Metrics,
+    /// Rows in (train, test, validation), train after mirroring.
+    pub sizes: [usize; 3],
+}
+
+/// Predictions of `net` (inference mode) for `rows`.
+pub fn predict(net: &mut Net, rows: &Rows) -> Result<Vec<[f32; 2]>> {
+    let mut out = Vec::with_capacity(rows.len());
+    let chunk = 256;
+    for start in (0..rows.len()).step_by(chunk) {
+        let n = chunk.min(rows.len() - start);
+        let px = &rows.pixels[start * rows.inputs..(start + n) * rows.inputs];
+        let x = net::batch_tensor(px, n, net.device())?;
+        out.extend(net::rows_of(&net.forward(&x, false)?)?);
+    }
+    Ok(out)
+}
+
+fn targets(rows: &Rows, idx: &[usize], dev: &candle_core::Device) -> Result<Tensor> {
+    let v: Vec<f32> = idx.iter().flat_map(|&i| rows.targets[i]).collect();
+    Ok(Tensor::from_vec(v, (idx.len(), 2), dev)?)
+}
+
+/// Trains on already split rows; `on_epoch` sees each finished epoch (for progress output).
+pub fn fit(
+    o: &Options,
+    train: &Rows,
+    val: &Rows,
+    test: &Rows,
+    mut on_batch: impl FnMut(usize, usize, f64),
+    mut on_epoch: impl FnMut(usize, &Epoch),
+) -> Result<Trained> {
+    if train.is_empty() || val.is_empty() {
+        bail!(
+            "too few rows: {} for training, {} for validation",
+            train.len(),
+            val.len()
+        );
+    }
+    if o.batch == 0 || o.epochs == 0 {
+        bail!("--batch and --epochs must be positive");
+    }
+    let mut net = Net::new(o.arch, o.seed)?;
+    let dev = net.device().clone();
+    let mut opt = AdamW::new(
+        net.vars(),
+        ParamsAdamW {
+            lr: o.lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-7,
+            weight_decay: 0.0,
+        },
+    )?;
+    let mut history = Vec::new();
+    let (mut best, mut best_loss, mut snapshot) = (0, f64::INFINITY, net.snapshot()?);
+    let mut order: Vec<usize> = (0..train.len()).collect();
+    let batches = train.len().div_ceil(o.batch);
+    for epoch in 0..o.epochs {
+        let started = Instant::now();
+        data::shuffle(&mut order, o.seed.wrapping_add(epoch as u64 + 1));
+        let mut total = 0f64;
+        let mut px = Vec::with_capacity(o.batch * train.inputs);
+        for (k, idx) in order.chunks(o.batch).enumerate() {
+            px.clear();
+            for &i in idx {
+                px.extend_from_slice(train.row(i));
+            }
+            let x = net::batch_tensor(&px, idx.len(), &dev)?;
+            let y = targets(train, idx, &dev)?;
+            let loss = net::mse(&net.forward(&x, true)?, &y)?;
+            opt.backward_step(&loss)?;
+            let l = f64::from(loss.to_scalar::<f32>()?);
+            if !l.is_finite() {
+                bail!("the training loss became {l} in epoch {}", epoch + 1);
+            }
+            total += l * idx.len() as f64;
+            on_batch(k + 1, batches, total / ((k * o.batch + idx.len()) as f64));
+        }
+        let pv = predict(&mut net, val)?;
+        let mv = metrics::compute(&pv, &val.targets);
+        let e = Epoch {
+            train_loss: total / train.len() as f64,
+            val_loss: mv.mse,
+            val_argmax: mv.argmax,
+            seconds: started.elapsed().as_secs_f64(),
+        };
+        on_epoch(epoch, &e);
+        history.push(e);
+        if e.val_loss < best_loss {
+            (best, best_loss, snapshot) = (epoch, e.val_loss, net.snapshot()?);
+        } else if epoch - best >= o.patience {
+            break;
+        }
+    }
+    net.restore(&snapshot)?;
+    let pt = predict(&mut net, test)?;
+    Ok(Trained {
+        net,
+        history,
+        best,
+        test: metrics::compute(&pt, &test.targets),
+        sizes: [train.len(), test.len(), val.len()],
+    })
+}
+
+/// The safetensors file of a trained network, in trajguide's naming scheme.
+pub fn safetensors_bytes(net: &Net, provenance: &str) -> Result<Vec<u8>> {
+    let (tensors, layers) = net.named_tensors()?;
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+        .into_iter()
+        .map(|(n, s, v)| (n, s, v.iter().flat_map(|x| x.to_le_bytes()).collect()))
+        .collect();
+    let views = bytes
+        .iter()
+        .map(|(n, s, b)| {
+            Ok((
+                n.clone(),
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)?,
+            ))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let meta = std::collections::HashMap::from([
+        ("trajguide.format".to_owned(), "1".to_owned()),
+        ("trajguide.arch".to_owned(), net.arch.name().to_owned()),
+        ("trajguide.layers".to_owned(), layers),
+        ("trajguide.provenance".to_owned(), provenance.to_owned()),
+    ]);
+    Ok(safetensors::serialize(views, Some(meta))?)
+}
+
+/// `path` with its extension replaced by `ext` (e.g. `loss.csv`).
+pub fn beside(path: &Path, ext: &str) -> PathBuf {
+    path.with_extension(ext)
+}
+
+/// The loss curves as CSV.
+pub fn history_csv(h: &[Epoch]) -> String {
+    let mut s = String::from("epoch,train_loss,val_loss,val_argmax,seconds\n");
+    for (i, e) in h.iter().enumerate() {
+        let _ = writeln!(
+            s,
+            "{},{:.6},{:.6},{:.4},{:.2}",
+            i + 1,
+            e.train_loss,
+            e.val_loss,
+            e.val_argmax,
+            e.seconds
+        );
+    }
+    s
+}
+
+/// The loss curves as a picture (train vs validation, like the paper's figures).
+pub fn history_png(arch: Arch, h: &[Epoch]) -> image::RgbImage {
+    let tr: Vec<(f32, f32)> = h
+        .iter()
+        .enumerate()
+        .map(|(i, e)| ((i + 1) as f32, e.train_loss as f32))
+        .collect();
+    let va: Vec<(f32, f32)> = h
+        .iter()
+        .enumerate()
+        .map(|(i, e)| ((i + 1) as f32, e.val_loss as f32))
+        .collect();
+    let title = format!("{} training: loss (MSE) per epoch", arch.name());
+    crate::chart::line_chart(
+        &crate::chart::Chart {
+            title: &title,
+            x_label: "epoch",
+            y_label: "MSE",
+            series: &[
+                crate::chart::Series {
+                    label: "train",
+                    colour: [31, 119, 180],
+                    points: &tr,
+                },
+                crate::chart::Series {
+                    label: "validation",
+                    colour: [255, 127, 14],
+                    points: &va,
+                },
+            ],
+            log_y: false,
+        },
+        720,
+        420,
+    )
+}
+
+/// Runs the command: reads, splits, trains with a progress bar, writes the model, the curves and
+/// the test metrics.
+pub fn run(o: &Options) -> Result<String> {
+    if o.output.extension().and_then(|e| e.to_str()) != Some("safetensors") {
+        bail!("--output must end in .safetensors");
+    }
+    let mut rows = data::read(&o.data, 1024)?;
+    if let Some(n) = o.max_rows {
+        rows = rows.select(&(0..n.min(rows.len())).collect::<Vec<_>>());
+    }
+    let (train, test, val) = rows.split(o.split, o.seed)?;
+    let train = if o.mirror {
+        train.with_mirrored()
+    } else {
+        train
+    };
+    let bar = crate::progress::bar(train.len().div_ceil(o.batch.max(1)) as u64, "epoch 1");
+    let started = Instant::now();
+    let epochs = o.epochs;
+    let t = fit(
+        o,
+        &train,
+        &val,
+        &test,
+        |k, _, loss| {
+            bar.set_position(k as u64);
+            if k % 16 == 0 {
+                bar.set_message(format!("loss {loss:.4}"));
+            }
+        },
+        |i, e| {
+            bar.println(format!(
+                "epoch {:>3}/{epochs}: train loss {:.4}  validation loss {:.4}  argmax {:.3}  ({:.1} s)",
+                i + 1,
+                e.train_loss,
+                e.val_loss,
+                e.val_argmax,
+                e.seconds
+            ));
+            bar.reset();
+        },
+    )?;
+    bar.finish_and_clear();
+    let provenance = format!(
+        "trajguide train --arch {} --data {} --seed {} --lr {} --batch {} --split {}/{}/{}{} \
+         (best epoch {} of {})",
+        o.arch.name(),
+        o.data.display(),
+        o.seed,
+        o.lr,
+        o.batch,
+        o.split[0],
+        o.split[1],
+        o.split[2],
+        if o.mirror { " --mirror" } else { "" },
+        t.best + 1,
+        t.history.len()
+    );
+    crate::atomic::write(&o.output, &safetensors_bytes(&t.net, &provenance)?)?;
+    crate::atomic::write(
+        &beside(&o.output, "loss.csv"),
+        history_csv(&t.history).as_bytes(),
+    )?;
+    crate::pictures::save_png(
+        &history_png(o.arch, &t.history),
+        &beside(&o.output, "loss.png"),
+    )?;
+    let per_epoch = t.history.iter().map(|e| e.seconds).sum::<f64>() / t.history.len() as f64;
+    let metrics = serde_json::json!({
+        "arch": o.arch.name(),
+        "rows": {"train": t.sizes[0], "test": t.sizes[1], "validation": t.sizes[2],
+                 "dropped_zero_targets": rows.dropped},
+        "epochs": t.history.len(),
+        "best_epoch": t.best + 1,
+        "seconds_per_epoch": per_epoch,
+        "validation_loss": t.history[t.best].val_loss,
+        "test": metrics::json(&t.test),
+    });
+    crate::atomic::write(
+        &beside(&o.output, "metrics.json"),
+        serde_json::to_string_pretty(&metrics)?.as_bytes(),
+    )?;
+    let mut s = String::new();
+    writeln!(
+        s,
+        "{}: {} training rows{}, {} test, {} validation; {} epochs ({:.1} s each, {:.0} s in all), best {}",
+        o.arch.name(),
+        t.sizes[0],
+        if o.mirror { " (with mirrored)" } else { "" },
+        t.sizes[1],
+        t.sizes[2],
+        t.history.len(),
+        per_epoch,
+        started.elapsed().as_secs_f64(),
+        t.best + 1
+    )?;
+    writeln!(s, "test split:")?;
+    s.push_str(&metrics::table(o.arch.name(), &t.test));
+    writeln!(
+        s,
+        "wrote {} (+ .loss.csv, .loss.png, .metrics.json)",
+        o.output.display()
+    )?;
+    Ok(s)
+}
+
+/// Parses `72/20/8`.
+pub fn parse_split(s: &str) -> Result<[u32; 3]> {
+    let parts: Vec<u32> = s
+        .split('/')
+        .map(|p| p.trim().parse::<u32>())
+        .collect::<std::result::Result<_, _>>()
+        .with_context(|| format!("split `{s}` is not three numbers like 72/20/8"))?;
+    let [a, b, c] = parts[..] else {
+        bail!("split `{s}` is not three numbers like 72/20/8");
+    };
+    Ok([a, b, c])
+}

@@ -1,0 +1,152 @@
+//! The trainer: a trained network, written in trajguide's safetensors scheme and converted to a
+//! `.tgm`, gives the same outputs in the core engine as in candle (so the architecture, the
+//! layouts and the BatchNorm statistics are what the converter and the engines assume); a seed
+//! repeats a run exactly; training lowers the loss; bad options are errors.
+
+use std::path::PathBuf;
+
+use trajguide_core::nn::format::PreprocessSettings;
+use trajguide_core::nn::{Model, fast};
+use trajguide_core::preprocess::Grid;
+use trajguide_tools::data::{self, Rows};
+use trajguide_tools::model::{lower, safetensors};
+use trajguide_tools::train::{self, Arch};
+
+const SETTINGS: PreprocessSettings = PreprocessSettings {
+    grid_width: 32,
+    grid_height: 32,
+    blur: 5,
+    threshold: 127,
+};
+
+fn rows() -> Rows {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/nn/data_small.csv");
+    data::read(&p, 1024).unwrap()
+}
+
+fn options(arch: Arch, epochs: usize, seed: u64) -> train::Options {
+    train::Options {
+        arch,
+        data: PathBuf::new(),
+        epochs,
+        batch: 32,
+        lr: 1e-3,
+        seed,
+        mirror: false,
+        split: [72, 20, 8],
+        patience: 100,
+        max_rows: None,
+        output: PathBuf::new(),
+    }
+}
+
+fn fit(arch: Arch, epochs: usize, seed: u64) -> (train::Trained, Rows) {
+    let (tr, te, va) = rows().split([72, 20, 8], seed).unwrap();
+    let t = train::fit(
+        &options(arch, epochs, seed),
+        &tr,
+        &va,
+        &te,
+        |_, _, _| {},
+        |_, _| {},
+    )
+    .unwrap();
+    (t, te)
+}
+
+fn grid(row: &[u8]) -> Grid {
+    let mut g = Grid::new(32, 32);
+    for (i, &b) in row.iter().enumerate() {
+        g.set_bit(i, b == 1);
+    }
+    g
+}
+
+fn converted_agrees(arch: Arch, epochs: usize) {
+    let (mut t, test) = fit(arch, epochs, 3);
+    let bytes = train::safetensors_bytes(&t.net, "test").unwrap();
+    let source = safetensors::read(&bytes).unwrap();
+    assert_eq!(
+        source.keras_parameters(),
+        match arch {
+            Arch::Mlp => 409_102,
+            Arch::Cnn => 265_519,
+        }
+    );
+    let layers = lower::lower(&source).unwrap();
+    let file = lower::encode(&layers, 1024, SETTINGS, "", "test").unwrap();
+    let model = Model::parse(&file).unwrap();
+    let mut scratch = vec![0f32; fast::scratch_len(&model).unwrap()];
+    let mut engine = fast::Engine::new(&model, &mut scratch).unwrap();
+    let candle = train::predict(&mut t.net, &test).unwrap();
+    let mut worst = 0f32;
+    let mut out = [0f32; 2];
+    for (i, want) in candle.iter().enumerate() {
+        engine.run(&grid(test.row(i)), &mut out).unwrap();
+        for k in 0..2 {
+            worst = worst.max((out[k] - want[k]).abs());
+        }
+    }
+    // The outputs must have moved away from the initial ones for the comparison to mean much.
+    let spread = candle.iter().map(|p| p[1]).fold(f32::MIN, f32::max)
+        - candle.iter().map(|p| p[1]).fold(f32::MAX, f32::min);
+    assert!(spread > 0.05, "{arch:?}: outputs hardly vary ({spread})");
+    assert!(
+        worst < 1e-4,
+        "{arch:?}: converted model differs from candle by {worst}"
+    );
+}
+
+#[test]
+fn trained_mlp_converts_to_the_same_function() {
+    converted_agrees(Arch::Mlp, 3);
+}
+
+#[test]
+fn trained_cnn_converts_to_the_same_function() {
+    converted_agrees(Arch::Cnn, 1);
+}
+
+#[test]
+fn a_seed_repeats_a_run_and_another_seed_does_not() {
+    // (The tensors, not the file bytes: safetensors writes its metadata map in hash order.)
+    let weights = |seed| fit(Arch::Mlp, 1, seed).0.net.named_tensors().unwrap().0;
+    let (a, b, c) = (weights(7), weights(7), weights(8));
+    assert!(a == b, "same seed, different weights");
+    assert!(a != c, "different seeds, same weights");
+}
+
+#[test]
+fn training_lowers_the_training_loss() {
+    // 144 rows are too few to generalise from (the end-to-end test in `tests` checks that on
+    // simulator data); they are enough to see that the optimiser descends.
+    let (t, _) = fit(Arch::Mlp, 8, 1);
+    let losses: Vec<f64> = t.history.iter().map(|e| e.train_loss).collect();
+    assert!(
+        losses[7] < 0.5 * losses[0],
+        "training loss does not fall: {losses:?}"
+    );
+    assert!(t.test.rows > 0);
+}
+
+#[test]
+fn bad_options_are_errors() {
+    let r = rows();
+    let (tr, te, va) = r.split([72, 20, 8], 1).unwrap();
+    let mut o = options(Arch::Mlp, 1, 1);
+    o.batch = 0;
+    let e = train::fit(&o, &tr, &va, &te, |_, _, _| {}, |_, _| {}).err();
+    assert!(e.unwrap().to_string().contains("--batch"));
+    let e = train::fit(
+        &options(Arch::Mlp, 1, 1),
+        &tr,
+        &Rows::default(),
+        &te,
+        |_, _, _| {},
+        |_, _| {},
+    )
+    .err();
+    assert!(e.unwrap().to_string().contains("too few rows"));
+    assert!(train::parse_split("72/20").is_err());
+    assert_eq!(train::parse_split("80/10/10").unwrap(), [80, 10, 10]);
+}
