@@ -166,9 +166,17 @@ impl Net {
     }
 
     fn linear(&self, i: usize, x: &Tensor) -> Result<Tensor> {
+        // As one 2-D product over all leading axes: its weight gradient is then one product
+        // too, not one per batch row summed afterwards.
         let l = &self.linears[i];
-        x.broadcast_matmul(l.kernel.as_tensor())?
-            .broadcast_add(l.bias.as_tensor())
+        let mut dims = x.dims().to_vec();
+        let last = dims.len() - 1;
+        let y = x
+            .reshape(((), dims[last]))?
+            .matmul(l.kernel.as_tensor())?
+            .broadcast_add(l.bias.as_tensor())?;
+        dims[last] = y.dim(1)?;
+        y.reshape(dims)
     }
 
     fn norm(&mut self, i: usize, x: &Tensor, train: bool) -> Result<Tensor> {
