@@ -263,6 +263,28 @@ fn log_axis((lo, hi): (f64, f64)) -> Axis {
     }
 }
 
+/// Writes lines of text at the top-left corner of `img` (the first line bold), in `colour`.
+pub fn caption(img: &mut RgbImage, lines: &[&str], colour: [u8; 3]) {
+    let mut canvas = Canvas(img);
+    let c = Rgb888::new(colour[0], colour[1], colour[2]);
+    let mut y = 6;
+    for (i, line) in lines.iter().enumerate() {
+        let (font, step) = if i == 0 {
+            (MonoTextStyle::new(&FONT_7X13_BOLD, c), 16)
+        } else {
+            (MonoTextStyle::new(&FONT_6X10, c), 13)
+        };
+        text(
+            &mut canvas,
+            line,
+            Point::new(8, y),
+            font,
+            anchor(Alignment::Left, Baseline::Top),
+        );
+        y += step;
+    }
+}
+
 /// An [`RgbImage`] as an embedded-graphics target; pixels outside the image are dropped.
 struct Canvas<'a>(&'a mut RgbImage);
 

@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_hal_linux::files::RawSpec;
-use trajguide_tools::commands::{dataset, nn, preprocess, sim, threshold};
+use trajguide_tools::commands::{dataset, eval, nn, preprocess, sim, suite, threshold};
 use trajguide_tools::train;
 
 #[derive(Parser)]
@@ -99,6 +99,65 @@ enum Command {
         /// Save the first camera frame into this directory.
         #[arg(long)]
         frames: Option<PathBuf>,
+    },
+    /// The main job: the shipped int8 MLP drives the simulator on a track it was not trained
+    /// on, in low light with objects across the tape; prints the report and writes the run
+    /// picture and report to --output.
+    Demo {
+        /// oval, figure8, s-curve or random:SEED (training used random:1000..1059).
+        #[arg(long, default_value = "random:9001")]
+        track: String,
+        /// Controller: mlp, mlp-f32, cnn, cnn-f32 (shipped), baseline, expert or a .tgm file.
+        #[arg(long, default_value = "mlp")]
+        controller: String,
+        /// Output directory.
+        #[arg(long, default_value = "trajguide-demo")]
+        output: PathBuf,
+    },
+    /// Evaluates a model on a dataset CSV: MAE, RMSE and argmax agreement beside the paper's
+    /// numbers; --plot draws predicted vs demonstrated velocity over the rows.
+    Eval {
+        /// Model (.tgm, or .safetensors from `trajguide train`).
+        #[arg(long)]
+        model: PathBuf,
+        /// Dataset CSV.
+        #[arg(long)]
+        data: PathBuf,
+        /// Picture of predicted vs demonstrated velocities (PNG).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Rows drawn in the picture.
+        #[arg(long, default_value_t = 600)]
+        plot_rows: usize,
+        /// Only the test rows of this train/test/validation split (as `train --split`).
+        #[arg(long)]
+        test_split: Option<String>,
+        /// Seed of that split (as `train --seed`).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Closed-loop acceptance: each controller on many unseen generated tracks in each
+    /// condition; prints completion and cross-track error.
+    Suite {
+        /// Tracks per condition.
+        #[arg(long, default_value_t = 20)]
+        tracks: usize,
+        /// Seed of the first track (training used 1000..1059).
+        #[arg(long, default_value_t = 5000)]
+        first_seed: u64,
+        /// Controllers: mlp, mlp-f32, cnn, cnn-f32, baseline, expert or .tgm files.
+        #[arg(long, value_delimiter = ',', default_value = "mlp,cnn,baseline,expert")]
+        controllers: Vec<String>,
+        /// Conditions: full, low, clutter, occlusion, low+occlusion.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "full,low,clutter,occlusion"
+        )]
+        conditions: Vec<String>,
+        /// Write every run's result (JSON).
+        #[arg(long)]
+        report: Option<PathBuf>,
     },
     /// Colour trees.
     #[command(subcommand)]
@@ -265,6 +324,9 @@ enum DatasetCommand {
         /// Tape colours, comma-separated, used in turn from track to track.
         #[arg(long, value_delimiter = ',', default_value = "yellow")]
         colors: Vec<String>,
+        /// Colour tree used for every colour instead of the built-in hand-made ones.
+        #[arg(long)]
+        tree: Option<PathBuf>,
         /// Output CSV.
         #[arg(long)]
         output: PathBuf,
@@ -318,6 +380,69 @@ fn run(cli: Cli) -> Result<String> {
             })
         }
         Command::Inspect { model } => nn::inspect(&model),
+        Command::Demo {
+            track,
+            controller,
+            output,
+        } => {
+            std::fs::create_dir_all(&output)
+                .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", output.display()))?;
+            let c = suite::condition("low+occlusion")?;
+            let text = sim::run(&sim::SimOptions {
+                track: track.clone(),
+                controller,
+                tree: None,
+                light: "low".into(),
+                fps: 6.0,
+                speed: 0.5,
+                laps: 1,
+                seconds: 120.0,
+                seed: 1,
+                clutter: c.clutter,
+                occlusion: c.occlusion,
+                color: "yellow".into(),
+                report: Some(output.join("report.json")),
+                plot: Some(output.join("run.png")),
+                frames: None,
+            })?;
+            Ok(format!(
+                "demo: low light, {} objects across the tape, {track}\n{text}wrote {} and {}\n",
+                c.occlusion,
+                output.join("run.png").display(),
+                output.join("report.json").display()
+            ))
+        }
+        Command::Eval {
+            model,
+            data,
+            plot,
+            plot_rows,
+            test_split,
+            seed,
+        } => eval::run(&eval::EvalOptions {
+            model,
+            data,
+            plot,
+            plot_rows,
+            test_split: test_split
+                .as_deref()
+                .map(train::parse_split)
+                .transpose()?
+                .map(|s| (s, seed)),
+        }),
+        Command::Suite {
+            tracks,
+            first_seed,
+            controllers,
+            conditions,
+            report,
+        } => suite::run(&suite::SuiteOptions {
+            tracks,
+            first_seed,
+            controllers,
+            conditions,
+            report,
+        }),
         Command::Train {
             arch,
             data,
@@ -382,6 +507,7 @@ fn run(cli: Cli) -> Result<String> {
             seed,
             mirror,
             colors,
+            tree,
             output,
         }) => dataset::synth(&dataset::SynthOptions {
             tracks,
@@ -390,6 +516,7 @@ fn run(cli: Cli) -> Result<String> {
             seed,
             mirror,
             colors,
+            tree,
             output,
         }),
         Command::Sim {

@@ -31,6 +31,8 @@ pub struct SynthOptions {
     pub mirror: bool,
     /// Tape colours, used in turn from track to track (each with its built-in tree).
     pub colors: Vec<String>,
+    /// Colour tree for every colour instead of the built-in ones (e.g. a learned one).
+    pub tree: Option<PathBuf>,
     /// Output CSV.
     pub output: PathBuf,
 }
@@ -130,7 +132,11 @@ pub fn synth(o: &SynthOptions) -> Result<String> {
         let tape = trajguide_hal_mock::sim::tape_colour(c).with_context(|| {
             format!("colour `{c}` is not one of yellow, blue, red, green, black")
         })?;
-        colours.push((tape, super::sim::sim_tree(c)?));
+        let trees = match &o.tree {
+            Some(p) => super::sim::read_tree(p)?,
+            None => super::sim::sim_tree(c)?,
+        };
+        colours.push((tape, trees));
     }
     if colours.is_empty() {
         bail!("--colors needs at least one colour");

@@ -1,7 +1,9 @@
 //! The subcommands of `trajguide`, one module each; `main.rs` only parses arguments.
 
 pub mod dataset;
+pub mod eval;
 pub mod nn;
 pub mod preprocess;
 pub mod sim;
+pub mod suite;
 pub mod threshold;

@@ -29,6 +29,22 @@ pub fn sim_tree(color: &str) -> Result<TreeSet> {
     Ok(one)
 }
 
+/// The default tree for a tape colour: the learned, shipped one for yellow (the simulator's
+/// default tape, and the tree the shipped models were trained with), the hand-made ones for the
+/// other colours.
+pub fn default_tree(color: &str) -> Result<TreeSet> {
+    if color == "yellow" {
+        return TreeSet::from_json(SHIPPED_TREE).map_err(|e| anyhow::anyhow!("shipped tree: {e}"));
+    }
+    sim_tree(color)
+}
+
+/// A tree file (one tree or a set).
+pub fn read_tree(p: &std::path::Path) -> Result<TreeSet> {
+    let b = std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
+    TreeSet::from_json(&b).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))
+}
+
 /// Options of `trajguide sim`.
 #[derive(Clone, Debug)]
 pub struct SimOptions {
@@ -90,11 +106,8 @@ pub fn run(o: &SimOptions) -> Result<String> {
         );
     };
     let trees = match &o.tree {
-        Some(p) => {
-            let b = std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
-            TreeSet::from_json(&b).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
-        }
-        None => sim_tree(&o.color)?,
+        Some(p) => read_tree(p)?,
+        None => default_tree(&o.color)?,
     };
     let light = match o.light.as_str() {
         "full" => 1.0,
@@ -118,63 +131,49 @@ pub fn run(o: &SimOptions) -> Result<String> {
     let mut robot = RobotConfig::default();
     robot.v_max = o.speed;
     let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let controller = Controller::parse(&o.controller)?;
     let mut world = World::new(track(&o.track)?, sim);
     if let Some(dir) = &o.frames {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    let frames = o.frames.as_deref();
     let bar = crate::progress::bar(1000, "sim");
-    let progress = |f: f32| bar.set_position((f * 1000.0) as u64);
-    let report = match o.controller.as_str() {
-        "baseline" => drive(
-            &mut world,
-            Baseline::default(),
-            &trees,
-            &robot,
-            progress,
-            frames,
-        ),
-        "expert" => {
-            let e = Expert::new(world.track.clone(), world.pose.clone(), robot);
-            drive(&mut world, e, &trees, &robot, progress, frames)
-        }
-        path => {
-            let bytes = std::fs::read(path).with_context(|| format!("cannot read model {path}"))?;
-            let model = Model::parse(&bytes).map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
-            model
-                .check_preprocess(&Config::new(), trees.trees()[0].name())
-                .map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
-            let e = |e: trajguide_core::nn::NnError| anyhow::anyhow!("{path}: {e}");
-            let mut is = vec![
-                0i32;
-                if model.is_int8() {
-                    int8::scratch_len(&model).map_err(e)?
-                } else {
-                    0
-                }
-            ];
-            let mut fs = vec![
-                0f32;
-                if model.is_int8() {
-                    0
-                } else {
-                    fast::scratch_len(&model).map_err(e)?
-                }
-            ];
-            let net = if model.is_int8() {
-                Network::Int8(int8::Engine::new(&model, &mut is).map_err(e)?)
-            } else {
-                Network::F32(fast::Engine::new(&model, &mut fs).map_err(e)?)
-            };
-            drive(&mut world, net, &trees, &robot, progress, frames)
-        }
-    };
+    let report = controller.drive(
+        &mut world,
+        &trees,
+        &robot,
+        |f: f32| bar.set_position((f * 1000.0) as u64),
+        o.frames.as_deref(),
+    )?;
     bar.finish_and_clear();
     if let Some(p) = &o.report {
         crate::atomic::write(p, report_json(&report).as_bytes())?;
     }
     if let Some(p) = &o.plot {
-        crate::pictures::save_png(&plot(&world, &report), p)?;
+        let mut img = plot(&world, &report);
+        let lines = [
+            format!(
+                "{} on {}: {}",
+                o.controller,
+                o.track,
+                if report.completed {
+                    "lap completed"
+                } else {
+                    "NOT completed"
+                }
+            ),
+            format!(
+                "light {}, clutter {}, occlusion {}; mean error {:.1} cm, max {:.1} cm",
+                o.light,
+                o.clutter,
+                o.occlusion,
+                100.0 * report.mean_cte_m,
+                100.0 * report.max_cte_m
+            ),
+            "grey: track; path green (on the line) to red (10 cm off)".to_owned(),
+        ];
+        let refs: Vec<&str> = lines.iter().map(String::as_str).collect();
+        crate::chart::caption(&mut img, &refs, [20, 20, 20]);
+        crate::pictures::save_png(&img, p)?;
     }
     let mut s = String::new();
     writeln!(
@@ -202,6 +201,104 @@ pub fn run(o: &SimOptions) -> Result<String> {
         writeln!(s, "stop: {stop}")?;
     }
     Ok(s)
+}
+
+/// What steers: the baseline, the expert, or a network model (`.tgm` bytes).
+#[derive(Clone, Debug)]
+pub enum Controller {
+    /// The PID baseline of `core`.
+    Baseline,
+    /// The simulator's expert (it sees the true pose).
+    Expert,
+    /// A `.tgm` model, run by the fast engine of its precision.
+    Model(Vec<u8>),
+}
+
+/// The shipped models (see `assets/README.md`), by name.
+pub const SHIPPED: &[(&str, &[u8])] = &[
+    ("mlp", include_bytes!("../../../assets/models/mlp_i8.tgm")),
+    (
+        "mlp-f32",
+        include_bytes!("../../../assets/models/mlp_f32.tgm"),
+    ),
+    ("cnn", include_bytes!("../../../assets/models/cnn_i8.tgm")),
+    (
+        "cnn-f32",
+        include_bytes!("../../../assets/models/cnn_f32.tgm"),
+    ),
+];
+
+/// The learned tree for the simulator's default (yellow) tape, shipped with the models.
+pub const SHIPPED_TREE: &[u8] = include_bytes!("../../../assets/trees/yellow.json");
+
+impl Controller {
+    /// `baseline`, `expert`, a shipped model's name (`mlp`, `mlp-f32`, `cnn`, `cnn-f32`) or a
+    /// `.tgm` path.
+    pub fn parse(name: &str) -> Result<Controller> {
+        Ok(match name {
+            "baseline" => Controller::Baseline,
+            "expert" => Controller::Expert,
+            _ => match SHIPPED.iter().find(|(n, _)| *n == name) {
+                Some((_, bytes)) => Controller::Model(bytes.to_vec()),
+                None => Controller::Model(std::fs::read(name).with_context(|| {
+                    format!(
+                        "controller `{name}` is not baseline, expert, mlp, mlp-f32, cnn, \
+                             cnn-f32 or a readable .tgm file"
+                    )
+                })?),
+            },
+        })
+    }
+
+    /// Drives `world` once; `progress` sees the fraction done.
+    pub fn drive(
+        &self,
+        world: &mut World,
+        trees: &TreeSet,
+        robot: &RobotConfig,
+        progress: impl FnMut(f32),
+        frames: Option<&std::path::Path>,
+    ) -> Result<Report> {
+        Ok(match self {
+            Controller::Baseline => {
+                drive(world, Baseline::default(), trees, robot, progress, frames)
+            }
+            Controller::Expert => {
+                let e = Expert::new(world.track.clone(), world.pose.clone(), *robot);
+                drive(world, e, trees, robot, progress, frames)
+            }
+            Controller::Model(bytes) => {
+                let e = |e: trajguide_core::nn::NnError| anyhow::anyhow!("model: {e}");
+                let model = Model::parse(bytes).map_err(e)?;
+                model
+                    .check_preprocess(&Config::new(), trees.trees()[0].name())
+                    .map_err(e)?;
+                let int8 = model.is_int8();
+                let mut is = vec![
+                    0i32;
+                    if int8 {
+                        int8::scratch_len(&model).map_err(e)?
+                    } else {
+                        0
+                    }
+                ];
+                let mut fs = vec![
+                    0f32;
+                    if int8 {
+                        0
+                    } else {
+                        fast::scratch_len(&model).map_err(e)?
+                    }
+                ];
+                let net = if int8 {
+                    Network::Int8(int8::Engine::new(&model, &mut is).map_err(e)?)
+                } else {
+                    Network::F32(fast::Engine::new(&model, &mut fs).map_err(e)?)
+                };
+                drive(world, net, trees, robot, progress, frames)
+            }
+        })
+    }
 }
 
 fn drive<S: Steer>(
@@ -268,7 +365,10 @@ fn plot(world: &World, r: &Report) -> RgbImage {
         ((x1 - x0) * scale) as u32 + 60,
         ((y1 - y0) * scale) as u32 + 60,
     );
-    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    // 50 px more at the top for the caption.
+    let h = h + 50;
+    let mut img = RgbImage::from_pixel(w.max(440), h, Rgb([255, 255, 255]));
+    let w = img.width();
     let to_px = |x: f32, y: f32| {
         (
             ((x - x0) * scale) as i64 + 30,

@@ -102,6 +102,13 @@ pub fn quantize(layers: &[Lowered], f32_file: &[u8], calibration: &[Grid]) -> Re
     let model = Model::parse(f32_file).map_err(|e| anyhow::anyhow!("{e}"))?;
     let n = layers.len();
     let mut ranges = vec![[(f32::MAX, f32::MIN); 2]; n];
+    // Largest |value| of each layer's activated output per last-axis feature: which inputs of
+    // the next Dense ever carry anything.
+    let mut feature_max: Vec<Vec<f32>> = model
+        .layers()
+        .iter()
+        .map(|l| vec![0f32; l.output.1])
+        .collect();
     let mut scratch = vec![0f32; naive::scratch_len(&model)];
     let mut out = vec![0f32; model.outputs()];
     for g in calibration {
@@ -110,6 +117,13 @@ pub fn quantize(layers: &[Lowered], f32_file: &[u8], calibration: &[Grid]) -> Re
             for &v in values {
                 r.0 = r.0.min(v);
                 r.1 = r.1.max(v);
+            }
+            if post {
+                let fm = &mut feature_max[i];
+                let cols = fm.len();
+                for (j, &v) in values.iter().enumerate() {
+                    fm[j % cols] = fm[j % cols].max(v.abs());
+                }
             }
         })
         .map_err(|e| anyhow::anyhow!("calibration: {e}"))?;
@@ -141,11 +155,23 @@ pub fn quantize(layers: &[Lowered], f32_file: &[u8], calibration: &[Grid]) -> Re
             output
         };
         let k = l.kernel.len() / outputs;
+        // A Dense's weight rows whose input never carried a value in calibration (dead ReLU
+        // units) do not set the channel's scale: BatchNorm folded in after such a unit divides
+        // by the square root of a near-zero variance and makes those rows ~30x the others, which
+        // would cost every live weight of the channel its precision. Those rows saturate
+        // instead; they multiply zeros.
+        let live: Vec<bool> = match (l.kind, i.checked_sub(1).map(|p| &feature_max[p])) {
+            (LayerKind::Dense { .. }, Some(fm)) if fm.len() == k && fm.iter().any(|&m| m > 0.0) => {
+                fm.iter().map(|&m| m > 0.0).collect()
+            }
+            _ => vec![true; k],
+        };
         let mut weights = vec![0i8; l.kernel.len()];
         let (mut bias, mut multiplier, mut shift) =
             (vec![0; outputs], vec![0; outputs], vec![0; outputs]);
         for o in 0..outputs {
             let max = (0..k)
+                .filter(|&r| live[r])
                 .map(|r| l.kernel[r * outputs + o].abs())
                 .fold(0f32, f32::max);
             let ws = if max > 0.0 { max as f64 / 127.0 } else { 1.0 };

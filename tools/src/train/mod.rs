@@ -243,7 +243,7 @@ pub fn history_png(arch: Arch, h: &[Epoch]) -> image::RgbImage {
         .enumerate()
         .map(|(i, e)| ((i + 1) as f32, e.val_loss as f32))
         .collect();
-    let title = format!("{} training: loss (MSE) per epoch", arch.name());
+    let title = format!("{} training: loss (MSE, log scale) per epoch", arch.name());
     crate::chart::line_chart(
         &crate::chart::Chart {
             title: &title,
@@ -261,7 +261,7 @@ pub fn history_png(arch: Arch, h: &[Epoch]) -> image::RgbImage {
                     points: &va,
                 },
             ],
-            log_y: false,
+            log_y: true,
         },
         720,
         420,
@@ -299,14 +299,20 @@ pub fn run(o: &Options) -> Result<String> {
             }
         },
         |i, e| {
-            bar.println(format!(
+            let line = format!(
                 "epoch {:>3}/{epochs}: train loss {:.4}  validation loss {:.4}  argmax {:.3}  ({:.1} s)",
                 i + 1,
                 e.train_loss,
                 e.val_loss,
                 e.val_argmax,
                 e.seconds
-            ));
+            );
+            // A hidden bar (no terminal) prints nothing; the epoch lines still belong in logs.
+            if bar.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                bar.println(line);
+            }
             bar.reset();
         },
     )?;

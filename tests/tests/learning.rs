@@ -1,0 +1,222 @@
+//! Learning end to end, small: survey images → a learned colour tree (checked against the
+//! renderer's ground-truth masks on new images) → a few hundred simulator rows → a short
+//! training run → f32 and int8 conversion → inference → a short closed-loop drive.
+//!
+//! The learned network must beat the best constant predictor on rows from tracks it never saw,
+//! the converted files must give the candle model's numbers, and the drive must follow the line.
+
+use std::path::{Path, PathBuf};
+
+use trajguide_core::preprocess::Blur;
+use trajguide_core::{Config, Frame, PixelFormat};
+use trajguide_hal_mock::sim::track::Track;
+use trajguide_hal_mock::sim::{SimConfig, World};
+use trajguide_tools::commands::{dataset, eval, nn, sim, threshold};
+use trajguide_tools::{data, metrics, train};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tg-learning-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn survey(dir: &Path, count: usize, seed: u64) {
+    dataset::survey(&dataset::SurveyOptions {
+        color: "yellow".into(),
+        count,
+        seed,
+        output: dir.to_path_buf(),
+    })
+    .unwrap();
+}
+
+fn synth(out: &Path, tree: &Path, tracks: usize, frames: usize, seed: u64) {
+    dataset::synth(&dataset::SynthOptions {
+        tracks,
+        frames,
+        light: "mixed".into(),
+        seed,
+        mirror: false,
+        colors: vec!["yellow".into()],
+        tree: Some(tree.to_path_buf()),
+        output: out.to_path_buf(),
+    })
+    .unwrap();
+}
+
+/// Share of pixels where the learned tree agrees with the renderer's mask, on fresh images.
+fn tree_agreement(tree: &Path) -> f64 {
+    let trees = sim::read_tree(tree).unwrap();
+    let (mut agree, mut total) = (0usize, 0usize);
+    for seed in [901u64, 902, 903] {
+        let world = World::new(
+            Track::random(seed, 2.0),
+            SimConfig {
+                seed,
+                ..SimConfig::default()
+            },
+        );
+        let (w, h) = world.config.image;
+        let (mut rgb, mut mask) = (vec![0u8; w * h * 3], vec![0u8; w * h]);
+        world.render(&mut rgb, seed);
+        world.render_mask(&mut mask);
+        let stages = trajguide_tools::stages::run(
+            &Frame::new(&rgb, w, h, PixelFormat::Rgb888).unwrap(),
+            &trees.trees()[0],
+            &Config::new(),
+        );
+        for (m, t) in stages.mask.data.iter().zip(&mask) {
+            agree += usize::from((*m > 0) == (*t > 127));
+            total += 1;
+        }
+    }
+    agree as f64 / total as f64
+}
+
+#[test]
+fn survey_tree_rows_training_conversion_inference_and_a_drive() {
+    let dir = tmp("e2e");
+    // 1. Survey -> tree.
+    // The survey the shipped tree was learned from (assets/README.md): the same commands
+    // must give the same tree.
+    survey(&dir.join("survey"), 40, 11);
+    let tree = dir.join("yellow.json");
+    threshold::train(&threshold::TrainOptions {
+        images: dir.join("survey"),
+        masks: dir.join("survey"),
+        max_depth: 2,
+        name: "yellow".into(),
+        blur: Blur::K5,
+        append: None,
+        output: tree.clone(),
+    })
+    .unwrap();
+    let shipped = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/trees/yellow.json");
+    assert_eq!(
+        sim::read_tree(&tree).unwrap(),
+        sim::read_tree(&shipped).unwrap(),
+        "the survey no longer reproduces assets/trees/yellow.json"
+    );
+    let agreement = tree_agreement(&tree);
+    assert!(
+        agreement > 0.98,
+        "learned tree agrees on {agreement:.4} of pixels"
+    );
+
+    // 2. Rows: training tracks and, separately, unseen tracks.
+    synth(&dir.join("train.csv"), &tree, 6, 1200, 1000);
+    synth(&dir.join("unseen.csv"), &tree, 2, 300, 7000);
+
+    // 3. A short training run.
+    let model = dir.join("mlp.safetensors");
+    train::run(&train::Options {
+        arch: train::Arch::Mlp,
+        data: dir.join("train.csv"),
+        epochs: 15,
+        batch: 32,
+        lr: 1e-3,
+        seed: 1,
+        mirror: true,
+        split: [72, 20, 8],
+        patience: 15,
+        max_rows: None,
+        output: model.clone(),
+    })
+    .unwrap();
+    for side in ["loss.csv", "loss.png", "metrics.json"] {
+        assert!(model.with_extension(side).exists(), "{side} is missing");
+    }
+    let metrics_json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(model.with_extension("metrics.json")).unwrap())
+            .unwrap();
+    assert!(metrics_json["test"]["rows"].as_u64().unwrap() > 50);
+
+    // 4. Beats the best constant (the training mean) on unseen tracks.
+    let rows = data::read(&dir.join("train.csv"), 1024).unwrap();
+    let unseen = data::read(&dir.join("unseen.csv"), 1024).unwrap();
+    let mean = rows
+        .targets
+        .iter()
+        .fold([0f32; 2], |a, t| [a[0] + t[0], a[1] + t[1]]);
+    let constant = [mean[0] / rows.len() as f32, mean[1] / rows.len() as f32];
+    let base = metrics::compute(&vec![constant; unseen.len()], &unseen.targets);
+    let f32_bytes = eval::load_model(&model).unwrap();
+    let f32_model = trajguide_core::nn::Model::parse(&f32_bytes).unwrap();
+    let learned = metrics::compute(
+        &eval::predict(&f32_model, &unseen).unwrap(),
+        &unseen.targets,
+    );
+    // Angular velocity is what steers; linear is nearly constant in these demonstrations.
+    assert!(
+        learned.mae[1] < 0.8 * base.mae[1] && learned.rmse[1] < 0.8 * base.rmse[1],
+        "learned {learned:?} vs constant {base:?}"
+    );
+
+    // 5. Conversion round trip: f32 .tgm = the safetensors model, int8 within 0.01.
+    let settings = trajguide_core::nn::format::PreprocessSettings {
+        grid_width: 32,
+        grid_height: 32,
+        blur: 5,
+        threshold: 127,
+    };
+    for (precision, file) in [("f32", "mlp.tgm"), ("i8", "mlp_i8.tgm")] {
+        nn::convert(&nn::ConvertOptions {
+            input: model.clone(),
+            output: dir.join(file),
+            precision: precision.into(),
+            calibration: Some(dir.join("train.csv")),
+            tree: Some(tree.clone()),
+            preprocess: settings,
+        })
+        .unwrap();
+    }
+    let tgm = std::fs::read(dir.join("mlp.tgm")).unwrap();
+    let m = trajguide_core::nn::Model::parse(&tgm).unwrap();
+    assert_eq!(m.tree(), "yellow");
+    let a = eval::predict(&m, &unseen).unwrap();
+    let b = eval::predict(&f32_model, &unseen).unwrap();
+    assert_eq!(a, b, "the .tgm and the safetensors model disagree");
+    let q = std::fs::read(dir.join("mlp_i8.tgm")).unwrap();
+    let q = trajguide_core::nn::Model::parse(&q).unwrap();
+    let c = eval::predict(&q, &unseen).unwrap();
+    let diff = a
+        .iter()
+        .zip(&c)
+        .map(|(x, y)| ((x[0] - y[0]).abs() + (x[1] - y[1]).abs()) as f64 / 2.0)
+        .sum::<f64>()
+        / a.len() as f64;
+    assert!(diff < 0.01, "int8 vs f32 mean |difference| {diff}");
+    // `infer` writes one prediction per row.
+    nn::infer(
+        &dir.join("mlp_i8.tgm"),
+        &dir.join("unseen.csv"),
+        &dir.join("pred.csv"),
+    )
+    .unwrap();
+    let pred = std::fs::read_to_string(dir.join("pred.csv")).unwrap();
+    assert_eq!(pred.lines().count(), unseen.len() + 1);
+
+    // 6. A short closed-loop drive with the int8 model on an unseen track.
+    let controller = sim::Controller::Model(std::fs::read(dir.join("mlp_i8.tgm")).unwrap());
+    let mut world = World::new(
+        Track::oval(2.0, 1.3),
+        SimConfig {
+            seconds: 12.0,
+            ..SimConfig::default()
+        },
+    );
+    let trees = sim::read_tree(&tree).unwrap();
+    let robot = trajguide_core::control::RobotConfig::default();
+    let report = controller
+        .drive(&mut world, &trees, &robot, |_| {}, None)
+        .unwrap();
+    assert!(
+        report.progress_m > 3.0 && report.max_cte_m < 0.15,
+        "drove {:.2} m with max error {:.3} m; stops {:?}",
+        report.progress_m,
+        report.max_cte_m,
+        report.stops
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

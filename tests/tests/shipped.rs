@@ -1,0 +1,99 @@
+//! The shipped models and tree (`assets/`, built into `trajguide`): on demonstrations from
+//! tracks none of them was trained on, int8 stays within the SPEC's 0.01 of f32 and both beat
+//! the best constant; the int8 MLP drives the demo's lap (low light, occlusions) and the int8
+//! CNN a lap in full light.
+
+use trajguide_core::control::RobotConfig;
+use trajguide_core::nn::Model;
+use trajguide_hal_mock::sim::World;
+use trajguide_hal_mock::sim::track::Track;
+use trajguide_tools::commands::{dataset, eval, sim, suite};
+use trajguide_tools::{data, metrics};
+
+fn shipped(name: &str) -> &'static [u8] {
+    sim::SHIPPED
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, b)| *b)
+        .unwrap()
+}
+
+fn unseen_rows() -> data::Rows {
+    let dir = std::env::temp_dir().join(format!("tg-shipped-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let tree = dir.join("yellow.json");
+    std::fs::write(&tree, sim::SHIPPED_TREE).unwrap();
+    let csv = dir.join("unseen.csv");
+    dataset::synth(&dataset::SynthOptions {
+        tracks: 2,
+        frames: 400,
+        light: "mixed".into(),
+        seed: 7000,
+        mirror: false,
+        colors: vec!["yellow".into()],
+        tree: Some(tree),
+        output: csv.clone(),
+    })
+    .unwrap();
+    let rows = data::read(&csv, 1024).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    rows
+}
+
+#[test]
+fn shipped_models_int8_is_within_spec_of_f32_and_both_beat_a_constant() {
+    let rows = unseen_rows();
+    let n = rows.len() as f32;
+    let mean = rows
+        .targets
+        .iter()
+        .fold([0f32; 2], |a, t| [a[0] + t[0], a[1] + t[1]]);
+    let constant = metrics::compute(&vec![[mean[0] / n, mean[1] / n]; rows.len()], &rows.targets);
+    for arch in ["mlp", "cnn"] {
+        let f = Model::parse(shipped(&format!("{arch}-f32"))).unwrap();
+        let q = Model::parse(shipped(arch)).unwrap();
+        assert!(q.is_int8() && !f.is_int8());
+        assert_eq!((f.tree(), q.tree()), ("yellow", "yellow"));
+        let (pf, pq) = (
+            eval::predict(&f, &rows).unwrap(),
+            eval::predict(&q, &rows).unwrap(),
+        );
+        let diff = pf
+            .iter()
+            .zip(&pq)
+            .map(|(a, b)| f64::from((a[0] - b[0]).abs() + (a[1] - b[1]).abs()) / 2.0)
+            .sum::<f64>()
+            / rows.len() as f64;
+        assert!(diff <= 0.01, "{arch}: int8 vs f32 mean |difference| {diff}");
+        for (precision, p) in [("f32", &pf), ("int8", &pq)] {
+            let m = metrics::compute(p, &rows.targets);
+            assert!(
+                m.mae[1] < 0.6 * constant.mae[1],
+                "{arch} {precision}: angular MAE {} vs constant {}",
+                m.mae[1],
+                constant.mae[1]
+            );
+        }
+    }
+}
+
+#[test]
+fn shipped_int8_models_drive_unseen_laps() {
+    let trees = sim::default_tree("yellow").unwrap();
+    let robot = RobotConfig::default();
+    for (name, condition, seed) in [("mlp", "low+occlusion", 9001), ("cnn", "full", 9002)] {
+        let c = suite::condition(condition).unwrap();
+        let mut world = World::new(Track::random(seed, 2.0), suite::sim_config(&c, seed));
+        let report = sim::Controller::parse(name)
+            .unwrap()
+            .drive(&mut world, &trees, &robot, |_| {}, None)
+            .unwrap();
+        assert!(
+            report.completed && report.mean_cte_m < 0.05,
+            "{name} in {condition} on random:{seed}: completed {}, mean error {:.3} m, stops {:?}",
+            report.completed,
+            report.mean_cte_m,
+            report.stops
+        );
+    }
+}

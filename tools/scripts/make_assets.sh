@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Re-creates everything in assets/trees/yellow.json and assets/models/ with trajguide's own
+# commands on simulator data (see assets/README.md). About an hour on 2 cores.
+# Usage: tools/scripts/make_assets.sh [WORKDIR]   (default /tmp/trajguide-assets)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+W=${1:-/tmp/trajguide-assets}
+mkdir -p "$W" assets/models assets/trees
+cargo build --release -p trajguide-tools
+T=./target/release/trajguide
+step() { echo "== $*" >&2; "$@"; }
+# 1. Colour tree for the simulator's default (yellow) tape, from survey images and masks.
+step $T dataset survey --color yellow --count 40 --seed 11 --output "$W/survey"
+step $T threshold train --images "$W/survey" --masks "$W/survey" --name yellow \
+    --output assets/trees/yellow.json
+# 2. Demonstrations: a late, noisy expert drives 60 generated tracks (random:1000..1059) in
+#    mixed conditions; rows are labelled by an ideal expert, preprocessed with the learned tree.
+step $T dataset synth --tracks 60 --frames 40000 --tree assets/trees/yellow.json --seed 1000 \
+    --output "$W/train.csv"
+# 3. Networks (candle, CPU), with the paper's settings and mirroring.
+step $T train --arch mlp --data "$W/train.csv" --mirror --lr 3e-4 --epochs 20 --patience 4 \
+    --output "$W/mlp.safetensors"
+step $T train --arch cnn --data "$W/train.csv" --mirror --lr 3e-4 --max-rows 20000 --epochs 6 --patience 2 \
+    --output "$W/cnn.safetensors"
+# 4. Conversion: f32 and int8 (calibrated on the training data).
+for a in mlp cnn; do
+    step $T convert --input "$W/$a.safetensors" --tree assets/trees/yellow.json \
+        --output "assets/models/${a}_f32.tgm"
+    step $T convert --input "$W/$a.safetensors" --tree assets/trees/yellow.json \
+        --precision i8 --calibration "$W/train.csv" --output "assets/models/${a}_i8.tgm"
+    cp "$W/$a.loss.png" "assets/models/${a}_loss.png"
+    cp "$W/$a.loss.csv" "assets/models/${a}_loss.csv"
+    cp "$W/$a.metrics.json" "assets/models/${a}_metrics.json"
+done
