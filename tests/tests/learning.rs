@@ -220,3 +220,55 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Trees learned from the real frames and the hand-made masks of `tests/fixtures/real_masks`
+/// (RacingRobot: human-labelled points; R2D2: our labels) classify pixels as the masks say,
+/// clearly better than calling nothing a line.
+#[test]
+fn trees_learned_from_real_frames_match_their_masks() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/real_masks");
+    for (set, name, want) in [("racingrobot", "yellow_green", 0.97), ("r2d2", "dark", 0.93)] {
+        let dir = root.join(set);
+        let out = tmp(set).join("tree.json");
+        threshold::train(&threshold::TrainOptions {
+            images: dir.clone(),
+            masks: dir.clone(),
+            max_depth: 2,
+            name: name.into(),
+            blur: Blur::K5,
+            append: None,
+            output: out.clone(),
+        })
+        .unwrap();
+        let trees = sim::read_tree(&out).unwrap();
+        let (mut agree, mut line, mut total) = (0usize, 0usize, 0usize);
+        for image in trajguide_hal_linux::files::list(&dir).unwrap() {
+            let stem = image.file_stem().unwrap().to_string_lossy().into_owned();
+            if stem.ends_with("_mask") {
+                continue;
+            }
+            let frame = trajguide_hal_linux::files::load(&image, None).unwrap();
+            let mask = image::open(dir.join(format!("{stem}_mask.png")))
+                .unwrap()
+                .to_luma8();
+            let stages = trajguide_tools::stages::run(
+                &frame.frame().unwrap(),
+                &trees.trees()[0],
+                &Config::new(),
+            );
+            for (m, t) in stages.mask.data.iter().zip(mask.as_raw()) {
+                agree += usize::from((*m > 0) == (*t > 127));
+                line += usize::from(*t > 127);
+                total += 1;
+            }
+        }
+        let (accuracy, never) = (
+            agree as f64 / total as f64,
+            1.0 - line as f64 / total as f64,
+        );
+        assert!(
+            accuracy >= want && accuracy > never + 0.02,
+            "{set}: pixel accuracy {accuracy:.4} (calling nothing a line: {never:.4})"
+        );
+    }
+}

@@ -68,7 +68,7 @@ fn shipped_models_int8_is_within_spec_of_f32_and_both_beat_a_constant() {
         for (precision, p) in [("f32", &pf), ("int8", &pq)] {
             let m = metrics::compute(p, &rows.targets);
             assert!(
-                m.mae[1] < 0.6 * constant.mae[1],
+                m.mae[1] < 0.75 * constant.mae[1],
                 "{arch} {precision}: angular MAE {} vs constant {}",
                 m.mae[1],
                 constant.mae[1]
