@@ -227,7 +227,10 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
 #[test]
 fn trees_learned_from_real_frames_match_their_masks() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/real_masks");
-    for (set, name, want) in [("racingrobot", "yellow_green", 0.97), ("r2d2", "dark", 0.93)] {
+    for (set, name, want) in [
+        ("racingrobot", "yellow_green", 0.97),
+        ("r2d2", "dark", 0.93),
+    ] {
         let dir = root.join(set);
         let out = tmp(set).join("tree.json");
         threshold::train(&threshold::TrainOptions {
