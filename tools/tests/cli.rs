@@ -468,3 +468,92 @@ fn threshold_train_learns_the_survey_tape() {
         stderr(&o)
     );
 }
+
+#[test]
+fn learning_commands_give_one_error_line_for_bad_input() {
+    let d = scratch("learn-errors");
+    std::fs::write(d.join("bad.csv"), "p0,p1,linear,angular\n0,1,1,0\n").unwrap();
+    let small = fixtures().join("nn/data_small.csv");
+    let small = small.to_str().unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &[
+                "train",
+                "--arch",
+                "rnn",
+                "--data",
+                small,
+                "--output",
+                "m.safetensors",
+            ],
+            "`rnn` is not one of mlp, cnn",
+        ),
+        (
+            &[
+                "train",
+                "--data",
+                "missing.csv",
+                "--output",
+                "m.safetensors",
+            ],
+            "missing.csv",
+        ),
+        (
+            &["train", "--data", "bad.csv", "--output", "m.safetensors"],
+            "header must be p0,...,p1023,linear,angular",
+        ),
+        (
+            &["train", "--data", small, "--output", "m.bin"],
+            "must end in .safetensors",
+        ),
+        (
+            &[
+                "train",
+                "--data",
+                small,
+                "--split",
+                "70/20",
+                "--output",
+                "m.safetensors",
+            ],
+            "not three numbers",
+        ),
+        (
+            &["eval", "--model", "m.onnx", "--data", small],
+            "expected a .tgm or .safetensors model",
+        ),
+        (
+            &["suite", "--conditions", "fog", "--tracks", "1"],
+            "condition `fog` is not one of",
+        ),
+        (
+            &["demo", "--controller", "missing.tgm"],
+            "controller `missing.tgm` is not",
+        ),
+    ];
+    for (args, needle) in cases {
+        let o = trajguide(args, &d);
+        let err = stderr(&o);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
+        assert!(
+            err.starts_with("error: ") && err.contains(needle),
+            "{args:?}: {err}"
+        );
+    }
+    assert!(!d.join("m.safetensors").exists());
+}
+
+#[test]
+fn demo_drives_the_shipped_mlp_and_writes_its_picture() {
+    let d = scratch("sim-demo");
+    let o = trajguide(&["demo", "--output", "out"], &d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("mlp on random:9001: completed"), "{text}");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("out/report.json")).unwrap()).unwrap();
+    assert_eq!(report["completed"], true);
+    assert!(report["mean_cte_m"].as_f64().unwrap() < 0.03, "{report}");
+    assert!(image::open(d.join("out/run.png")).is_ok());
+}

@@ -33,10 +33,14 @@ pub struct EvalOptions {
 
 /// The model file's bytes as a `.tgm` (a safetensors model is converted to f32 in memory).
 pub fn load_model(path: &Path) -> Result<Vec<u8>> {
+    let ext = path.extension().and_then(|e| e.to_str());
+    if !matches!(ext, Some("tgm" | "safetensors")) {
+        bail!("{}: expected a .tgm or .safetensors model", path.display());
+    }
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    match path.extension().and_then(|e| e.to_str()) {
+    match ext {
         Some("tgm") => Ok(bytes),
-        Some("safetensors") => {
+        _ => {
             let source = safetensors::read(&bytes).with_context(|| path.display().to_string())?;
             let layers = lower::lower(&source).with_context(|| path.display().to_string())?;
             let settings = PreprocessSettings {
@@ -47,7 +51,6 @@ pub fn load_model(path: &Path) -> Result<Vec<u8>> {
             };
             lower::encode(&layers, source.inputs, settings, "", "eval")
         }
-        _ => bail!("{}: expected a .tgm or .safetensors model", path.display()),
     }
 }
 
