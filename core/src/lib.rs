@@ -8,7 +8,9 @@
 //! 3. [`tree`] — the learned per-colour decision trees, their JSON, and the choice of colour.
 //! 4. [`nn`] — the networks (MLP, 1D CNN; f32 and int8) from validated model files.
 //! 5. [`control`] — control law, PID baseline and the safety state machine.
-//! 6. [`hal`] — camera, drive and time; [`guide`] — the whole loop in one `step`.
+//! 6. [`roboteq`] — the motor controller's serial protocol: wheel commands out, typed replies
+//!    in, as a [`hal::Drive`].
+//! 7. [`hal`] — camera, drive and time; [`guide`] — the whole loop in one `step`.
 //!
 //! Nothing here panics on input data: every fallible step returns a small error enum that
 //! implements [`core::fmt::Display`] and [`core::error::Error`] and names what was wrong.
@@ -22,6 +24,7 @@ pub mod guide;
 pub mod hal;
 pub mod nn;
 pub mod preprocess;
+pub mod roboteq;
 pub mod tree;
 
 pub use frame::{Frame, FrameError, PixelFormat};

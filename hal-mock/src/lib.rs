@@ -6,14 +6,19 @@
 //! - [`ScriptedCamera`] — returns the frames and errors it was given, in order, then nothing;
 //! - [`RecordingDrive`] — records every command and can fail on cue;
 //! - [`MockPin`] — an e-stop input whose level the test sets;
-//! - [`FakeClock`] — time that only moves when the test says so.
+//! - [`FakeClock`] — time that only moves when the test says so;
+//! - [`ScriptedSerial`] — a serial port that records what is written and plays back scripted
+//!   replies, for the Roboteq driver.
 //!
 //! and [`sim`], a simulated world behind the same traits (tracks, camera renderer, physics,
 //! expert demonstrator, metrics).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod serial;
 pub mod sim;
+
+pub use serial::ScriptedSerial;
 
 use std::collections::VecDeque;
 use std::convert::Infallible;
