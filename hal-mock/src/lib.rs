@@ -8,13 +8,16 @@
 //! - [`MockPin`] — an e-stop input whose level the test sets;
 //! - [`FakeClock`] — time that only moves when the test says so;
 //! - [`ScriptedSerial`] — a serial port that records what is written and plays back scripted
-//!   replies, for the Roboteq driver.
+//!   replies, for the Roboteq driver;
+//! - [`emulator`] — a Roboteq controller that follows the protocol, pure or on a pty in a
+//!   thread, for end-to-end tests over a real serial port;
 //!
 //! and [`sim`], a simulated world behind the same traits (tracks, camera renderer, physics,
 //! expert demonstrator, metrics).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod emulator;
 pub mod serial;
 pub mod sim;
 

@@ -20,7 +20,7 @@ step $T dataset synth --tracks 60 --frames 40000 --tree assets/trees/yellow.json
 # 3. Networks (candle, CPU), with the paper's settings and mirroring.
 step $T train --arch mlp --data "$W/train.csv" --mirror --lr 3e-4 --epochs 20 --patience 4 \
     --output "$W/mlp.safetensors"
-step $T train --arch cnn --data "$W/train.csv" --mirror --lr 3e-4 --max-rows 20000 --epochs 6 --patience 2 \
+step $T train --arch cnn --data "$W/train.csv" --mirror --lr 3e-4 --epochs 3 --patience 1 \
     --output "$W/cnn.safetensors"
 # 4. Conversion: f32 and int8 (calibrated on the training data).
 for a in mlp cnn; do

@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_hal_linux::files::RawSpec;
-use trajguide_tools::commands::{dataset, eval, nn, preprocess, sim, suite, threshold};
+use trajguide_tools::commands::{dataset, drive, eval, nn, preprocess, sim, suite, threshold};
 use trajguide_tools::train;
 
 #[derive(Parser)]
@@ -99,6 +99,48 @@ enum Command {
         /// Save the first camera frame into this directory.
         #[arg(long)]
         frames: Option<PathBuf>,
+    },
+    /// Drives the robot live: camera frames through the guide's loop (preprocessing, network,
+    /// safety) to the motor controller, with a status line on a terminal; every stop is printed
+    /// with its reason, and the end of the frames or any fault stops the motors before exit.
+    Drive {
+        /// A directory of frames to replay (.png, .jpg, .yuyv, .rgb, .bgr, sorted by name);
+        /// `auto` or /dev/videoN (V4L2) is not implemented yet.
+        #[arg(long)]
+        camera: String,
+        /// `none` (commands are computed, nothing is driven) or a serial port (not wired yet).
+        #[arg(long)]
+        motor: String,
+        /// mlp, mlp-f32, cnn, cnn-f32 (shipped), baseline or a .tgm file.
+        #[arg(long)]
+        model: String,
+        /// Colour tree JSON the model was trained with.
+        #[arg(long)]
+        tree: PathBuf,
+        /// Robot config JSON (speeds, geometry, safety timings); missing fields keep defaults.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Replay frame rate (frames per second).
+        #[arg(long, default_value_t = 15.0)]
+        fps: f32,
+        /// Replay the frames again after the last one.
+        #[arg(long = "loop")]
+        looping: bool,
+        /// Raw frame width in pixels.
+        #[arg(long, default_value_t = 640)]
+        width: usize,
+        /// Raw frame height in pixels.
+        #[arg(long, default_value_t = 480)]
+        height: usize,
+        /// Print the exact bytes sent to the motor controller every cycle.
+        #[arg(long)]
+        dry_run: bool,
+        /// Append one JSON object per cycle to this file (JSONL).
+        #[arg(long)]
+        log: Option<PathBuf>,
+        /// Stop after this many frames.
+        #[arg(long)]
+        frames: Option<u64>,
     },
     /// The main job: the shipped int8 MLP drives the simulator on a track it was not trained
     /// on, in low light with objects across the tape; prints the report and writes the run
@@ -380,6 +422,36 @@ fn run(cli: Cli) -> Result<String> {
             })
         }
         Command::Inspect { model } => nn::inspect(&model),
+        Command::Drive {
+            camera,
+            motor,
+            model,
+            tree,
+            config,
+            fps,
+            looping,
+            width,
+            height,
+            dry_run,
+            log,
+            frames,
+        } => drive::run(&drive::DriveOptions {
+            camera,
+            motor,
+            model,
+            tree,
+            config,
+            fps,
+            looping,
+            raw: RawSpec {
+                width,
+                height,
+                format: None,
+            },
+            dry_run,
+            log,
+            frames,
+        }),
         Command::Demo {
             track,
             controller,

@@ -30,6 +30,20 @@ pub enum Reason {
     Resumed,
 }
 
+impl core::fmt::Display for Reason {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Reason::LineLost => f.write_str("line lost"),
+            Reason::LineLostTimeout => f.write_str("line lost: held and slowed to a stop"),
+            Reason::StaleFrame => f.write_str("stale camera frame"),
+            Reason::EStop => f.write_str("e-stop"),
+            Reason::Drive(k) => write!(f, "drive: {k}"),
+            Reason::Camera(k) => write!(f, "camera: {k}"),
+            Reason::Resumed => f.write_str("resumed"),
+        }
+    }
+}
+
 /// The state of the machine.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

@@ -17,7 +17,7 @@ use std::cell::Cell;
 use std::rc::Rc;
 
 use trajguide_core::control::RobotConfig;
-use trajguide_core::control::safety::{Reason, State};
+use trajguide_core::control::safety::State;
 use trajguide_core::guide::{Guide, Steer};
 use trajguide_core::hal::{Camera, Captured, Drive, ErrorKind, Instant, WheelSpeeds};
 use trajguide_core::preprocess::Grid;
@@ -387,7 +387,7 @@ impl World {
                     State::Stopped(reason) if step > 0 => report.stops.push(format!(
                         "{:.1} s: {}",
                         now.seconds_since(Instant(0)),
-                        describe(reason)
+                        reason
                     )),
                     _ => {}
                 }
@@ -446,17 +446,5 @@ pub fn rgb_to_yuyv(rgb: &[u8], out: &mut [u8]) {
         m[1] = q((u(a) + u(b)) / 2.0);
         m[2] = q(y(b));
         m[3] = q((v(a) + v(b)) / 2.0);
-    }
-}
-
-fn describe(r: Reason) -> String {
-    match r {
-        Reason::LineLost => "line lost".into(),
-        Reason::LineLostTimeout => "line lost: held and slowed to a stop".into(),
-        Reason::StaleFrame => "stale camera frame".into(),
-        Reason::EStop => "e-stop".into(),
-        Reason::Drive(k) => format!("drive: {k}"),
-        Reason::Camera(k) => format!("camera: {k}"),
-        Reason::Resumed => "resumed".into(),
     }
 }

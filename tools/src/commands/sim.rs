@@ -267,38 +267,49 @@ impl Controller {
                 let e = Expert::new(world.track.clone(), world.pose.clone(), *robot);
                 drive(world, e, trees, robot, progress, frames)
             }
-            Controller::Model(bytes) => {
-                let e = |e: trajguide_core::nn::NnError| anyhow::anyhow!("model: {e}");
-                let model = Model::parse(bytes).map_err(e)?;
-                model
-                    .check_preprocess(&Config::new(), trees.trees()[0].name())
-                    .map_err(e)?;
-                let int8 = model.is_int8();
-                let mut is = vec![
-                    0i32;
-                    if int8 {
-                        int8::scratch_len(&model).map_err(e)?
-                    } else {
-                        0
-                    }
-                ];
-                let mut fs = vec![
-                    0f32;
-                    if int8 {
-                        0
-                    } else {
-                        fast::scratch_len(&model).map_err(e)?
-                    }
-                ];
-                let net = if int8 {
-                    Network::Int8(int8::Engine::new(&model, &mut is).map_err(e)?)
-                } else {
-                    Network::F32(fast::Engine::new(&model, &mut fs).map_err(e)?)
-                };
+            Controller::Model(bytes) => with_network(bytes, trees, |net| {
                 drive(world, net, trees, robot, progress, frames)
-            }
+            })?,
         })
     }
+}
+
+/// Parses a `.tgm` model, checks it was trained with the default preprocessing and the first
+/// tree of `trees`, and hands `f` the fast engine of its precision (f32 or int8).
+pub fn with_network<R>(
+    bytes: &[u8],
+    trees: &TreeSet,
+    f: impl FnOnce(Network<'_, '_>) -> R,
+) -> Result<R> {
+    let e = |e: trajguide_core::nn::NnError| anyhow::anyhow!("model: {e}");
+    let model = Model::parse(bytes).map_err(e)?;
+    let tree = trees.trees().first().context("the tree set is empty")?;
+    model
+        .check_preprocess(&Config::new(), tree.name())
+        .map_err(e)?;
+    let int8 = model.is_int8();
+    let mut is = vec![
+        0i32;
+        if int8 {
+            int8::scratch_len(&model).map_err(e)?
+        } else {
+            0
+        }
+    ];
+    let mut fs = vec![
+        0f32;
+        if int8 {
+            0
+        } else {
+            fast::scratch_len(&model).map_err(e)?
+        }
+    ];
+    let net = if int8 {
+        Network::Int8(int8::Engine::new(&model, &mut is).map_err(e)?)
+    } else {
+        Network::F32(fast::Engine::new(&model, &mut fs).map_err(e)?)
+    };
+    Ok(f(net))
 }
 
 fn drive<S: Steer>(

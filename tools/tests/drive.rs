@@ -1,0 +1,241 @@
+//! `trajguide drive` on replayed simulator frames: the Roboteq bytes it would send turn the
+//! right way, the run ends with a stop and its reason, and bad inputs give one error line.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use trajguide_core::control::RobotConfig;
+use trajguide_hal_mock::sim::track::Track;
+use trajguide_hal_mock::sim::{Expert, SimConfig, World};
+
+fn trajguide(args: &[&str], dir: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_trajguide"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("run trajguide")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tg-drive-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn tree() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../assets/trees/yellow.json")
+        .display()
+        .to_string()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Renders `n` frames of the simulator's oval just before a left-hand curve into `left/`, and
+/// the same frames mirrored (a right-hand curve) into `right/`.
+fn curve_frames(dir: &Path, n: usize) -> (PathBuf, PathBuf) {
+    let world = World::new(Track::oval(2.0, 1.3), SimConfig::default());
+    let expert = Expert::new(
+        world.track.clone(),
+        world.pose.clone(),
+        RobotConfig::default(),
+    );
+    let (left, right) = (dir.join("left"), dir.join("right"));
+    std::fs::create_dir_all(&left).unwrap();
+    std::fs::create_dir_all(&right).unwrap();
+    let pts = world.track.points().to_vec();
+    let (w, h) = world.config.image;
+    let mut rgb = vec![0u8; w * h * 3];
+    let mut written = 0;
+    let mut best = f32::MIN;
+    for k in (0..pts.len()).step_by(4) {
+        let (p, q) = (pts[k], pts[(k + 5) % pts.len()]);
+        world.pose.set((p.0, p.1, (q.1 - p.1).atan2(q.0 - p.0)));
+        // A clear left turn ahead, by the simulator's own expert.
+        best = best.max(expert.direction().1);
+        if expert.direction().1 < 0.3 {
+            continue;
+        }
+        world.render(&mut rgb, k as u64);
+        let img = image::RgbImage::from_raw(w as u32, h as u32, rgb.clone()).unwrap();
+        img.save(left.join(format!("f{written:03}.png"))).unwrap();
+        image::imageops::flip_horizontal(&img)
+            .save(right.join(format!("f{written:03}.png")))
+            .unwrap();
+        written += 1;
+        if written == n {
+            break;
+        }
+    }
+    assert_eq!(written, n, "the oval has no left curve? sharpest {best}");
+    (left, right)
+}
+
+/// The `(channel 1, channel 2)` speeds of every `!S` pair printed.
+fn speed_pairs(stdout: &str) -> Vec<(i32, i32)> {
+    let mut pairs = Vec::new();
+    for line in stdout.lines().filter(|l| l.contains(" tx ")) {
+        let mut ch = [None, None];
+        for cmd in line.split("\\r") {
+            let cmd = cmd.rsplit(" tx ").next().unwrap_or(cmd);
+            let parts: Vec<&str> = cmd.split_whitespace().collect();
+            if let ["!S", c, rpm] = parts[..] {
+                let i = if c == "1" { 0 } else { 1 };
+                ch[i] = rpm.parse::<i32>().ok();
+            }
+        }
+        if let [Some(a), Some(b)] = ch {
+            pairs.push((a, b));
+        }
+    }
+    pairs
+}
+
+#[test]
+fn replayed_curves_turn_the_right_way_and_the_run_ends_stopped() {
+    let d = scratch("curves");
+    let (left, right) = curve_frames(&d, 5);
+    // No acceleration limit to speak of, so each frame's command shows at once; 5 fps leaves a
+    // busy machine time to process every frame (the summary counts them).
+    let config = d.join("robot.json");
+    std::fs::write(&config, br#"{"max_accel_rpm_s": 100000}"#).unwrap();
+    let log = d.join("run.jsonl");
+    for (dir, turns_left) in [(&left, true), (&right, false)] {
+        let _ = std::fs::remove_file(&log);
+        let o = trajguide(
+            &[
+                "drive",
+                "--camera",
+                dir.to_str().unwrap(),
+                "--motor",
+                "none",
+                "--model",
+                "mlp",
+                "--tree",
+                &tree(),
+                "--config",
+                config.to_str().unwrap(),
+                "--fps",
+                "5",
+                "--dry-run",
+                "--log",
+                log.to_str().unwrap(),
+            ],
+            &d,
+        );
+        assert!(o.status.success(), "{}", stderr(&o));
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(out.contains("tx ^ECHOF 1\\r^RWD 500\\r"), "{out}");
+        // Channel 1 is the left wheel by default.
+        let moving: Vec<_> = speed_pairs(&out)
+            .into_iter()
+            .filter(|&(l, r)| l != 0 || r != 0)
+            .collect();
+        assert!(moving.len() >= 3, "{out}");
+        for &(l, r) in &moving {
+            assert!(l > 0 && r > 0, "driving forward: {l} {r}\n{out}");
+            if turns_left {
+                assert!(r > l, "left curve: right wheel faster ({l} {r})\n{out}");
+            } else {
+                assert!(l > r, "right curve: left wheel faster ({l} {r})\n{out}");
+            }
+        }
+        // It ends with both motors stopped and the reason.
+        let tx: Vec<&str> = out.lines().filter(|l| l.contains(" tx ")).collect();
+        assert!(tx.last().unwrap().ends_with("tx !MS 1\\r!MS 2\\r"), "{out}");
+        let stopped = out
+            .lines()
+            .find(|l| l.contains(" stopped: camera: end of frames"));
+        assert!(stopped.is_some_and(|l| l.contains("5 from")), "{out}");
+        assert!(out.contains("drove 5 frames"), "{out}");
+        // One JSON object per cycle, the last one stopped.
+        let text = std::fs::read_to_string(&log).unwrap();
+        let rows: Vec<serde_json::Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert!(rows.len() >= 5, "{text}");
+        assert!(rows.iter().filter(|r| r["new_frame"] == true).count() == 5);
+        let last = rows.last().unwrap();
+        assert!(
+            last["state"].as_str().unwrap().starts_with("stopped"),
+            "{last}"
+        );
+        let w_sign = rows
+            .iter()
+            .map(|r| r["w"].as_f64().unwrap())
+            .fold(0.0, |a, w| a + w);
+        assert_eq!(w_sign > 0.0, turns_left, "{text}");
+    }
+    // Looping replay, cut short by --frames: still ends with both motors stopped.
+    let o = trajguide(
+        &[
+            "drive",
+            "--camera",
+            left.to_str().unwrap(),
+            "--motor",
+            "none",
+            "--model",
+            "mlp",
+            "--tree",
+            &tree(),
+            "--fps",
+            "30",
+            "--loop",
+            "--frames",
+            "7",
+            "--dry-run",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains(" stopped: --frames 7 reached"), "{out}");
+    assert!(out.contains("drove 7 frames"), "{out}");
+    let last_tx = out.lines().rfind(|l| l.contains(" tx ")).unwrap();
+    assert!(last_tx.ends_with("tx !MS 1\\r!MS 2\\r"), "{out}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn bad_inputs_give_one_error_line() {
+    let d = scratch("bad");
+    let frames = d.join("frames");
+    std::fs::create_dir_all(&frames).unwrap();
+    image::RgbImage::new(8, 8)
+        .save(frames.join("f.png"))
+        .unwrap();
+    let frames = frames.to_str().unwrap().to_owned();
+    let t = tree();
+    let cases: [(&[&str], &str); 4] = [
+        (
+            &["--camera", "/dev/video0", "--motor", "none"],
+            "V4L2 capture is not implemented yet",
+        ),
+        (&["--camera", "auto", "--motor", "none"], "V4L2 capture"),
+        (
+            &["--camera", "missing_dir", "--motor", "none"],
+            "missing_dir",
+        ),
+        (
+            &["--camera", &frames, "--motor", "/dev/ttyACM9"],
+            "serial port support is not wired into drive yet",
+        ),
+    ];
+    for (args, want) in cases {
+        let mut all = vec!["drive", "--model", "mlp", "--tree", &t, "--dry-run"];
+        all.extend_from_slice(args);
+        let o = trajguide(&all, &d);
+        assert!(!o.status.success(), "{args:?}");
+        let err = stderr(&o);
+        assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
+        assert!(
+            err.starts_with("error: ") && err.contains(want),
+            "{args:?}: {err}"
+        );
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+}
