@@ -26,6 +26,21 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// Each `(args, needle)` run in `dir` fails with one `error: ...` line containing `needle`.
+fn assert_one_error_line(cases: &[(&[&str], &str)], dir: &Path) {
+    for (args, needle) in cases {
+        let o = trajguide(args, dir);
+        let err = stderr(&o);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
+        assert!(
+            err.starts_with("error: ") && err.contains(needle),
+            "{args:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
 #[test]
 fn demo_runs_on_built_in_defaults() {
     let d = scratch("demo");
@@ -155,17 +170,7 @@ fn bad_input_gives_one_error_line_and_a_non_zero_exit() {
             "must end in .csv or .png",
         ),
     ];
-    for (args, needle) in cases {
-        let o = trajguide(args, &d);
-        let err = stderr(&o);
-        assert!(!o.status.success(), "{args:?} succeeded");
-        assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
-        assert!(
-            err.starts_with("error: ") && err.contains(needle),
-            "{args:?}: {err}"
-        );
-        assert!(!err.contains("panicked"), "{args:?}: {err}");
-    }
+    assert_one_error_line(cases, &d);
 }
 
 #[test]
@@ -531,16 +536,7 @@ fn learning_commands_give_one_error_line_for_bad_input() {
             "controller `missing.tgm` is not",
         ),
     ];
-    for (args, needle) in cases {
-        let o = trajguide(args, &d);
-        let err = stderr(&o);
-        assert!(!o.status.success(), "{args:?} succeeded");
-        assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
-        assert!(
-            err.starts_with("error: ") && err.contains(needle),
-            "{args:?}: {err}"
-        );
-    }
+    assert_one_error_line(cases, &d);
     assert!(!d.join("m.safetensors").exists());
 }
 
