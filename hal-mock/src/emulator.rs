@@ -55,7 +55,11 @@ pub struct Emulator {
     garbage: usize,
     accepted: usize,
     noise: Vec<u8>,
+    history: Vec<[i32; 2]>,
 }
+
+/// Most entries [`Emulator::history`] keeps (the oldest are dropped beyond).
+pub const HISTORY: usize = 100_000;
 
 impl Default for Emulator {
     fn default() -> Emulator {
@@ -85,6 +89,7 @@ impl Emulator {
             garbage: 0,
             accepted: 0,
             noise: Vec::new(),
+            history: Vec::new(),
         }
     }
 
@@ -189,6 +194,14 @@ impl Emulator {
         self.amps_x10 = amps_x10;
     }
 
+    /// The commanded speeds of both channels (as [`Emulator::speeds`] would answer) after
+    /// every accepted wheel command (`!S`, `!G`, `!M`, `!MS`), oldest first; at most
+    /// [`HISTORY`] entries. What a test reads to see how the wheels were driven during a run
+    /// that ends stopped.
+    pub fn history(&self) -> &[[i32; 2]] {
+        &self.history
+    }
+
     /// Sets the `?V` values: internal volts x10, battery volts x10, 5 V output mV.
     pub fn set_volts(&mut self, volts: [i32; 3]) {
         self.volts = volts;
@@ -280,6 +293,12 @@ impl Emulator {
                 self.faults &= !FAULT_ESTOP;
             }
             _ => return None,
+        }
+        if matches!(name, "S" | "G" | "M" | "MS") {
+            if self.history.len() == HISTORY {
+                self.history.remove(0);
+            }
+            self.history.push(self.speeds());
         }
         Some(())
     }

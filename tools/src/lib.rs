@@ -24,5 +24,6 @@ pub mod metrics;
 pub mod model;
 pub mod pictures;
 pub mod progress;
+pub mod robot;
 pub mod stages;
 pub mod train;

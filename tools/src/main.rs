@@ -108,7 +108,8 @@ enum Command {
         /// `auto` or /dev/videoN (V4L2) is not implemented yet.
         #[arg(long)]
         camera: String,
-        /// `none` (commands are computed, nothing is driven) or a serial port (not wired yet).
+        /// A serial port (e.g. /dev/ttyACM0, the Roboteq over USB) or `none` (an emulated
+        /// controller in memory: the commands are computed, nothing moves).
         #[arg(long)]
         motor: String,
         /// mlp, mlp-f32, cnn, cnn-f32 (shipped), baseline or a .tgm file.
@@ -132,7 +133,8 @@ enum Command {
         /// Raw frame height in pixels.
         #[arg(long, default_value_t = 480)]
         height: usize,
-        /// Print the exact bytes sent to the motor controller every cycle.
+        /// Print the exact bytes for the motor controller every cycle instead of sending them
+        /// (the port is not opened).
         #[arg(long)]
         dry_run: bool,
         /// Append one JSON object per cycle to this file (JSONL).

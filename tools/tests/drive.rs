@@ -222,11 +222,11 @@ fn bad_inputs_give_one_error_line() {
         ),
         (
             &["--camera", &frames, "--motor", "/dev/ttyACM9"],
-            "serial port support is not wired into drive yet",
+            "/dev/ttyACM9",
         ),
     ];
     for (args, want) in cases {
-        let mut all = vec!["drive", "--model", "mlp", "--tree", &t, "--dry-run"];
+        let mut all = vec!["drive", "--model", "mlp", "--tree", &t];
         all.extend_from_slice(args);
         let o = trajguide(&all, &d);
         assert!(!o.status.success(), "{args:?}");

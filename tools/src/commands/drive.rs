@@ -1,41 +1,48 @@
 //! `trajguide drive`: the robot's loop, live — camera frames through [`Guide::step`] to the
 //! Roboteq driver, one step per frame.
 //!
-//! This slice replays a directory of frames ([`FileCamera`]; V4L2 capture is not implemented
-//! yet) and drives `--motor none`: the real [`Roboteq`] driver runs over a port that keeps
-//! what is written and answers `+` to every command, so `--dry-run` prints the exact bytes a
-//! controller would get each cycle. A serial port is refused for now.
+//! The camera is a directory of frames to replay ([`FileCamera`]); the motor is a serial port
+//! or `none` (see [`crate::robot::motor`]: `none` and `--dry-run` run the real driver against
+//! an emulated controller in memory, and `--dry-run` prints the exact bytes each cycle instead
+//! of sending them).
 //!
 //! Every change of the guide's state is printed with its reason; one status line (frame rate,
-//! camera-to-command latency, state, wheel RPM) is refreshed in place when stderr is a terminal.
-//! The end of the frames, `--frames N` or any fault ends the run, and the motors are stopped
-//! (`!MS 1`, `!MS 2`) before the command returns. Ctrl-C is not caught (no signal crate is a
-//! dependency yet): it kills the process, and on a real controller the serial watchdog
-//! (`^RWD`, armed at start) stops the motors.
+//! camera-to-command latency, state, commanded and measured wheel RPM, battery volts, fault
+//! flags) is refreshed in place when stderr is a terminal. The end of the frames, `--frames N`,
+//! Ctrl-C / `SIGTERM`, a dead camera or any controller fault ends the run, and the motors are
+//! stopped (`!MS 1`, `!MS 2`) before the command returns.
+//!
+//! A serial port that goes away (USB unplugged) stops the robot (the controller's watchdog,
+//! armed at setup, stops the motors as the commands cease) and the loop waits for the port to
+//! come back: it reopens it with backoff, sets the controller up again, and the guide resumes
+//! when it sees the line. Every other controller error ends the run.
 
-use std::collections::VecDeque;
 use std::convert::Infallible;
 use std::fmt::Write as _;
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Result, anyhow, bail};
 use trajguide_core::control::RobotConfig;
 use trajguide_core::control::baseline::Baseline;
 use trajguide_core::control::safety::{Reason, State};
 use trajguide_core::guide::{Guide, Steer};
-use trajguide_core::hal::{Drive as _, Instant, WheelSpeeds};
-use trajguide_core::roboteq::{self, Roboteq};
+use trajguide_core::hal::{Camera as _, Instant, WheelSpeeds};
 use trajguide_core::tree::Follow;
 use trajguide_core::{Config, TreeSet};
 use trajguide_hal_linux::camera::{self, FileCamera, FileCameraConfig};
 use trajguide_hal_linux::files::RawSpec;
 
 use super::sim::{self, Controller};
+use crate::robot::interrupt::Interrupt;
+use crate::robot::motor::{self, Motor};
+use crate::robot::settings;
 
 /// Longest sleep between two steps: the safety checks (stale frames) run at least this often.
 const MAX_IDLE: Duration = Duration::from_millis(50);
+/// Pause between two reconnection checks while the motor port is gone.
+const RECONNECT_POLL: Duration = Duration::from_millis(20);
 
 /// Options of `trajguide drive`.
 #[derive(Clone, Debug)]
@@ -66,33 +73,25 @@ pub struct DriveOptions {
 
 /// Runs the command; the live lines go to stdout as they happen, the summary is returned.
 pub fn run(o: &DriveOptions) -> Result<String> {
-    if o.motor != "none" {
-        bail!(
-            "--motor {}: serial port support is not wired into drive yet (use --motor none)",
-            o.motor
-        );
-    }
-    let robot = match &o.config {
-        Some(p) => {
-            let b = std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
-            RobotConfig::from_json(&b).map_err(|e| anyhow!("{}: {e}", p.display()))?
-        }
-        None => RobotConfig::default(),
-    };
+    let (robot, motor_settings) = settings::read(o.config.as_deref())?;
     let trees = sim::read_tree(&o.tree)?;
     let controller = Controller::parse(&o.model)?;
+    if let Controller::Expert = controller {
+        bail!("the expert needs the simulator; use a model or baseline");
+    }
     let mut config = FileCameraConfig::default();
     config.fps = o.fps;
     config.looping = o.looping;
     config.raw = o.raw;
     let camera = camera::open(&o.camera, config)?;
+    let motor = Motor::open(&o.motor, o.dry_run, &motor_settings)?;
     let log = match &o.log {
         Some(p) => Some(
             std::fs::OpenOptions::new()
                 .create(true)
                 .append(true)
                 .open(p)
-                .with_context(|| format!("cannot open log {}", p.display()))?,
+                .map_err(|e| anyhow!("cannot open log {}: {e}", p.display()))?,
         ),
         None => None,
     };
@@ -100,14 +99,14 @@ pub fn run(o: &DriveOptions) -> Result<String> {
         o,
         robot,
         camera,
-        motor: Roboteq::new(DryPort::default(), roboteq::Config::default()),
+        motor,
+        interrupt: Interrupt::install()?,
         log,
         out: std::io::stdout(),
         status: std::io::stderr().is_terminal(),
     };
     match controller {
-        Controller::Baseline => run.drive(Baseline::default(), &trees),
-        Controller::Expert => bail!("the expert needs the simulator; use a model or baseline"),
+        Controller::Baseline | Controller::Expert => run.drive(Baseline::default(), &trees),
         Controller::Model(bytes) => {
             sim::with_network(&bytes, &trees, |net| run.drive(net, &trees))?
         }
@@ -116,7 +115,7 @@ pub fn run(o: &DriveOptions) -> Result<String> {
 
 /// How a run ended.
 enum End {
-    /// Normally (end of the frames, frame limit), with the reason.
+    /// Normally (end of the frames, frame limit, Ctrl-C), with the reason.
     Done(String),
     /// On a fault, with the reason.
     Fault(String),
@@ -126,7 +125,8 @@ struct Run<'a> {
     o: &'a DriveOptions,
     robot: RobotConfig,
     camera: FileCamera,
-    motor: Roboteq<DryPort>,
+    motor: Motor,
+    interrupt: Interrupt,
     log: Option<std::fs::File>,
     out: std::io::Stdout,
     status: bool,
@@ -154,14 +154,15 @@ impl Run<'_> {
             self.robot,
         ));
         let mut stats = Stats::default();
-        let ended = self.cycles(&mut guide, &mut stats);
+        let ended = self
+            .start()
+            .and_then(|()| self.cycles(&mut guide, &mut stats));
         // Whatever happened, the motors stop before the command returns.
+        let camera = &self.camera;
+        let stopped = self.motor.stop(&|| camera.now());
         let now = self.camera.now();
-        let stopped = self.motor.at(now).stop();
-        let tx = std::mem::take(&mut self.motor.serial_mut().written);
-        if self.status {
-            eprintln!();
-        }
+        let tx = self.motor.take_written();
+        self.status_clear();
         let mut s = String::new();
         if self.o.dry_run {
             writeln!(s, "{} tx {}", secs(now), tx.escape_ascii())?;
@@ -180,12 +181,14 @@ impl Run<'_> {
         writeln!(s, "{} stopped: {reason}", secs(now))?;
         writeln!(
             s,
-            "drove {} frames in {:.1} s ({} dropped); latency mean {:.1} ms, max {:.1} ms",
+            "drove {} frames in {:.1} s ({} dropped); latency mean {:.1} ms, max {:.1} ms; \
+             motor port reopened {} times",
             stats.frames,
             now.seconds_since(Instant(0)),
             self.camera.dropped(),
             stats.latency_sum_ms / stats.frames.max(1) as f64,
-            stats.latency_max_ms
+            stats.latency_max_ms,
+            self.motor.reconnects(),
         )?;
         match end {
             End::Done(_) => Ok(s),
@@ -196,6 +199,14 @@ impl Run<'_> {
         }
     }
 
+    /// Sets the controller up; an error ends the command before anything moves.
+    fn start(&mut self) -> Result<()> {
+        let camera = &self.camera;
+        let r = self.motor.setup(&|| camera.now());
+        self.print_tx(self.camera.now())?;
+        r.map_err(|e| anyhow!("motor setup on {}: {e}", self.motor.name()))
+    }
+
     /// Steps until the run ends.
     fn cycles<S: Steer>(
         &mut self,
@@ -203,24 +214,20 @@ impl Run<'_> {
         stats: &mut Stats,
     ) -> Result<End> {
         let mut estop = NoEStop;
-        let now = self.camera.now();
-        self.motor
-            .setup(now)
-            .map_err(|e| anyhow!("motor setup: {e}"))?;
         loop {
+            if self.interrupt.raised() {
+                return Ok(End::Done("interrupted (Ctrl-C or SIGTERM)".into()));
+            }
             let now = self.camera.now();
+            self.motor.tick(now);
             let r = guide.step(
                 now,
                 &mut self.camera.at(now),
-                &mut self.motor.at(now),
+                &mut self.motor.drive(now),
                 &mut estop,
             );
             let done = self.camera.now();
-            let tx = std::mem::take(&mut self.motor.serial_mut().written);
-            let mut lines = String::new();
-            if self.o.dry_run && !tx.is_empty() {
-                writeln!(lines, "{} tx {}", secs(now), tx.escape_ascii())?;
-            }
+            self.print_tx(now)?;
             let latency_ms = match (r.new_frame, self.camera.last_timestamp()) {
                 (true, Some(ts)) => {
                     let ms = done.seconds_since(ts) * 1e3;
@@ -229,41 +236,35 @@ impl Run<'_> {
                 }
                 _ => None,
             };
+            let mut lines = String::new();
             if let Some(e) = &r.frame_error {
                 writeln!(lines, "{} frame skipped: {e}", secs(now))?;
             }
             if let Some(t) = r.transition {
                 writeln!(lines, "{} {}", secs(now), self.describe(t.to))?;
             }
-            if !lines.is_empty() {
-                self.status_clear();
-                self.out.write_all(lines.as_bytes())?;
-                self.out.flush()?;
-            }
+            self.print(&lines)?;
             self.log_cycle(now, &r, latency_ms)?;
             self.status_line(done, &r.state, r.command, stats);
             match r.state {
-                State::Stopped(Reason::Camera(_)) => {
-                    let detail = self
-                        .camera
-                        .last_error()
-                        .unwrap_or("camera error")
-                        .to_owned();
-                    return Ok(if self.camera.ended() {
-                        End::Done(detail)
-                    } else {
-                        End::Fault(detail)
-                    });
-                }
+                State::Stopped(Reason::Camera(_)) => return Ok(self.camera_end()),
                 State::Stopped(reason @ Reason::Drive(_)) => {
-                    return Ok(End::Fault(reason.to_string()));
+                    let why = self
+                        .motor
+                        .last_error()
+                        .unwrap_or_else(|| reason.to_string());
+                    if !(self.motor.is_serial() && !self.motor.connected()) {
+                        return Ok(End::Fault(why));
+                    }
+                    if let Some(end) = self.reconnect(guide, &why)? {
+                        return Ok(end);
+                    }
                 }
                 _ => {}
             }
-            if let Some(n) = self.o.frames
-                && self.camera.delivered() >= n
-            {
-                return Ok(End::Done(format!("--frames {n} reached")));
+            self.motor.poll_status(now);
+            if let Some(end) = self.frame_limit() {
+                return Ok(end);
             }
             let wake = self.camera.next_due().map_or(MAX_IDLE, |due| {
                 Duration::from_micros(due.0.saturating_sub(self.camera.now().0)).min(MAX_IDLE)
@@ -272,11 +273,92 @@ impl Run<'_> {
         }
     }
 
-    /// A state as printed; a camera stop in the camera's own words (the guide keeps only the
-    /// error's kind).
+    /// Waits for the lost motor port to come back and sets the controller up again; `Some`
+    /// if the run ends meanwhile. Frames are read and dropped, so the camera stays live.
+    fn reconnect<S: Steer>(
+        &mut self,
+        guide: &mut Guide<S, 640, 1, 5>,
+        why: &str,
+    ) -> Result<Option<End>> {
+        self.print(&format!(
+            "{} motor port lost ({why}); waiting for {} to come back\n",
+            secs(self.camera.now()),
+            self.motor.name()
+        ))?;
+        loop {
+            if self.interrupt.raised() {
+                return Ok(Some(End::Done("interrupted (Ctrl-C or SIGTERM)".into())));
+            }
+            let now = self.camera.now();
+            if let Err(nb::Error::Other(_)) = self.camera.at(now).poll_frame() {
+                return Ok(Some(self.camera_end()));
+            }
+            if let Some(end) = self.frame_limit() {
+                return Ok(Some(end));
+            }
+            let camera = &self.camera;
+            if self.motor.setup(&|| camera.now()).is_ok() {
+                guide.clear_fault();
+                self.print(&format!(
+                    "{} motor port back: {} reopened and the controller set up again\n",
+                    secs(self.camera.now()),
+                    self.motor.name()
+                ))?;
+                return Ok(None);
+            }
+            std::thread::sleep(RECONNECT_POLL);
+        }
+    }
+
+    fn camera_end(&self) -> End {
+        let detail = self
+            .camera
+            .last_error()
+            .unwrap_or("camera error")
+            .to_owned();
+        if self.camera.ended() {
+            End::Done(detail)
+        } else {
+            End::Fault(detail)
+        }
+    }
+
+    fn frame_limit(&self) -> Option<End> {
+        let n = self.o.frames?;
+        (self.camera.delivered() >= n).then(|| End::Done(format!("--frames {n} reached")))
+    }
+
+    /// With `--dry-run`, prints what was written to the controller since the last call.
+    fn print_tx(&mut self, now: Instant) -> Result<()> {
+        let tx = self.motor.take_written();
+        if self.o.dry_run && !tx.is_empty() {
+            self.print(&format!("{} tx {}\n", secs(now), tx.escape_ascii()))?;
+        }
+        Ok(())
+    }
+
+    /// Prints live lines above the status line.
+    fn print(&mut self, lines: &str) -> Result<()> {
+        if !lines.is_empty() {
+            self.status_clear();
+            self.out.write_all(lines.as_bytes())?;
+            self.out.flush()?;
+        }
+        Ok(())
+    }
+
+    /// A state as printed; a stop in the camera's or the controller's own words (the guide
+    /// keeps only the error's kind).
     fn describe(&self, to: State) -> String {
-        match (to, self.camera.last_error()) {
-            (State::Stopped(Reason::Camera(_)), Some(e)) => format!("stopped: {e}"),
+        match to {
+            State::Stopped(Reason::Camera(_)) => match self.camera.last_error() {
+                Some(e) => format!("stopped: {e}"),
+                None => state_text(to),
+            },
+            State::Stopped(Reason::Drive(_)) => match self.motor.last_error() {
+                Some(e) => format!("stopped: {e}"),
+                None => state_text(to),
+            },
             _ => state_text(to),
         }
     }
@@ -291,6 +373,7 @@ impl Run<'_> {
             return Ok(());
         };
         let (v, w) = body_speeds(r.command, &self.robot);
+        let t = self.motor.telemetry();
         let mut line = serde_json::json!({
             "t": now.seconds_since(Instant(0)),
             "state": state_text(r.state),
@@ -300,12 +383,16 @@ impl Run<'_> {
             "rpm_right": r.command.right_rpm,
             "latency_ms": latency_ms,
             "new_frame": r.new_frame,
+            "enc_left": t.speeds.map(|s| s.left_rpm),
+            "enc_right": t.speeds.map(|s| s.right_rpm),
+            "battery_v": t.volts.map(|v| v.battery),
+            "faults": t.faults.map(|f| f.to_string()),
         })
         .to_string();
         line.push('\n');
         // One write per line: a crash loses at most the line being written.
         log.write_all(line.as_bytes())
-            .context("writing the drive log")
+            .map_err(|e| anyhow!("writing the drive log: {e}"))
     }
 
     fn status_line(&mut self, now: Instant, state: &State, cmd: WheelSpeeds, stats: &mut Stats) {
@@ -319,11 +406,12 @@ impl Run<'_> {
         stats.last_status = Some(now);
         let fps = stats.frame_interval_s.map_or(0.0, |dt| 1.0 / dt.max(1e-6));
         eprint!(
-            "\r\x1b[K{fps:5.1} fps  latency {:6.1} ms  {:<34}  rpm L {:7.1} R {:7.1}",
+            "\r\x1b[K{fps:5.1} fps  latency {:6.1} ms  {:<24}  rpm L {:6.1} R {:6.1}{}",
             stats.latency_ms,
             state_text(*state),
             cmd.left_rpm,
-            cmd.right_rpm
+            cmd.right_rpm,
+            motor::status_text(self.motor.telemetry()),
         );
     }
 
@@ -369,38 +457,6 @@ fn body_speeds(c: WheelSpeeds, robot: &RobotConfig) -> (f32, f32) {
     let to_mps = std::f32::consts::PI * robot.wheel_diameter / 60.0;
     let (l, r) = (c.left_rpm * to_mps, c.right_rpm * to_mps);
     ((l + r) / 2.0, (r - l) / robot.track_width)
-}
-
-/// The serial port of `--motor none`: keeps what the driver writes and answers `+` to every
-/// command, as a controller with echo off does.
-#[derive(Default)]
-struct DryPort {
-    written: Vec<u8>,
-    replies: VecDeque<u8>,
-}
-
-impl embedded_hal_nb::serial::ErrorType for DryPort {
-    type Error = Infallible;
-}
-
-impl embedded_hal_nb::serial::Read<u8> for DryPort {
-    fn read(&mut self) -> nb::Result<u8, Infallible> {
-        self.replies.pop_front().ok_or(nb::Error::WouldBlock)
-    }
-}
-
-impl embedded_hal_nb::serial::Write<u8> for DryPort {
-    fn write(&mut self, byte: u8) -> nb::Result<(), Infallible> {
-        self.written.push(byte);
-        if byte == b'\r' {
-            self.replies.extend(b"+\r");
-        }
-        Ok(())
-    }
-
-    fn flush(&mut self) -> nb::Result<(), Infallible> {
-        Ok(())
-    }
 }
 
 /// No e-stop input wired: never pressed.

@@ -1,0 +1,307 @@
+//! The motor side of `drive` and `record`: the core Roboteq driver over a serial port, or
+//! over an emulated controller in memory for `--motor none` and `--dry-run`.
+//!
+//! `--motor none` and `--dry-run` both talk to the `hal-mock` [`Emulator`] in memory: the
+//! driver runs exactly as on the robot (setup, echo, replies, queries), and what it wrote can
+//! be printed byte for byte. `--dry-run` never opens the port it is given. Anything else is
+//! a serial port path, opened with [`SerialDevice`] (reopened with backoff when it goes
+//! away; [`Motor::setup`] sets the controller up again after that).
+//!
+//! Status: [`Motor::poll_status`] keeps asking `?S` (4 times a second) and `?V` / `?FF`
+//! (once a second) while the driver has room; the answers land in [`Motor::telemetry`], and
+//! a fault flag in `?FF` makes the next wheel command fail, which stops the guide.
+
+use std::collections::VecDeque;
+use std::fmt::Write as _;
+
+use anyhow::{Result, anyhow};
+use trajguide_core::hal::{Drive, Instant, WheelSpeeds};
+use trajguide_core::roboteq::{self, Query, Roboteq, Telemetry};
+use trajguide_hal_linux::serial::{SerialConfig, SerialDevice, SerialError};
+use trajguide_hal_mock::emulator::Emulator;
+
+use super::settings::MotorSettings;
+
+/// Seconds between two `?S` queries.
+const SPEED_QUERY_S: f32 = 0.25;
+/// Every this many `?S`, `?V` and `?FF` follow.
+const SLOW_QUERY_EVERY: u32 = 4;
+/// Queries are only queued while at most this many replies are outstanding, so wheel
+/// commands always find room.
+const QUERY_ROOM: usize = 2;
+
+/// The port under the driver.
+pub enum Link {
+    /// The emulated controller in memory.
+    Emulated(EmulatedPort),
+    /// A real serial port.
+    Serial(SerialDevice),
+}
+
+/// The port of `--motor none` / `--dry-run`: keeps what the driver writes and answers as the
+/// [`Emulator`] does.
+pub struct EmulatedPort {
+    emulator: Emulator,
+    written: Vec<u8>,
+    replies: VecDeque<u8>,
+}
+
+impl embedded_hal_nb::serial::ErrorType for Link {
+    type Error = SerialError;
+}
+
+impl embedded_hal_nb::serial::Read<u8> for Link {
+    fn read(&mut self) -> nb::Result<u8, SerialError> {
+        match self {
+            Link::Emulated(p) => p.replies.pop_front().ok_or(nb::Error::WouldBlock),
+            Link::Serial(s) => s.read(),
+        }
+    }
+}
+
+impl embedded_hal_nb::serial::Write<u8> for Link {
+    fn write(&mut self, byte: u8) -> nb::Result<(), SerialError> {
+        match self {
+            Link::Emulated(p) => {
+                p.written.push(byte);
+                let answer = p.emulator.feed(&[byte]);
+                p.replies.extend(answer);
+                Ok(())
+            }
+            Link::Serial(s) => s.write(byte),
+        }
+    }
+
+    fn flush(&mut self) -> nb::Result<(), SerialError> {
+        match self {
+            Link::Emulated(_) => Ok(()),
+            Link::Serial(s) => s.flush(),
+        }
+    }
+}
+
+/// The motor controller of a run.
+pub struct Motor {
+    driver: Roboteq<Link>,
+    /// The last driver error, in words (the guide keeps only its kind).
+    last_error: Option<String>,
+    next_query: Option<Instant>,
+    queries: u32,
+}
+
+impl Motor {
+    /// `none` or a serial port path; with `dry_run` the port is never opened.
+    pub fn open(spec: &str, dry_run: bool, settings: &MotorSettings) -> Result<Motor> {
+        let link = if spec == "none" || dry_run {
+            Link::Emulated(EmulatedPort {
+                emulator: Emulator::new(),
+                written: Vec::new(),
+                replies: VecDeque::new(),
+            })
+        } else {
+            let mut serial = SerialConfig::default();
+            serial.baud_rate = settings.baud;
+            Link::Serial(SerialDevice::open(spec, serial).map_err(|e| anyhow!("--motor: {e}"))?)
+        };
+        Ok(Motor {
+            driver: Roboteq::new(link, settings.roboteq),
+            last_error: None,
+            next_query: None,
+            queries: 0,
+        })
+    }
+
+    /// Whether this is a real serial port.
+    pub fn is_serial(&self) -> bool {
+        matches!(self.driver.serial(), Link::Serial(_))
+    }
+
+    /// Whether the port is open (always for the emulated controller).
+    pub fn connected(&self) -> bool {
+        match self.driver.serial() {
+            Link::Emulated(_) => true,
+            Link::Serial(s) => s.is_connected(),
+        }
+    }
+
+    /// The port, for messages: its path, or "emulated controller".
+    pub fn name(&self) -> String {
+        match self.driver.serial() {
+            Link::Emulated(_) => "emulated controller".into(),
+            Link::Serial(s) => s.path().display().to_string(),
+        }
+    }
+
+    /// How often the serial port was reopened.
+    pub fn reconnects(&self) -> usize {
+        match self.driver.serial() {
+            Link::Emulated(_) => 0,
+            Link::Serial(s) => s.reconnects(),
+        }
+    }
+
+    /// The last error in words: the driver's, or the port's when the port is closed.
+    pub fn last_error(&self) -> Option<String> {
+        if let Link::Serial(s) = self.driver.serial()
+            && !s.is_connected()
+            && let Some(e) = s.last_error()
+        {
+            return Some(format!("motor controller serial port: {e}"));
+        }
+        self.last_error.clone()
+    }
+
+    /// The latest answers to the status queries.
+    pub fn telemetry(&self) -> &Telemetry {
+        self.driver.telemetry()
+    }
+
+    /// Moves the emulated controller's clock (its watchdog); nothing for a serial port.
+    pub fn tick(&mut self, now: Instant) {
+        if let Link::Emulated(p) = self.driver.serial_mut() {
+            p.emulator.tick(now);
+        }
+    }
+
+    /// The bytes written since the last call (emulated controller only; empty otherwise).
+    pub fn take_written(&mut self) -> Vec<u8> {
+        match self.driver.serial_mut() {
+            Link::Emulated(p) => std::mem::take(&mut p.written),
+            Link::Serial(_) => Vec::new(),
+        }
+    }
+
+    /// Sets the controller up (`^ECHOF 1`, `^RWD`, optionally `~MXRPM`) and waits for every
+    /// answer; the error in words.
+    pub fn setup(&mut self, clock: &dyn Fn() -> Instant) -> Result<(), String> {
+        self.driver.setup(clock()).map_err(|e| self.note(&e))?;
+        self.settle(clock)
+    }
+
+    /// Stops both motors (`!MS 1`, `!MS 2`) and waits for the answers.
+    pub fn stop(&mut self, clock: &dyn Fn() -> Instant) -> Result<(), String> {
+        self.driver.stop_all(clock()).map_err(|e| self.note(&e))?;
+        self.settle(clock)
+    }
+
+    /// Commands the wheels directly (teleoperation), servicing earlier replies first.
+    pub fn set_wheels(&mut self, speeds: WheelSpeeds, now: Instant) -> Result<(), String> {
+        let mut drive = self.drive(now);
+        drive.set_wheels(speeds).map_err(|e| e.0)
+    }
+
+    /// The driver as the guide's [`Drive`] at `now`, noting errors in words.
+    pub fn drive(&mut self, now: Instant) -> MotorAt<'_> {
+        MotorAt { motor: self, now }
+    }
+
+    /// Queues the status queries that are due, if the driver has room.
+    pub fn poll_status(&mut self, now: Instant) {
+        if self.next_query.is_some_and(|t| now < t) || self.driver.outstanding() > QUERY_ROOM {
+            return;
+        }
+        self.next_query = Some(Instant(now.0 + (SPEED_QUERY_S * 1e6) as u64));
+        let mut ask = vec![Query::Speeds];
+        if self.queries % SLOW_QUERY_EVERY == 0 {
+            ask.extend([Query::Volts, Query::Faults]);
+        }
+        self.queries += 1;
+        for q in ask {
+            // Busy or a port error: the next wheel command reports it.
+            let _ = self.driver.query(q, now);
+        }
+    }
+
+    /// Polls until nothing is outstanding; the first error in words.
+    fn settle(&mut self, clock: &dyn Fn() -> Instant) -> Result<(), String> {
+        // Every exchange has its own deadline, so this ends.
+        while !self.driver.is_idle() {
+            match self.driver.poll(clock()) {
+                Ok(_) => {}
+                Err(nb::Error::WouldBlock) => {
+                    std::thread::sleep(std::time::Duration::from_millis(1))
+                }
+                Err(nb::Error::Other(e)) => return Err(self.note(&e)),
+            }
+        }
+        Ok(())
+    }
+
+    fn note(&mut self, e: &roboteq::Error<SerialError>) -> String {
+        let text = describe(e);
+        self.last_error = Some(text.clone());
+        text
+    }
+}
+
+/// A driver error in words (the port's error by its `Display`, not its `Debug`).
+pub fn describe(e: &roboteq::Error<SerialError>) -> String {
+    match e {
+        roboteq::Error::Serial(s) => format!("motor controller serial port: {s}"),
+        e => e.to_string(),
+    }
+}
+
+/// The telemetry as a status-line fragment: measured RPM, battery volts, faults.
+pub fn status_text(t: &Telemetry) -> String {
+    let mut s = String::new();
+    if let Some(rpm) = t.speeds {
+        let _ = write!(s, "  enc L {:5.0} R {:5.0}", rpm.left_rpm, rpm.right_rpm);
+    }
+    if let Some(v) = t.volts {
+        let _ = write!(s, "  {:.1} V", v.battery);
+    }
+    match t.faults {
+        Some(f) if !f.is_empty() => {
+            let _ = write!(s, "  faults: {f}");
+        }
+        Some(_) => s.push_str("  no faults"),
+        None => {}
+    }
+    s
+}
+
+/// A [`Motor`] at a time, as the guide's [`Drive`].
+pub struct MotorAt<'a> {
+    motor: &'a mut Motor,
+    now: Instant,
+}
+
+/// A driver error in words.
+#[derive(Debug)]
+pub struct MotorError(pub String, trajguide_core::hal::ErrorKind);
+
+impl std::fmt::Display for MotorError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl trajguide_core::hal::Error for MotorError {
+    fn kind(&self) -> trajguide_core::hal::ErrorKind {
+        self.1
+    }
+}
+
+impl MotorAt<'_> {
+    fn wrap(&mut self, r: Result<(), roboteq::Error<SerialError>>) -> Result<(), MotorError> {
+        r.map_err(|e| {
+            let kind = trajguide_core::hal::Error::kind(&e);
+            MotorError(self.motor.note(&e), kind)
+        })
+    }
+}
+
+impl Drive for MotorAt<'_> {
+    type Error = MotorError;
+
+    fn set_wheels(&mut self, speeds: WheelSpeeds) -> Result<(), MotorError> {
+        let r = self.motor.driver.at(self.now).set_wheels(speeds);
+        self.wrap(r)
+    }
+
+    fn stop(&mut self) -> Result<(), MotorError> {
+        let r = self.motor.driver.at(self.now).stop();
+        self.wrap(r)
+    }
+}
