@@ -1,4 +1,5 @@
-//! Cameras for replay: a directory of frame files delivered at a frame rate.
+//! Cameras: a directory of frame files delivered at a frame rate, or a V4L2 device, behind one
+//! type ([`Source`], from [`open`]).
 //!
 //! [`FileCamera`] plays the frame files of a directory ([`files::list`]: PNG, JPEG and raw
 //! `.yuyv` / `.rgb` / `.bgr` dumps, sorted by name) as the core [`Camera`]: frame `k` is due
@@ -8,43 +9,52 @@
 //! camera whose ring buffer overflowed), counting the skipped ones in [`FileCamera::dropped`].
 //! Files are read when delivered, so a directory of any length costs one frame of memory.
 //!
-//! After the last frame the camera either starts over ([`FileCameraConfig::looping`]) or
+//! After the last frame the camera either starts over ([`CameraConfig::looping`]) or
 //! reports [`CameraError::EndOfStream`] (kind [`ErrorKind::Disconnected`]), which the guide
 //! treats as a dead camera and stops. A file that cannot be read or decoded is
 //! [`CameraError::Frame`] naming it.
 //!
-//! Time: [`FileCamera`] itself reads the std monotonic clock, relative to its creation
-//! ([`FileCamera::now`]); [`FileCamera::at`] lends it at a time the caller passes in, as
-//! [`Roboteq::at`](trajguide_core::roboteq::Roboteq::at) does for the drive, so a loop (or a
-//! test with a fake clock) uses one clock for the camera and the guide.
+//! [`V4l2Camera`] is the D415 colour camera (`auto`) or any `/dev/videoN` offering 640x480
+//! YUYV, at 6, 15 or 30 fps; its errors are [`CameraError::V4l2`] (see [`crate::v4l2`]).
 //!
-//! V4L2 capture (the D415 colour node) is not implemented yet: [`open`] recognises `auto` and
-//! `/dev/video*` and answers [`CameraError::V4l2NotImplemented`].
+//! Time: each camera reads the std monotonic clock (`CLOCK_MONOTONIC`), relative to its
+//! creation ([`Source::now`]); [`Source::at`] lends it at a time the caller passes in, as
+//! [`Roboteq::at`](trajguide_core::roboteq::Roboteq::at) does for the drive, so a loop (or a
+//! test with a fake clock) uses one clock for the camera and the guide. For a V4L2 camera the
+//! time passed in only decides the capture timeout: frames carry the driver's capture time.
 
 use std::fmt;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use trajguide_core::FrameError;
 use trajguide_core::hal::{self, Camera, Captured, ErrorKind, Instant};
 
 use crate::files::{self, FileError, OwnedFrame, RawSpec};
+use crate::v4l2::{self, V4l2Camera, V4l2CameraAt, V4l2Config, V4l2Error};
 
-/// Settings of a [`FileCamera`].
+/// Settings of a camera: every field applies to a [`FileCamera`] unless it says otherwise.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[non_exhaustive]
-pub struct FileCameraConfig {
-    /// Frames per second, in (0, 1000]. Default 15.
+pub struct CameraConfig {
+    /// Frames per second: in (0, 1000] for files, 6, 15 or 30 for a V4L2 device. Default 15.
     pub fps: f32,
-    /// Start over after the last frame instead of ending. Default `false`.
+    /// Start over after the last frame instead of ending. Default `false`. Files only.
     pub looping: bool,
     /// Size (and optionally layout) of raw frame files. Default 640x480, layout from the
-    /// extension. Ignored for PNG and JPEG.
+    /// extension. Ignored for PNG and JPEG. Files only.
     pub raw: RawSpec,
+    /// How long without a frame is a capture timeout ([`V4l2Config::timeout`]). Default 1 s.
+    /// V4L2 only.
+    pub timeout: Duration,
 }
 
-impl Default for FileCameraConfig {
-    fn default() -> FileCameraConfig {
-        FileCameraConfig {
+/// The settings' earlier name, from when only files were cameras.
+pub type FileCameraConfig = CameraConfig;
+
+impl Default for CameraConfig {
+    fn default() -> CameraConfig {
+        CameraConfig {
             fps: 15.0,
             looping: false,
             raw: RawSpec {
@@ -52,15 +62,27 @@ impl Default for FileCameraConfig {
                 height: 480,
                 format: None,
             },
+            timeout: V4l2Config::default().timeout,
         }
+    }
+}
+
+impl CameraConfig {
+    /// The V4L2 settings: [`V4l2Error::UnsupportedFps`] unless `fps` is 6, 15 or 30.
+    pub fn v4l2(&self) -> Result<V4l2Config, V4l2Error> {
+        Ok(V4l2Config {
+            fps: v4l2::check_fps(self.fps)?,
+            timeout: self.timeout,
+            ..V4l2Config::default()
+        })
     }
 }
 
 /// Why a camera could not be opened or delivered no frame.
 #[derive(Debug)]
 pub enum CameraError {
-    /// `auto` or a `/dev/video*` device was asked for; only directories of frames work so far.
-    V4l2NotImplemented(String),
+    /// The V4L2 camera could not be found or opened, or failed while streaming.
+    V4l2(V4l2Error),
     /// The directory could not be listed.
     Open(FileError),
     /// The directory holds no frame files.
@@ -83,10 +105,7 @@ pub enum CameraError {
 impl fmt::Display for CameraError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            CameraError::V4l2NotImplemented(device) => write!(
-                f,
-                "camera `{device}`: V4L2 capture is not implemented yet (give a directory of frames)"
-            ),
+            CameraError::V4l2(e) => write!(f, "camera: {e}"),
             CameraError::Open(e) => write!(f, "camera: {e}"),
             CameraError::NoFrames(dir) => write!(
                 f,
@@ -105,28 +124,162 @@ impl fmt::Display for CameraError {
     }
 }
 
-impl std::error::Error for CameraError {}
+impl std::error::Error for CameraError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            CameraError::V4l2(e) => Some(e),
+            CameraError::Open(e) | CameraError::Frame(e) => Some(e),
+            _ => None,
+        }
+    }
+}
+
+impl From<V4l2Error> for CameraError {
+    fn from(e: V4l2Error) -> CameraError {
+        CameraError::V4l2(e)
+    }
+}
 
 impl hal::Error for CameraError {
     fn kind(&self) -> ErrorKind {
         match self {
-            CameraError::EndOfStream { .. }
-            | CameraError::Open(_)
-            | CameraError::NoFrames(_)
-            | CameraError::V4l2NotImplemented(_) => ErrorKind::Disconnected,
+            CameraError::V4l2(e) => hal::Error::kind(e),
+            CameraError::EndOfStream { .. } | CameraError::Open(_) | CameraError::NoFrames(_) => {
+                ErrorKind::Disconnected
+            }
             CameraError::Frame(_) | CameraError::Size(..) => ErrorKind::Protocol,
             CameraError::InvalidFps(_) => ErrorKind::Other,
         }
     }
 }
 
-/// Opens the camera named by `spec`: a directory of frames, or `auto` / `/dev/video*`
-/// ([`CameraError::V4l2NotImplemented`] for now).
-pub fn open(spec: &str, config: FileCameraConfig) -> Result<FileCamera, CameraError> {
-    if spec == "auto" || spec.starts_with("/dev/video") {
-        return Err(CameraError::V4l2NotImplemented(spec.to_owned()));
+/// Opens the camera named by `spec`:
+/// - `auto`: the D415's colour camera, found from sysfs ([`V4l2Camera::open_d415`]);
+/// - a path under `/dev/` (`/dev/video4`, `/dev/v4l/by-id/...`) or any character device: that
+///   V4L2 device ([`V4l2Camera::open`]);
+/// - anything else: a directory of frame files ([`FileCamera::open`]).
+///
+/// For a device, `config.fps` must be 6, 15 or 30 ([`V4l2Error::UnsupportedFps`], checked before
+/// the device is touched).
+pub fn open(spec: &str, config: CameraConfig) -> Result<Source, CameraError> {
+    use std::os::unix::fs::FileTypeExt;
+    let path = Path::new(spec);
+    let is_device = spec.starts_with("/dev/")
+        || std::fs::metadata(path).is_ok_and(|m| m.file_type().is_char_device());
+    if spec == "auto" {
+        Ok(Source::Device(V4l2Camera::open_d415(config.v4l2()?)?))
+    } else if is_device {
+        Ok(Source::Device(V4l2Camera::open(path, config.v4l2()?)?))
+    } else {
+        FileCamera::open(path, config).map(Source::Files)
     }
-    FileCamera::open(Path::new(spec), config)
+}
+
+/// Either camera, as the drive loop uses them: what [`open`] returns.
+#[derive(Debug)]
+pub enum Source {
+    /// A directory of frame files.
+    Files(FileCamera),
+    /// A V4L2 device.
+    Device(V4l2Camera),
+}
+
+impl Source {
+    /// Now on the camera's clock: time since it was opened.
+    pub fn now(&self) -> Instant {
+        match self {
+            Source::Files(c) => c.now(),
+            Source::Device(c) => c.now(),
+        }
+    }
+
+    /// The camera at a time the caller passes in, as a [`Camera`].
+    pub fn at(&mut self, now: Instant) -> SourceAt<'_> {
+        match self {
+            Source::Files(c) => SourceAt::Files(c.at(now)),
+            Source::Device(c) => SourceAt::Device(c.at(now)),
+        }
+    }
+
+    /// Frames delivered so far.
+    pub fn delivered(&self) -> u64 {
+        match self {
+            Source::Files(c) => c.delivered(),
+            Source::Device(c) => c.delivered(),
+        }
+    }
+
+    /// Frames skipped (the caller polled too late for them) or, for a device, lost.
+    pub fn dropped(&self) -> u64 {
+        match self {
+            Source::Files(c) => c.dropped(),
+            Source::Device(c) => c.dropped(),
+        }
+    }
+
+    /// The capture time of the last frame delivered.
+    pub fn last_timestamp(&self) -> Option<Instant> {
+        match self {
+            Source::Files(c) => c.last_timestamp(),
+            Source::Device(c) => c.last_timestamp(),
+        }
+    }
+
+    /// The text of the last error returned (the guide only keeps its kind).
+    pub fn last_error(&self) -> Option<&str> {
+        match self {
+            Source::Files(c) => c.last_error(),
+            Source::Device(c) => c.last_error(),
+        }
+    }
+
+    /// Whether the end of the frame files has been reported; never for a device.
+    pub fn ended(&self) -> bool {
+        match self {
+            Source::Files(c) => c.ended(),
+            Source::Device(_) => false,
+        }
+    }
+
+    /// When the next frame file is due; `None` before the first poll and for a device (its
+    /// frames come when the camera captures them).
+    pub fn next_due(&self) -> Option<Instant> {
+        match self {
+            Source::Files(c) => c.next_due(),
+            Source::Device(_) => None,
+        }
+    }
+}
+
+impl Camera for Source {
+    type Error = CameraError;
+
+    /// Polls at [`Source::now`].
+    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, CameraError> {
+        match self {
+            Source::Files(c) => c.poll_frame(),
+            Source::Device(c) => c.poll_frame().map_err(|e| e.map(CameraError::V4l2)),
+        }
+    }
+}
+
+/// A [`Source`] at a given time, as the [`Camera`] of one guide step.
+pub enum SourceAt<'a> {
+    /// A directory of frame files.
+    Files(FileCameraAt<'a>),
+    /// A V4L2 device.
+    Device(V4l2CameraAt<'a>),
+}
+
+impl Camera for SourceAt<'_> {
+    type Error = CameraError;
+
+    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, CameraError> {
+        match self {
+            SourceAt::Files(c) => c.poll_frame(),
+            SourceAt::Device(c) => c.poll_frame().map_err(|e| e.map(CameraError::V4l2)),
+        }
+    }
 }
 
 /// A directory of frame files as a camera (see the module docs).
@@ -134,7 +287,7 @@ pub fn open(spec: &str, config: FileCameraConfig) -> Result<FileCamera, CameraEr
 pub struct FileCamera {
     dir: PathBuf,
     files: Vec<PathBuf>,
-    config: FileCameraConfig,
+    config: CameraConfig,
     origin: std::time::Instant,
     /// Time of the first poll: frame `k` is due at `start + k / fps`.
     start: Option<Instant>,
@@ -150,7 +303,7 @@ pub struct FileCamera {
 
 impl FileCamera {
     /// A camera playing the frame files of `dir`, sorted by name.
-    pub fn open(dir: &Path, config: FileCameraConfig) -> Result<FileCamera, CameraError> {
+    pub fn open(dir: &Path, config: CameraConfig) -> Result<FileCamera, CameraError> {
         if !(config.fps.is_finite() && config.fps > 0.0 && config.fps <= 1000.0) {
             return Err(CameraError::InvalidFps(config.fps));
         }
@@ -319,8 +472,8 @@ mod tests {
         dir
     }
 
-    fn config(fps: f32, looping: bool) -> FileCameraConfig {
-        FileCameraConfig {
+    fn config(fps: f32, looping: bool) -> CameraConfig {
+        CameraConfig {
             fps,
             looping,
             raw: RawSpec {
@@ -328,6 +481,7 @@ mod tests {
                 height: 1,
                 format: None,
             },
+            ..CameraConfig::default()
         }
     }
 
@@ -397,14 +551,6 @@ mod tests {
 
     #[test]
     fn bad_inputs_are_typed_errors_naming_what_was_wrong() {
-        assert!(matches!(
-            open("/dev/video0", FileCameraConfig::default()),
-            Err(CameraError::V4l2NotImplemented(_))
-        ));
-        assert!(matches!(
-            open("auto", FileCameraConfig::default()),
-            Err(CameraError::V4l2NotImplemented(_))
-        ));
         let missing = std::env::temp_dir().join("tg-camera-no-such-dir");
         let e = FileCamera::open(&missing, FileCameraConfig::default()).unwrap_err();
         assert!(matches!(e, CameraError::Open(_)));

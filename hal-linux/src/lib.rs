@@ -6,12 +6,15 @@
 //!   sources, for the CLI and for replaying recordings.
 //! - [`serial`] — a serial port (`/dev/ttyACM*`) as a non-blocking `embedded_hal_nb` device for
 //!   the Roboteq driver, reopened when the device comes back.
-//! - [`camera`] — a directory of frame files as the core `Camera`, at a frame rate, for replay.
-//!
-//! The V4L2 camera (D415 colour node) and the Roboteq serial port arrive with the robot issue.
+//! - [`v4l2`] — the RealSense D415's colour camera (found from sysfs, or any `/dev/videoN`) as the
+//!   core `Camera`: 640x480 YUYV at 6, 15 or 30 fps, mmap streaming, in pure Rust (ioctls through
+//!   `rustix`, no libv4l or bindgen); its `unsafe` code is confined to one private module.
+//! - [`camera`] — a directory of frame files as the core `Camera`, at a frame rate, for replay,
+//!   and [`camera::Source`], either camera behind one type, as `trajguide drive` opens them.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
 pub mod camera;
 pub mod files;
 pub mod serial;
+pub mod v4l2;

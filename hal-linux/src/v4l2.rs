@@ -37,9 +37,9 @@ use rustix::io::Errno;
 use trajguide_core::hal::{self, Camera, Captured, ErrorKind, Instant};
 use trajguide_core::{Frame, FrameError, PixelFormat};
 
-pub mod sysfs;
 #[allow(unsafe_code)]
 mod sys;
+pub mod sysfs;
 
 use sys::{Dequeued, Device, Stream};
 use sysfs::VideoNode;
@@ -479,7 +479,8 @@ struct Pick {
 /// it as corrupt and it holds at least `needed` bytes. `last_sequence` is the sequence number of
 /// the last buffer dequeued before.
 fn pick(batch: &[Dequeued], needed: usize, mut last_sequence: Option<u32>) -> Pick {
-    let intact = |d: &Dequeued| d.flags & sys::BUF_FLAG_ERROR == 0 && d.bytesused as usize >= needed;
+    let intact =
+        |d: &Dequeued| d.flags & sys::BUF_FLAG_ERROR == 0 && d.bytesused as usize >= needed;
     let deliver = batch.iter().rposition(intact);
     let mut lost = 0;
     for d in batch {
@@ -740,12 +741,12 @@ impl V4l2Camera {
     }
 
     fn deliver(&mut self, d: Dequeued, now: Instant) -> nb::Result<Captured<'_>, V4l2Error> {
-        let timestamp = if d.flags & sys::BUF_FLAG_TIMESTAMP_MASK == sys::BUF_FLAG_TIMESTAMP_MONOTONIC
-        {
-            Instant(d.timestamp_us.saturating_sub(self.origin_us))
-        } else {
-            now
-        };
+        let timestamp =
+            if d.flags & sys::BUF_FLAG_TIMESTAMP_MASK == sys::BUF_FLAG_TIMESTAMP_MONOTONIC {
+                Instant(d.timestamp_us.saturating_sub(self.origin_us))
+            } else {
+                now
+            };
         let needed = self.stride * HEIGHT as usize;
         let bytes = self.stream.bytes(d.index, needed).unwrap_or(&[]);
         match Frame::with_stride(
@@ -814,19 +815,32 @@ mod tests {
     fn a_poll_delivers_the_newest_intact_buffer_and_counts_the_rest() {
         // Nothing ready.
         let p = pick(&[], 100, Some(7));
-        assert_eq!((p.deliver, p.skipped, p.lost, p.last_sequence), (None, 0, 0, Some(7)));
+        assert_eq!(
+            (p.deliver, p.skipped, p.lost, p.last_sequence),
+            (None, 0, 0, Some(7))
+        );
         // Three ready in a row after frame 7: the newest goes out, two are skipped.
         let batch = [buf(0, 8, 100, 0), buf(1, 9, 100, 0), buf(2, 10, 100, 0)];
         let p = pick(&batch, 100, Some(7));
-        assert_eq!((p.deliver, p.skipped, p.lost, p.last_sequence), (Some(2), 2, 0, Some(10)));
+        assert_eq!(
+            (p.deliver, p.skipped, p.lost, p.last_sequence),
+            (Some(2), 2, 0, Some(10))
+        );
         // The driver lost 8 and 9 (no free buffer); the newest is corrupt, so 11 goes out.
-        let batch = [buf(3, 10, 100, 0), buf(0, 11, 100, 0), buf(1, 12, 100, sys::BUF_FLAG_ERROR)];
+        let batch = [
+            buf(3, 10, 100, 0),
+            buf(0, 11, 100, 0),
+            buf(1, 12, 100, sys::BUF_FLAG_ERROR),
+        ];
         let p = pick(&batch, 100, Some(7));
         assert_eq!((p.deliver, p.skipped, p.lost), (Some(1), 2, 2));
         // A short buffer is not intact either; nothing to deliver, both count as skipped.
         let batch = [buf(0, 1, 99, 0), buf(1, 2, 0, sys::BUF_FLAG_ERROR)];
         let p = pick(&batch, 100, None);
-        assert_eq!((p.deliver, p.skipped, p.lost, p.last_sequence), (None, 2, 0, Some(2)));
+        assert_eq!(
+            (p.deliver, p.skipped, p.lost, p.last_sequence),
+            (None, 2, 0, Some(2))
+        );
         // A counter that restarts is not counted as a loss.
         let p = pick(&[buf(0, 0, 100, 0)], 100, Some(500));
         assert_eq!((p.deliver, p.lost), (Some(0), 0));

@@ -1,14 +1,10 @@
 //! End to end over a pseudo-terminal: the real `Roboteq` driver on a real `SerialDevice` (the
 //! pty slave), talking to the `Emulator` running on the pty master in a thread.
 
-use std::ffi::OsStr;
 use std::fs::File;
-use std::os::unix::ffi::OsStrExt;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant as StdInstant};
 
-use rustix::fs::{OFlags, fcntl_getfl, fcntl_setfl};
-use rustix::pty::{OpenptFlags, grantpt, openpt, ptsname, unlockpt};
 use trajguide_core::hal::{Instant, WheelSpeeds};
 use trajguide_core::roboteq::{
     Channel, Command, Config, Error, FaultFlags, Query, Response, Roboteq,
@@ -18,15 +14,7 @@ use trajguide_hal_mock::emulator::{self, Emulator, EmulatorThread};
 
 /// A pty: the master, non-blocking, for the emulator; the slave's path for the port.
 fn pty() -> (File, PathBuf) {
-    let master =
-        openpt(OpenptFlags::RDWR | OpenptFlags::NOCTTY | OpenptFlags::CLOEXEC).expect("openpt");
-    grantpt(&master).expect("grantpt");
-    unlockpt(&master).expect("unlockpt");
-    let name = ptsname(&master, Vec::new()).expect("ptsname");
-    let flags = fcntl_getfl(&master).expect("getfl");
-    fcntl_setfl(&master, flags | OFlags::NONBLOCK).expect("setfl");
-    let path = PathBuf::from(OsStr::from_bytes(name.as_bytes()));
-    (File::from(master), path)
+    trajguide_hal_mock::pty::open().expect("open a pty")
 }
 
 fn emulate() -> (EmulatorThread<File>, PathBuf) {

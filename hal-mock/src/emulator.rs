@@ -371,7 +371,8 @@ impl<T> EmulatorThread<T> {
     }
 }
 
-/// Runs `emulator` on `stream` in a thread until [`EmulatorThread::stop`].
+/// Runs `emulator` on `stream` in a thread until [`EmulatorThread::stop`]; its clock moves
+/// only by [`Emulator::tick`] (through [`EmulatorThread::with`]), for tests that script time.
 ///
 /// The stream must be non-blocking (`WouldBlock` when no byte is there), so the thread can see
 /// the stop request: it sleeps 1 ms whenever there is nothing to read. `EIO` on read is taken
@@ -381,11 +382,37 @@ pub fn spawn<T>(emulator: Emulator, stream: T) -> EmulatorThread<T>
 where
     T: Read + Write + Send + 'static,
 {
+    start(emulator, stream, false)
+}
+
+/// As [`spawn`], but the thread also ticks the emulator's clock in real time (microseconds
+/// since the spawn), so its serial watchdog trips on its own, as a real controller's does.
+pub fn spawn_realtime<T>(emulator: Emulator, stream: T) -> EmulatorThread<T>
+where
+    T: Read + Write + Send + 'static,
+{
+    start(emulator, stream, true)
+}
+
+/// An emulator in real time ([`spawn_realtime`]) on a new pseudo-terminal: the thread and
+/// the path of the terminal's slave, which the code under test opens as its serial port.
+#[cfg(unix)]
+pub fn on_pty(
+    emulator: Emulator,
+) -> io::Result<(EmulatorThread<std::fs::File>, std::path::PathBuf)> {
+    let (master, path) = crate::pty::open()?;
+    Ok((spawn_realtime(emulator, master), path))
+}
+
+fn start<T>(emulator: Emulator, stream: T, realtime: bool) -> EmulatorThread<T>
+where
+    T: Read + Write + Send + 'static,
+{
     let emulator = Arc::new(Mutex::new(emulator));
     let stop = Arc::new(AtomicBool::new(false));
     let handle = {
         let (emulator, stop) = (Arc::clone(&emulator), Arc::clone(&stop));
-        thread::spawn(move || run(&emulator, &stop, stream))
+        thread::spawn(move || run(&emulator, &stop, stream, realtime))
     };
     EmulatorThread {
         emulator,
@@ -401,9 +428,18 @@ fn run<T: Read + Write>(
     emulator: &Mutex<Emulator>,
     stop: &AtomicBool,
     mut stream: T,
+    realtime: bool,
 ) -> io::Result<T> {
     let mut buf = [0u8; 256];
+    let origin = std::time::Instant::now();
     while !stop.load(Ordering::Relaxed) {
+        if realtime {
+            let now = Instant(u64::try_from(origin.elapsed().as_micros()).unwrap_or(u64::MAX));
+            emulator
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .tick(now);
+        }
         let n = match stream.read(&mut buf) {
             Ok(0) => 0,
             Ok(n) => n,

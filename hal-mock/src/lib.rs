@@ -11,6 +11,7 @@
 //!   replies, for the Roboteq driver;
 //! - [`emulator`] — a Roboteq controller that follows the protocol, pure or on a pty in a
 //!   thread, for end-to-end tests over a real serial port;
+//! - [`pty`] — a pseudo-terminal pair, the serial line between the two;
 //!
 //! and [`sim`], a simulated world behind the same traits (tracks, camera renderer, physics,
 //! expert demonstrator, metrics).
@@ -18,6 +19,8 @@
 #![warn(missing_docs)]
 
 pub mod emulator;
+#[cfg(unix)]
+pub mod pty;
 pub mod serial;
 pub mod sim;
 

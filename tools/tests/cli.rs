@@ -1,45 +1,10 @@
 //! The `trajguide` binary as a user meets it: outputs, and one clear error line for bad input.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
-fn trajguide(args: &[&str], dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_trajguide"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .expect("run trajguide")
-}
+mod common;
 
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tg-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// Each `(args, needle)` run in `dir` fails with one `error: ...` line containing `needle`.
-fn assert_one_error_line(cases: &[(&[&str], &str)], dir: &Path) {
-    for (args, needle) in cases {
-        let o = trajguide(args, dir);
-        let err = stderr(&o);
-        assert!(!o.status.success(), "{args:?} succeeded");
-        assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
-        assert!(
-            err.starts_with("error: ") && err.contains(needle),
-            "{args:?}: {err}"
-        );
-        assert!(!err.contains("panicked"), "{args:?}: {err}");
-    }
-}
+use common::{assert_one_error_line, fixtures, scratch, stderr, trajguide};
 
 #[test]
 fn demo_runs_on_built_in_defaults() {

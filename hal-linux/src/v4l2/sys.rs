@@ -13,7 +13,6 @@
 //!   requeued, or the mapping dropped, while the bytes are in use.
 
 use std::ffi::c_void;
-use std::io;
 use std::mem::size_of;
 use std::os::fd::{AsFd, BorrowedFd, OwnedFd};
 use std::path::Path;
@@ -288,7 +287,10 @@ const VIDIOC_ENUM_FRAMESIZES: Opcode = opcode::read_write::<FrmSizeEnum>(b'V', 7
 /// # Safety
 /// `OPCODE` must be an ioctl whose argument is a `*mut T` for exactly this `T` (as the opcodes
 /// above are, each built from the size of the struct it is paired with at its call sites).
-unsafe fn update<const OPCODE: Opcode, T: Plain>(fd: BorrowedFd<'_>, value: &mut T) -> Result<(), Errno> {
+unsafe fn update<const OPCODE: Opcode, T: Plain>(
+    fd: BorrowedFd<'_>,
+    value: &mut T,
+) -> Result<(), Errno> {
     loop {
         // SAFETY: the caller guarantees that `OPCODE` takes a `*mut T`; `value` is a valid,
         // exclusive `T` for the duration of the call.
@@ -425,7 +427,12 @@ impl Device {
     }
 
     /// `VIDIOC_S_FMT` for progressive capture; returns the format the driver chose.
-    pub fn set_format(&self, width: u32, height: u32, pixelformat: u32) -> Result<PixFormat, Errno> {
+    pub fn set_format(
+        &self,
+        width: u32,
+        height: u32,
+        pixelformat: u32,
+    ) -> Result<PixFormat, Errno> {
         let mut format = Format::zeroed();
         format.type_ = BUF_TYPE_VIDEO_CAPTURE;
         format.pix.width = width;
@@ -625,5 +632,48 @@ impl Drop for Stream {
             // Stops the device and takes every buffer back from the driver before the mappings go.
             let _ = stream_switch::<VIDIOC_STREAMOFF>(self.device.fd.as_fd());
         }
+    }
+}
+
+#[cfg(all(
+    test,
+    target_pointer_width = "64",
+    any(target_arch = "x86_64", target_arch = "aarch64")
+))]
+mod tests {
+    use super::*;
+
+    /// The opcodes as `linux/videodev2.h` computes them on 64-bit x86 and ARM (from the header's
+    /// `_IOR`/`_IOWR` with the kernel's struct sizes): a layout off by one byte changes them.
+    #[test]
+    fn opcodes_match_the_kernel_header() {
+        let expected: [(Opcode, u32); 12] = [
+            (VIDIOC_QUERYCAP, 0x8068_5600),
+            (VIDIOC_ENUM_FMT, 0xc040_5602),
+            (VIDIOC_S_FMT, 0xc0d0_5605),
+            (VIDIOC_REQBUFS, 0xc014_5608),
+            (VIDIOC_QUERYBUF, 0xc058_5609),
+            (VIDIOC_QBUF, 0xc058_560f),
+            (VIDIOC_DQBUF, 0xc058_5611),
+            (VIDIOC_STREAMON, 0x4004_5612),
+            (VIDIOC_STREAMOFF, 0x4004_5613),
+            (VIDIOC_S_PARM, 0xc0cc_5616),
+            (VIDIOC_S_CTRL, 0xc008_561c),
+            (VIDIOC_ENUM_FRAMESIZES, 0xc02c_564a),
+        ];
+        for (i, (opcode, want)) in expected.into_iter().enumerate() {
+            assert_eq!(opcode as u64, u64::from(want), "opcode {i}");
+        }
+    }
+
+    #[test]
+    fn union_members_sit_where_the_kernel_puts_them() {
+        // `v4l2_format.fmt` after 4 bytes of padding; `v4l2_buffer.timestamp` at 24 and `m` at 64.
+        assert_eq!(std::mem::offset_of!(Format, pix), 8);
+        assert_eq!(std::mem::offset_of!(Buffer, timestamp), 24);
+        assert_eq!(std::mem::offset_of!(Buffer, sequence), 56);
+        assert_eq!(std::mem::offset_of!(Buffer, m), 64);
+        assert_eq!(std::mem::offset_of!(Buffer, length), 72);
+        assert_eq!(std::mem::offset_of!(StreamParm, numerator), 12);
     }
 }

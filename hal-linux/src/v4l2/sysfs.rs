@@ -137,7 +137,10 @@ fn read_attr(path: &Path) -> Option<String> {
         .map(|s| s.trim().to_owned())
 }
 
-fn hex_attr<T>(path: &Path, parse: fn(&str, u32) -> Result<T, std::num::ParseIntError>) -> Option<T> {
+fn hex_attr<T>(
+    path: &Path,
+    parse: fn(&str, u32) -> Result<T, std::num::ParseIntError>,
+) -> Option<T> {
     parse(&read_attr(path)?, 16).ok()
 }
 

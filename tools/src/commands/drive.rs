@@ -1,7 +1,8 @@
 //! `trajguide drive`: the robot's loop, live — camera frames through [`Guide::step`] to the
 //! Roboteq driver, one step per frame.
 //!
-//! The camera is a directory of frames to replay ([`FileCamera`]); the motor is a serial port
+//! The camera is the D415 over V4L2 (`auto` or `/dev/videoN`) or a directory of frames to
+//! replay ([`Source`]); the motor is a serial port
 //! or `none` (see [`crate::robot::motor`]: `none` and `--dry-run` run the real driver against
 //! an emulated controller in memory, and `--dry-run` prints the exact bytes each cycle instead
 //! of sending them).
@@ -31,7 +32,7 @@ use trajguide_core::guide::{Guide, Steer};
 use trajguide_core::hal::{Camera as _, Instant, WheelSpeeds};
 use trajguide_core::tree::Follow;
 use trajguide_core::{Config, TreeSet};
-use trajguide_hal_linux::camera::{self, FileCamera, FileCameraConfig};
+use trajguide_hal_linux::camera::{self, CameraConfig, Source};
 use trajguide_hal_linux::files::RawSpec;
 
 use super::sim::{self, Controller};
@@ -79,7 +80,7 @@ pub fn run(o: &DriveOptions) -> Result<String> {
     if let Controller::Expert = controller {
         bail!("the expert needs the simulator; use a model or baseline");
     }
-    let mut config = FileCameraConfig::default();
+    let mut config = CameraConfig::default();
     config.fps = o.fps;
     config.looping = o.looping;
     config.raw = o.raw;
@@ -124,7 +125,7 @@ enum End {
 struct Run<'a> {
     o: &'a DriveOptions,
     robot: RobotConfig,
-    camera: FileCamera,
+    camera: Source,
     motor: Motor,
     interrupt: Interrupt,
     log: Option<std::fs::File>,

@@ -1,0 +1,268 @@
+//! `trajguide drive` against the Roboteq emulator over a real pseudo-terminal: the real binary
+//! opens the pty slave as its serial port, the emulator runs on the master in this process
+//! (in real time, so its watchdog trips on its own), and the test reads the emulated wheels.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{curve_frames, scratch, trajguide, tree};
+use rustix::process::{Pid, Signal, kill_process};
+use trajguide_hal_mock::emulator::{self, Emulator, EmulatorThread};
+
+type Emu = EmulatorThread<std::fs::File>;
+
+fn emulate() -> (Emu, PathBuf) {
+    emulator::on_pty(Emulator::new()).expect("pty emulator")
+}
+
+/// The commanded (channel 1, channel 2) speeds after each complete wheel command: the driver
+/// sends both channels per command, so every second history entry is a whole command.
+fn commands(e: &Emulator) -> Vec<[i32; 2]> {
+    e.history().iter().skip(1).step_by(2).copied().collect()
+}
+
+fn moving(e: &mut Emulator) -> bool {
+    e.speeds().iter().all(|&s| s > 0)
+}
+
+/// Polls `cond` until it holds; panics naming `what` after `secs`.
+fn wait_until(secs: u64, what: &str, mut cond: impl FnMut() -> bool) {
+    let give_up = Instant::now() + Duration::from_secs(secs);
+    while !cond() {
+        assert!(Instant::now() < give_up, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A `drive` run in the background, killed if the test fails before it ends.
+struct Drive(Option<Child>);
+
+impl Drive {
+    fn spawn(args: &[&str], dir: &Path) -> Drive {
+        let child = Command::new(env!("CARGO_BIN_EXE_trajguide"))
+            .arg("drive")
+            .args(args)
+            .current_dir(dir)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start trajguide drive");
+        Drive(Some(child))
+    }
+
+    fn signal(&self, signal: Signal) {
+        let child = self.0.as_ref().expect("running");
+        kill_process(Pid::from_child(child), signal).expect("signal the drive");
+    }
+
+    /// Waits for the end (at most `secs`).
+    fn finish(mut self, secs: u64) -> Output {
+        let mut child = self.0.take().expect("running");
+        let give_up = Instant::now() + Duration::from_secs(secs);
+        while child.try_wait().expect("wait").is_none() {
+            if Instant::now() > give_up {
+                let _ = child.kill();
+                panic!("drive did not end within {secs} s");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        child.wait_with_output().expect("drive output")
+    }
+}
+
+impl Drop for Drive {
+    fn drop(&mut self) {
+        if let Some(child) = &mut self.0 {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Frames of a left curve (looped by the long runs) and a robot.json without an acceleration
+/// limit to speak of, so each frame's command shows at once.
+fn setup(name: &str) -> (PathBuf, PathBuf, PathBuf, PathBuf) {
+    let d = scratch(name);
+    let (left, right) = curve_frames(&d, 5);
+    let config = d.join("robot.json");
+    std::fs::write(&config, br#"{"max_accel_rpm_s": 100000}"#).unwrap();
+    (d, left, right, config)
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+#[test]
+fn replayed_curves_move_the_emulated_wheels_the_right_way() {
+    let (d, left, right, config) = setup("pty-curves");
+    for (frames, turns_left) in [(&left, true), (&right, false)] {
+        let (emu, port) = emulate();
+        let o = trajguide(
+            &[
+                "drive",
+                "--camera",
+                frames.to_str().unwrap(),
+                "--motor",
+                port.to_str().unwrap(),
+                "--model",
+                "mlp",
+                "--tree",
+                &tree(),
+                "--config",
+                config.to_str().unwrap(),
+                "--fps",
+                "5",
+            ],
+            &d,
+        );
+        let out = text(&o.stdout);
+        assert!(o.status.success(), "{out}{}", text(&o.stderr));
+        assert!(out.contains("stopped: camera: end of frames"), "{out}");
+        emu.with(|e| {
+            // Set up as the driver should, and never sent a line the controller refused.
+            assert!(!e.echo());
+            assert_eq!(e.watchdog_ms(), 500);
+            assert_eq!(e.garbage_lines(), 0);
+            assert_eq!(e.speeds(), [0, 0], "motors stopped at the end");
+            let driven: Vec<_> = commands(e)
+                .into_iter()
+                .filter(|c| c.iter().any(|&s| s != 0))
+                .collect();
+            assert!(driven.len() >= 3, "{:?}", e.history());
+            // Channel 1 is the left wheel by default.
+            for &[l, r] in &driven {
+                assert!(l > 0 && r > 0, "forward: {l} {r}");
+                assert_eq!(r > l, turns_left, "curve direction: left {l}, right {r}");
+            }
+        });
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// Points `link` at `target`, replacing it in one rename.
+fn relink(target: &Path, link: &Path) {
+    let tmp = link.with_extension("new");
+    let _ = std::fs::remove_file(&tmp);
+    std::os::unix::fs::symlink(target, &tmp).unwrap();
+    std::fs::rename(&tmp, link).unwrap();
+}
+
+fn long_run(frames: &Path, port: &Path, config: &Path, dir: &Path) -> Drive {
+    Drive::spawn(
+        &[
+            "--camera",
+            frames.to_str().unwrap(),
+            "--loop",
+            "--fps",
+            "10",
+            "--motor",
+            port.to_str().unwrap(),
+            "--model",
+            "mlp",
+            "--tree",
+            &tree(),
+            "--config",
+            config.to_str().unwrap(),
+        ],
+        dir,
+    )
+}
+
+#[test]
+fn a_port_that_goes_away_stops_the_run_until_it_returns() {
+    let (d, left, _, config) = setup("pty-reconnect");
+    // The port by a name that can be re-pointed, as a udev symlink would be.
+    let link = d.join("ttyROBOT");
+    let (first, pts) = emulate();
+    relink(&pts, &link);
+    let drive = long_run(&left, &link, &config, &d);
+    wait_until(30, "the wheels to move", || first.with(moving));
+    // Unplugged: the pty's master end closes.
+    drop(first.stop().expect("emulator thread"));
+    let (second, pts) = emulate();
+    relink(&pts, &link);
+    wait_until(30, "the wheels to move again on the new port", || {
+        second.with(|e| !e.echo() && e.watchdog_ms() == 500 && moving(e))
+    });
+    drive.signal(Signal::INT);
+    let o = drive.finish(20);
+    let out = text(&o.stdout);
+    assert!(o.status.success(), "{out}{}", text(&o.stderr));
+    let lost = out.find("motor port lost").expect(&out);
+    let back = out.find("motor port back").expect(&out);
+    let stopped = out.find("stopped: interrupted").expect(&out);
+    assert!(lost < back && back < stopped, "{out}");
+    assert!(out.contains(link.to_str().unwrap()), "{out}");
+    second.with(|e| {
+        assert_eq!(e.speeds(), [0, 0], "stopped on Ctrl-C");
+        assert_eq!(e.history().last(), Some(&[0, 0]));
+        assert_eq!(e.garbage_lines(), 0);
+    });
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn the_controller_watchdog_stops_a_frozen_loop() {
+    let (d, left, _, config) = setup("pty-watchdog");
+    let (emu, port) = emulate();
+    let drive = long_run(&left, &port, &config, &d);
+    wait_until(30, "the wheels to move", || emu.with(moving));
+    assert_eq!(emu.with(|e| e.watchdog_trips()), 0);
+    // The loop freezes: no more commands reach the controller.
+    drive.signal(Signal::STOP);
+    wait_until(10, "the watchdog to stop the motors", || {
+        emu.with(|e| e.speeds() == [0, 0])
+    });
+    assert_eq!(emu.with(|e| e.watchdog_trips()), 1);
+    // Thawed, it drives again; Ctrl-C then stops it for good.
+    drive.signal(Signal::CONT);
+    wait_until(30, "the wheels to move after the thaw", || emu.with(moving));
+    drive.signal(Signal::INT);
+    let o = drive.finish(20);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(text(&o.stdout).contains("stopped: interrupted"));
+    assert_eq!(emu.with(|e| e.speeds()), [0, 0]);
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn controller_faults_and_garbled_replies_stop_the_run_and_say_why() {
+    let (d, left, _, config) = setup("pty-faults");
+    let cases: [(&str, fn(&mut Emulator), &[&str]); 2] = [
+        (
+            "overheat",
+            |e| e.set_faults(1),
+            &["motor controller fault", "overheat"],
+        ),
+        (
+            "noise",
+            |e| e.inject_noise(b"\x7f#garbage"),
+            &["motor controller's reply to"],
+        ),
+    ];
+    for (name, inject, want) in cases {
+        let (emu, port) = emulate();
+        let drive = long_run(&left, &port, &config, &d);
+        wait_until(30, "the wheels to move", || emu.with(moving));
+        emu.with(inject);
+        let o = drive.finish(20);
+        let (out, err) = (text(&o.stdout), text(&o.stderr));
+        eprintln!("{out}{err}");
+        assert!(!o.status.success(), "{name}: {out}");
+        assert!(!err.contains("panicked"), "{name}: {err}");
+        assert_eq!(err.lines().count(), 1, "{name}: {err}");
+        for w in want {
+            assert!(err.contains(w), "{name}: {err}");
+        }
+        assert!(
+            err.starts_with("error: stopped on a fault"),
+            "{name}: {err}"
+        );
+        assert_eq!(emu.with(|e| e.speeds()), [0, 0], "{name}: motors stopped");
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+}
