@@ -125,13 +125,8 @@ impl fmt::Display for CameraError {
 }
 
 impl std::error::Error for CameraError {
-    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
-        match self {
-            CameraError::V4l2(e) => Some(e),
-            CameraError::Open(e) | CameraError::Frame(e) => Some(e),
-            _ => None,
-        }
-    }
+    // No `source`: the Display already includes the inner error's text, and error chains
+    // (`{:#}`) would print it twice.
 }
 
 impl From<V4l2Error> for CameraError {

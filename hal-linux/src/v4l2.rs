@@ -59,7 +59,7 @@ pub struct V4l2Config {
     pub fps: u32,
     /// How long without a frame is a capture timeout. Default 1 s.
     pub timeout: Duration,
-    /// How many mmap buffers to ask the driver for (it may grant fewer). Default 4.
+    /// How many mmap buffers to ask the driver for, 2 to 32 (it may grant fewer). Default 4.
     pub buffers: u32,
 }
 

@@ -1,5 +1,9 @@
 //! Labelled datasets (SPEC section 5): `p0..pN-1,linear,angular[,extra...]`, one row per frame.
 //!
+//! An extra column named `bad` marks rows as soft-deleted (`trajguide record` sets it to 1
+//! for the seconds before its "bad" key): such rows are skipped and counted in
+//! [`Rows::soft_deleted`], never used.
+//!
 //! Rows are read whole into memory (1 byte per pixel), with their targets normalised to unit
 //! length as the networks are trained on. Splitting and mirroring are deterministic for a seed.
 
@@ -20,6 +24,8 @@ pub struct Rows {
     pub targets: Vec<[f32; 2]>,
     /// Rows dropped while reading because their target was (0, 0) and has no direction.
     pub dropped: usize,
+    /// Rows skipped because their `bad` column is 1.
+    pub soft_deleted: usize,
 }
 
 impl Rows {
@@ -147,6 +153,7 @@ pub fn parse(text: &str, inputs: usize) -> Result<Rows> {
     {
         bail!("header must be p0,...,p{},linear,angular[,...]", inputs - 1);
     }
+    let bad_column = cols.iter().position(|&c| c == "bad");
     let side = (inputs as f64).sqrt() as usize;
     let width = if side * side == inputs { side } else { inputs };
     let mut rows = Rows {
@@ -159,6 +166,16 @@ pub fn parse(text: &str, inputs: usize) -> Result<Rows> {
             continue;
         }
         let row = r + 1;
+        if let Some(b) = bad_column {
+            match line.split(',').nth(b).map(str::trim) {
+                Some("1") => {
+                    rows.soft_deleted += 1;
+                    continue;
+                }
+                Some("0") => {}
+                other => bail!("row {row}: `bad` is {other:?}, expected 0 or 1"),
+            }
+        }
         let mut fields = line.split(',');
         for i in 0..inputs {
             match fields.next().map(str::trim) {
@@ -214,6 +231,19 @@ mod tests {
     }
 
     #[test]
+    fn rows_marked_bad_are_skipped_and_counted() {
+        let mut text = String::from("p0,p1,linear,angular,t,bad\n");
+        text.push_str("1,0,1,0,0.0,0\n0,1,0,1,0.1,1\n1,1,0.6,0.8,0.2,0\n");
+        let rows = parse(&text, 2).unwrap();
+        assert_eq!((rows.len(), rows.soft_deleted), (2, 1));
+        assert_eq!(rows.row(1), &[1, 1]);
+        let e = parse("p0,p1,linear,angular,bad\n1,0,1,0,yes\n", 2).unwrap_err();
+        assert!(e.to_string().contains("`bad`"), "{e}");
+        let e = parse("p0,p1,linear,angular,bad\n0,1,0,1,1\n", 2).unwrap_err();
+        assert!(e.to_string().contains("no labelled rows"), "{e}");
+    }
+
+    #[test]
     fn targets_are_normalised_and_zero_rows_dropped() {
         let text = csv(&[(&[1, 0, 0, 1], 3.0, 4.0), (&[0, 0, 0, 0], 0.0, 0.0)]);
         let rows = parse(&text, 4).unwrap();
@@ -221,6 +251,7 @@ mod tests {
         assert_eq!(rows.dropped, 1);
         assert_eq!(rows.targets[0], [0.6, 0.8]);
         assert_eq!(rows.row(0), &[1, 0, 0, 1]);
+        assert_eq!(rows.soft_deleted, 0);
     }
 
     #[test]

@@ -8,7 +8,9 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_hal_linux::files::RawSpec;
-use trajguide_tools::commands::{dataset, drive, eval, nn, preprocess, sim, suite, threshold};
+use trajguide_tools::commands::{
+    dataset, drive, eval, nn, preprocess, record, sim, suite, threshold,
+};
 use trajguide_tools::train;
 
 #[derive(Parser)]
@@ -140,6 +142,42 @@ enum Command {
         /// Append one JSON object per cycle to this file (JSONL).
         #[arg(long)]
         log: Option<PathBuf>,
+        /// Stop after this many frames.
+        #[arg(long)]
+        frames: Option<u64>,
+    },
+    /// Drives the robot by hand and records a dataset: each frame's grid with the
+    /// teleoperated command (unit length), its time and a `bad` flag the `b` key sets for the
+    /// last seconds. Keys: arrows or wasd steer, space stops, b marks bad, q ends.
+    Record {
+        /// `auto` (the D415), /dev/videoN, or a directory of frames to replay.
+        #[arg(long)]
+        camera: String,
+        /// A serial port (the Roboteq) or `none` (an emulated controller in memory).
+        #[arg(long)]
+        motor: String,
+        /// `keyboard` (the terminal, raw mode) or `script:FILE` (timed keys, one `SECONDS KEY`
+        /// per line).
+        #[arg(long, default_value = "keyboard")]
+        teleop: String,
+        /// The dataset CSV to write (written as OUTPUT.part, renamed at the end).
+        #[arg(long)]
+        output: PathBuf,
+        /// Colour tree JSON; default the shipped yellow-tape tree.
+        #[arg(long)]
+        tree: Option<PathBuf>,
+        /// Robot config JSON (speeds, geometry, motor wiring); missing fields keep defaults.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Frames per second (6, 15 or 30 for the D415).
+        #[arg(long, default_value_t = 15.0)]
+        fps: f32,
+        /// Replay the frames again after the last one (directories).
+        #[arg(long = "loop")]
+        looping: bool,
+        /// How far back the `b` key marks rows bad, seconds.
+        #[arg(long, default_value_t = 3.0)]
+        bad_seconds: f32,
         /// Stop after this many frames.
         #[arg(long)]
         frames: Option<u64>,
@@ -452,6 +490,34 @@ fn run(cli: Cli) -> Result<String> {
             },
             dry_run,
             log,
+            frames,
+        }),
+        Command::Record {
+            camera,
+            motor,
+            teleop,
+            output,
+            tree,
+            config,
+            fps,
+            looping,
+            bad_seconds,
+            frames,
+        } => record::run(&record::RecordOptions {
+            camera,
+            motor,
+            teleop,
+            output,
+            tree,
+            config,
+            fps,
+            looping,
+            raw: RawSpec {
+                width: 640,
+                height: 480,
+                format: None,
+            },
+            bad_seconds,
             frames,
         }),
         Command::Demo {

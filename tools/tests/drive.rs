@@ -141,12 +141,19 @@ fn bad_inputs_give_one_error_line() {
         .unwrap();
     let frames = frames.to_str().unwrap().to_owned();
     let t = tree();
-    let cases: [(&[&str], &str); 4] = [
+    let cases: [(&[&str], &str); 5] = [
         (
-            &["--camera", "/dev/video0", "--motor", "none"],
-            "V4L2 capture is not implemented yet",
+            &["--camera", "/dev/video97", "--motor", "none"],
+            "/dev/video97: no such device",
         ),
-        (&["--camera", "auto", "--motor", "none"], "V4L2 capture"),
+        (
+            &["--camera", "/dev/null", "--motor", "none"],
+            "not a V4L2 device",
+        ),
+        (
+            &["--camera", "/dev/video0", "--motor", "none", "--fps", "7"],
+            "6, 15 or 30",
+        ),
         (
             &["--camera", "missing_dir", "--motor", "none"],
             "missing_dir",

@@ -229,10 +229,13 @@ fn the_controller_watchdog_stops_a_frozen_loop() {
     std::fs::remove_dir_all(&d).unwrap();
 }
 
+/// A name, what the controller does mid-run, and what the error must say.
+type Case = (&'static str, fn(&mut Emulator), &'static [&'static str]);
+
 #[test]
 fn controller_faults_and_garbled_replies_stop_the_run_and_say_why() {
     let (d, left, _, config) = setup("pty-faults");
-    let cases: [(&str, fn(&mut Emulator), &[&str]); 2] = [
+    let cases: [Case; 2] = [
         (
             "overheat",
             |e| e.set_faults(1),
@@ -251,7 +254,6 @@ fn controller_faults_and_garbled_replies_stop_the_run_and_say_why() {
         emu.with(inject);
         let o = drive.finish(20);
         let (out, err) = (text(&o.stdout), text(&o.stderr));
-        eprintln!("{out}{err}");
         assert!(!o.status.success(), "{name}: {out}");
         assert!(!err.contains("panicked"), "{name}: {err}");
         assert_eq!(err.lines().count(), 1, "{name}: {err}");

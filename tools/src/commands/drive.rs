@@ -42,6 +42,9 @@ use crate::robot::settings;
 
 /// Longest sleep between two steps: the safety checks (stale frames) run at least this often.
 const MAX_IDLE: Duration = Duration::from_millis(50);
+/// Sleep between two polls of a camera that cannot say when its next frame is due (V4L2):
+/// short, so a frame waits at most this long for the loop.
+const DEVICE_POLL: Duration = Duration::from_millis(2);
 /// Pause between two reconnection checks while the motor port is gone.
 const RECONNECT_POLL: Duration = Duration::from_millis(20);
 
@@ -254,7 +257,9 @@ impl Run<'_> {
                         .motor
                         .last_error()
                         .unwrap_or_else(|| reason.to_string());
-                    if !(self.motor.is_serial() && !self.motor.connected()) {
+                    // Only a serial port that went away is waited for; every other
+                    // controller error ends the run.
+                    if !self.motor.is_serial() || self.motor.connected() {
                         return Ok(End::Fault(why));
                     }
                     if let Some(end) = self.reconnect(guide, &why)? {
@@ -267,7 +272,7 @@ impl Run<'_> {
             if let Some(end) = self.frame_limit() {
                 return Ok(end);
             }
-            let wake = self.camera.next_due().map_or(MAX_IDLE, |due| {
+            let wake = self.camera.next_due().map_or(DEVICE_POLL, |due| {
                 Duration::from_micros(due.0.saturating_sub(self.camera.now().0)).min(MAX_IDLE)
             });
             std::thread::sleep(wake);

@@ -153,11 +153,7 @@ pub fn run(o: &EvalOptions) -> Result<String> {
         if model.is_int8() { "int8" } else { "f32" },
         o.data.display(),
         rows.len(),
-        if rows.dropped > 0 {
-            format!(", {} without a direction skipped", rows.dropped)
-        } else {
-            String::new()
-        }
+        skipped_text(&rows)
     )?;
     s.push_str(&metrics::table(arch, &m));
     if let Some(p) = &o.plot {
@@ -171,4 +167,16 @@ pub fn run(o: &EvalOptions) -> Result<String> {
         writeln!(s, "wrote {} (first {n} rows)", p.display())?;
     }
     Ok(s)
+}
+
+/// How many rows reading skipped and why, for the headline (empty when none).
+fn skipped_text(rows: &crate::data::Rows) -> String {
+    let mut s = String::new();
+    if rows.dropped > 0 {
+        s.push_str(&format!(", {} without a direction skipped", rows.dropped));
+    }
+    if rows.soft_deleted > 0 {
+        s.push_str(&format!(", {} marked bad skipped", rows.soft_deleted));
+    }
+    s
 }

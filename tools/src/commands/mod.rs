@@ -5,6 +5,7 @@ pub mod drive;
 pub mod eval;
 pub mod nn;
 pub mod preprocess;
+pub mod record;
 pub mod sim;
 pub mod suite;
 pub mod threshold;

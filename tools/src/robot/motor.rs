@@ -202,7 +202,7 @@ impl Motor {
         }
         self.next_query = Some(Instant(now.0 + (SPEED_QUERY_S * 1e6) as u64));
         let mut ask = vec![Query::Speeds];
-        if self.queries % SLOW_QUERY_EVERY == 0 {
+        if self.queries.is_multiple_of(SLOW_QUERY_EVERY) {
             ask.extend([Query::Volts, Query::Faults]);
         }
         self.queries += 1;

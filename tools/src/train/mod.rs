@@ -345,7 +345,8 @@ pub fn run(o: &Options) -> Result<String> {
     let metrics = serde_json::json!({
         "arch": o.arch.name(),
         "rows": {"train": t.sizes[0], "test": t.sizes[1], "validation": t.sizes[2],
-                 "dropped_zero_targets": rows.dropped},
+                 "dropped_zero_targets": rows.dropped,
+                 "soft_deleted": rows.soft_deleted},
         "epochs": t.history.len(),
         "best_epoch": t.best + 1,
         "seconds_per_epoch": per_epoch,

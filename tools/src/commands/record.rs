@@ -1,0 +1,352 @@
+//! `trajguide record`: drive the robot by hand and record a dataset (SPEC section 5).
+//!
+//! Each camera frame goes through the same preprocessing as `drive` (blur, HSV, the colour
+//! tree, the 32x32 grid); the row written is the grid, the teleoperated command at that
+//! moment as a direction of unit length (`linear`, `angular` = (v / v_max, w / w_max),
+//! normalised; (0, 0) while stopped, which training skips), the frame's capture time `t` in
+//! seconds since the recording began, and `bad`: 0, or 1 once the `b` key marked the row as
+//! belonging to the last `--bad-seconds` (a soft delete: the row stays, training skips it).
+//!
+//! Crash safety: rows go to `RUN.csv.part`, which is flushed and synced at least once a second,
+//! so a crash (or a pulled battery) loses at most the last second; the `bad` flags of earlier
+//! rows are rewritten in place (one byte each). A clean end (`q`, Ctrl-C, end of the frames,
+//! `--frames`) renames the file to `RUN.csv`. An existing `RUN.csv` or `RUN.csv.part` is never
+//! overwritten.
+//!
+//! The motor is driven as in `drive` (the same controller setup and watchdog); the command is
+//! sent at least every 50 ms, so the controller's watchdog only trips when the loop stalls.
+//! Any camera or motor fault ends the recording with the motors stopped, keeping the rows.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use trajguide_core::control::RobotConfig;
+use trajguide_core::control::law::wheel_targets;
+use trajguide_core::hal::{Camera as _, Instant};
+use trajguide_core::{Config, Preprocessor, TreeSet};
+use trajguide_hal_linux::camera::{self, CameraConfig, Source};
+use trajguide_hal_linux::files::RawSpec;
+
+use crate::robot::interrupt::Interrupt;
+use crate::robot::motor::Motor;
+use crate::robot::settings;
+use crate::robot::teleop::{Command, Key, Teleop};
+
+/// Longest time between two wheel commands (keeps the controller's watchdog fed).
+const COMMAND_EVERY: Duration = Duration::from_millis(50);
+/// Longest time rows stay in memory before they are flushed and synced.
+const SYNC_EVERY_S: f32 = 1.0;
+/// Loop period when nothing is due.
+const IDLE: Duration = Duration::from_millis(5);
+/// Size of one row's write buffer: a second of 30 fps rows fits.
+const BUFFER: usize = 128 * 1024;
+
+/// Options of `trajguide record`.
+#[derive(Clone, Debug)]
+pub struct RecordOptions {
+    /// A directory of frames, `auto` or `/dev/videoN`.
+    pub camera: String,
+    /// `none` or a serial port.
+    pub motor: String,
+    /// `keyboard` or `script:FILE`.
+    pub teleop: String,
+    /// The dataset to write.
+    pub output: PathBuf,
+    /// Colour tree JSON; default the shipped yellow-tape tree.
+    pub tree: Option<PathBuf>,
+    /// Robot config JSON.
+    pub config: Option<PathBuf>,
+    /// Frame rate.
+    pub fps: f32,
+    /// Replay the frames again after the last (file cameras).
+    pub looping: bool,
+    /// Size of raw frame files.
+    pub raw: RawSpec,
+    /// How far back the `b` key marks rows bad, seconds.
+    pub bad_seconds: f32,
+    /// Stop after this many frames.
+    pub frames: Option<u64>,
+}
+
+/// Runs the command; returns the summary.
+pub fn run(o: &RecordOptions) -> Result<String> {
+    if !(o.bad_seconds.is_finite() && o.bad_seconds > 0.0) {
+        bail!("--bad-seconds {} must be positive", o.bad_seconds);
+    }
+    let (robot, motor_settings) = settings::read(o.config.as_deref())?;
+    let trees = match &o.tree {
+        Some(p) => super::sim::read_tree(p)?,
+        None => super::sim::default_tree("yellow")?,
+    };
+    let part = part_path(&o.output)?;
+    for p in [&o.output, &part] {
+        if p.exists() {
+            bail!(
+                "{} exists; record to another name (nothing was overwritten)",
+                p.display()
+            );
+        }
+    }
+    let mut config = CameraConfig::default();
+    config.fps = o.fps;
+    config.looping = o.looping;
+    config.raw = o.raw;
+    let camera = camera::open(&o.camera, config)?;
+    let motor = Motor::open(&o.motor, false, &motor_settings)?;
+    let interrupt = Interrupt::install()?;
+    let teleop = Teleop::open(&o.teleop)?;
+    let writer = Rows::create(&part, o.bad_seconds)?;
+    let mut rec = Recorder {
+        o,
+        robot,
+        trees,
+        camera,
+        motor,
+        teleop,
+        interrupt,
+        writer,
+    };
+    let ended = rec.record();
+    // Whatever happened, the motors stop and the rows are kept.
+    let camera = &rec.camera;
+    let stopped = rec.motor.stop(&|| camera.now());
+    let kept = rec.writer.finish();
+    drop(rec.teleop);
+    let (rows, bad) = kept?;
+    let reason = ended?;
+    stopped.map_err(|e| anyhow!("stopping the motors: {e}"))?;
+    std::fs::rename(&part, &o.output)
+        .with_context(|| format!("cannot rename {} to {}", part.display(), o.output.display()))?;
+    Ok(format!(
+        "recorded {rows} frames ({bad} marked bad) to {}; stopped: {reason}\n",
+        o.output.display()
+    ))
+}
+
+/// `RUN.csv` → `RUN.csv.part`.
+fn part_path(output: &Path) -> Result<PathBuf> {
+    let name = output
+        .file_name()
+        .with_context(|| format!("{}: not a file path", output.display()))?;
+    Ok(output.with_file_name(format!("{}.part", name.to_string_lossy())))
+}
+
+struct Recorder<'a> {
+    o: &'a RecordOptions,
+    robot: RobotConfig,
+    trees: TreeSet,
+    camera: Source,
+    motor: Motor,
+    teleop: Teleop,
+    interrupt: Interrupt,
+    writer: Rows,
+}
+
+impl Recorder<'_> {
+    /// Records until the end; the reason it ended, or the fault.
+    fn record(&mut self) -> Result<String> {
+        let camera = &self.camera;
+        self.motor
+            .setup(&|| camera.now())
+            .map_err(|e| anyhow!("motor setup on {}: {e}", self.motor.name()))?;
+        let mut pre: Box<Preprocessor<640, 1, 5>> = Box::default();
+        let config = Config::new();
+        let mut command = Command::default();
+        let mut last_sent: Option<Instant> = None;
+        let nl = self.teleop.newline();
+        let start = self.camera.now();
+        self.say(&format!(
+            "recording to {} (arrows or wasd steer, space stops, b marks the last {} s bad, \
+             q ends){nl}",
+            self.writer.path.display(),
+            self.o.bad_seconds
+        ));
+        loop {
+            if self.interrupt.raised() {
+                return Ok("interrupted (Ctrl-C or SIGTERM)".into());
+            }
+            let now = self.camera.now();
+            let seconds = now.seconds_since(start);
+            let mut changed = false;
+            for key in self.teleop.poll(seconds)? {
+                match key {
+                    Key::Quit => return Ok("quit key".into()),
+                    Key::Bad => {
+                        let n = self.writer.mark_bad(seconds - self.o.bad_seconds)?;
+                        self.say(&format!("{seconds:.3} s marked {n} rows bad{nl}"));
+                    }
+                    k => {
+                        command.apply(k);
+                        changed = true;
+                    }
+                }
+            }
+            self.motor.tick(now);
+            if changed
+                || last_sent.is_none_or(|t| now.seconds_since(t) >= COMMAND_EVERY.as_secs_f32())
+            {
+                let wheels = wheel_targets(command.linear, command.angular, &self.robot);
+                self.motor
+                    .set_wheels(wheels, now)
+                    .map_err(|e| anyhow!("stopped on a motor fault: {e}"))?;
+                last_sent = Some(now);
+                if changed {
+                    self.say(&format!(
+                        "{seconds:.3} s command: linear {:+.1}, angular {:+.1} (rpm L {:.0} R {:.0}){nl}",
+                        command.linear, command.angular, wheels.left_rpm, wheels.right_rpm
+                    ));
+                }
+            }
+            match self.camera.at(now).poll_frame() {
+                Ok(captured) => {
+                    let t = captured.timestamp.seconds_since(start);
+                    if let Ok(out) = pre.process(&captured.frame, &self.trees.trees()[..1], &config)
+                        && let Some(grid) = out.grid(0)
+                    {
+                        let (l, a) = command.unit();
+                        self.writer.push(grid, l, a, t)?;
+                    }
+                }
+                Err(nb::Error::WouldBlock) => {}
+                Err(nb::Error::Other(e)) => {
+                    if self.camera.ended() {
+                        return Ok(e.to_string());
+                    }
+                    bail!("stopped on a camera fault: {e}");
+                }
+            }
+            self.writer.sync_if_due(seconds)?;
+            if let Some(n) = self.o.frames
+                && self.camera.delivered() >= n
+            {
+                return Ok(format!("--frames {n} reached"));
+            }
+            std::thread::sleep(IDLE);
+        }
+    }
+
+    fn say(&self, text: &str) {
+        let mut out = std::io::stdout();
+        let _ = out.write_all(text.as_bytes());
+        let _ = out.flush();
+    }
+}
+
+/// The dataset file being written.
+struct Rows {
+    path: PathBuf,
+    out: BufWriter<File>,
+    /// Bytes written so far (buffered or not).
+    len: u64,
+    /// `(t, offset of its bad flag)` of the rows that a `b` key may still mark.
+    recent: std::collections::VecDeque<(f32, u64)>,
+    /// How far back a `b` key reaches, seconds.
+    window: f32,
+    rows: u64,
+    bad: u64,
+    last_sync: f32,
+}
+
+impl Rows {
+    fn create(path: &Path, window: f32) -> Result<Rows> {
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .with_context(|| format!("cannot create {}", path.display()))?;
+        let mut header = (0..1024)
+            .map(|i| format!("p{i}"))
+            .collect::<Vec<_>>()
+            .join(",");
+        header.push_str(",linear,angular,t,bad\n");
+        let mut rows = Rows {
+            path: path.to_owned(),
+            out: BufWriter::with_capacity(BUFFER, file),
+            len: 0,
+            recent: Default::default(),
+            window,
+            rows: 0,
+            bad: 0,
+            last_sync: 0.0,
+        };
+        rows.write(header.as_bytes())?;
+        Ok(rows)
+    }
+
+    fn write(&mut self, bytes: &[u8]) -> Result<()> {
+        self.out
+            .write_all(bytes)
+            .with_context(|| format!("writing {}", self.path.display()))?;
+        self.len += bytes.len() as u64;
+        Ok(())
+    }
+
+    fn push(&mut self, grid: &trajguide_core::Grid, l: f32, a: f32, t: f32) -> Result<()> {
+        let mut row = String::with_capacity(2 * 1024 + 40);
+        for bit in grid.iter() {
+            row.push(if bit { '1' } else { '0' });
+            row.push(',');
+        }
+        row.push_str(&format!("{l},{a},{t:.4},0\n"));
+        // The flag is the byte before the newline.
+        let flag = self.len + row.len() as u64 - 2;
+        self.write(row.as_bytes())?;
+        while self
+            .recent
+            .front()
+            .is_some_and(|&(old, _)| old < t - self.window)
+        {
+            self.recent.pop_front();
+        }
+        self.recent.push_back((t, flag));
+        self.rows += 1;
+        Ok(())
+    }
+
+    /// Marks the rows captured at or after `since` (seconds) bad; how many were newly marked.
+    fn mark_bad(&mut self, since: f32) -> Result<usize> {
+        self.out
+            .flush()
+            .with_context(|| format!("writing {}", self.path.display()))?;
+        let file = self.out.get_ref();
+        let mut n = 0;
+        while let Some(&(t, flag)) = self.recent.back() {
+            if t < since {
+                break;
+            }
+            file.write_all_at(b"1", flag)
+                .with_context(|| format!("writing {}", self.path.display()))?;
+            self.recent.pop_back();
+            n += 1;
+        }
+        // Rows before `since` can no longer be reached by a later key (it reaches back as far).
+        self.recent.clear();
+        self.bad += n as u64;
+        Ok(n)
+    }
+
+    fn sync_if_due(&mut self, seconds: f32) -> Result<()> {
+        if seconds - self.last_sync >= SYNC_EVERY_S {
+            self.sync()?;
+            self.last_sync = seconds;
+        }
+        Ok(())
+    }
+
+    fn sync(&mut self) -> Result<()> {
+        self.out
+            .flush()
+            .and_then(|()| self.out.get_ref().sync_data())
+            .with_context(|| format!("writing {}", self.path.display()))
+    }
+
+    /// Flushes and syncs; `(rows, rows marked bad)`.
+    fn finish(&mut self) -> Result<(u64, u64)> {
+        self.sync()?;
+        Ok((self.rows, self.bad))
+    }
+}
