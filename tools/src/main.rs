@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand};
 use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_hal_linux::files::RawSpec;
 use trajguide_tools::commands::{
-    dataset, drive, eval, nn, preprocess, record, sim, suite, threshold,
+    capture, dataset, drive, eval, nn, preprocess, record, sim, suite, threshold,
 };
 use trajguide_tools::train;
 
@@ -145,6 +145,25 @@ enum Command {
         /// Stop after this many frames.
         #[arg(long)]
         frames: Option<u64>,
+    },
+    /// Camera frames to PNG files: survey images for `threshold train` (paint a mask beside
+    /// each, white = line) or frames to replay with `drive --camera DIR`.
+    Capture {
+        /// `auto` (the D415), /dev/videoN, or a directory of frames.
+        #[arg(long, default_value = "auto")]
+        camera: String,
+        /// Directory for frame_NNNN.png (numbering continues after existing frames).
+        #[arg(long)]
+        output: PathBuf,
+        /// Frames to keep.
+        #[arg(long, default_value_t = 40)]
+        count: usize,
+        /// Seconds between two kept frames (move the robot or the light between them).
+        #[arg(long, default_value_t = 1.0)]
+        every: f32,
+        /// Camera frame rate (6, 15 or 30 for the D415).
+        #[arg(long, default_value_t = 15.0)]
+        fps: f32,
     },
     /// Drives the robot by hand and records a dataset: each frame's grid with the
     /// teleoperated command (unit length), its time and a `bad` flag the `b` key sets for the
@@ -491,6 +510,19 @@ fn run(cli: Cli) -> Result<String> {
             dry_run,
             log,
             frames,
+        }),
+        Command::Capture {
+            camera,
+            output,
+            count,
+            every,
+            fps,
+        } => capture::run(&capture::CaptureOptions {
+            camera,
+            output,
+            count,
+            every,
+            fps,
         }),
         Command::Record {
             camera,

@@ -177,3 +177,50 @@ fn bad_inputs_give_one_error_line() {
     }
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+#[test]
+fn capture_writes_frames_as_opencv_converts_them_and_never_overwrites() {
+    let d = scratch("capture");
+    let cam = d.join("cam");
+    std::fs::create_dir_all(&cam).unwrap();
+    std::fs::copy(
+        common::fixtures().join("frames/yuyv_rr172_640x480.yuyv"),
+        cam.join("f0.yuyv"),
+    )
+    .unwrap();
+    let out = d.join("survey");
+    let args = [
+        "capture",
+        "--camera",
+        cam.to_str().unwrap(),
+        "--output",
+        out.to_str().unwrap(),
+        "--count",
+        "1",
+        "--every",
+        "0",
+    ];
+    for n in 0..2 {
+        let o = trajguide(&args, &d);
+        assert!(o.status.success(), "{}", stderr(&o));
+        // The PNG holds OpenCV's COLOR_YUV2RGB_YUYV of the frame (its CRC from golden.py).
+        let png = image::open(out.join(format!("frame_{n:04}.png")))
+            .unwrap()
+            .to_rgb8();
+        assert_eq!(png.dimensions(), (640, 480));
+        assert_eq!(crc32fast::hash(png.as_raw()), 3_083_689_297);
+    }
+    // The second run added frame_0001 beside frame_0000.
+    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 2);
+    // A camera that ends early says how far it got.
+    let mut more = args.to_vec();
+    more[6] = "3";
+    let o = trajguide(&more, &d);
+    let err = stderr(&o);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("after 1 of 3 frames") && err.contains("end of frames"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}

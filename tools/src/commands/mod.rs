@@ -1,5 +1,6 @@
 //! The subcommands of `trajguide`, one module each; `main.rs` only parses arguments.
 
+pub mod capture;
 pub mod dataset;
 pub mod drive;
 pub mod eval;

@@ -1,0 +1,97 @@
+//! `trajguide capture`: camera frames to PNG files — the survey images `threshold train`
+//! learns a colour tree from (paint a mask beside each, white = line), or frames to replay
+//! later with `drive --camera DIR`.
+//!
+//! Frames are converted to RGB exactly as the preprocessing does (OpenCV's
+//! `COLOR_YUV2RGB_YUYV`), so a PNG replays to the same grid as the live frame. One frame is
+//! kept every `--every` seconds; each file is written to a temporary name and renamed.
+//! Numbering continues after the highest `frame_NNNN.png` already in the directory, so a
+//! second capture adds to a survey and never overwrites it.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use trajguide_core::Config;
+use trajguide_core::hal::Camera as _;
+use trajguide_hal_linux::camera::{self, CameraConfig};
+
+use crate::progress;
+
+/// Options of `trajguide capture`.
+#[derive(Clone, Debug)]
+pub struct CaptureOptions {
+    /// `auto`, `/dev/videoN` or a directory of frames.
+    pub camera: String,
+    /// Directory for the PNG files (created if missing).
+    pub output: PathBuf,
+    /// Number of frames to keep.
+    pub count: usize,
+    /// Seconds between two kept frames.
+    pub every: f32,
+    /// Camera frame rate.
+    pub fps: f32,
+}
+
+/// Runs the command; returns the summary.
+pub fn run(o: &CaptureOptions) -> Result<String> {
+    if !(o.every.is_finite() && o.every >= 0.0) {
+        bail!("--every {} must be zero or more seconds", o.every);
+    }
+    if o.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    let mut config = CameraConfig::default();
+    config.fps = o.fps;
+    let mut camera = camera::open(&o.camera, config)?;
+    std::fs::create_dir_all(&o.output)
+        .with_context(|| format!("cannot create {}", o.output.display()))?;
+    let first = next_number(&o.output)?;
+    let bar = progress::bar(o.count as u64, "capturing");
+    let mut kept = 0;
+    let mut last = None;
+    while kept < o.count {
+        let now = camera.now();
+        match camera.at(now).poll_frame() {
+            Ok(c) => {
+                if last.is_some_and(|t| c.timestamp.seconds_since(t) < o.every) {
+                    continue;
+                }
+                last = Some(c.timestamp);
+                let rgb = crate::stages::to_rgb(&c.frame, &Config::new());
+                let path = o.output.join(format!("frame_{:04}.png", first + kept));
+                crate::pictures::save_png(&crate::pictures::stage_image(&rgb, false), &path)?;
+                kept += 1;
+                bar.inc(1);
+            }
+            Err(nb::Error::WouldBlock) => std::thread::sleep(Duration::from_millis(2)),
+            Err(nb::Error::Other(e)) => {
+                bar.finish_and_clear();
+                bail!("after {kept} of {} frames: {e}", o.count);
+            }
+        }
+    }
+    bar.finish_and_clear();
+    Ok(format!(
+        "{kept} frames -> {}/frame_{first:04}.png .. frame_{:04}.png\n",
+        o.output.display(),
+        first + kept - 1
+    ))
+}
+
+/// One more than the highest `frame_NNNN.png` in `dir` (0 when there is none).
+fn next_number(dir: &std::path::Path) -> Result<usize> {
+    let mut next = 0;
+    for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
+        let name = entry?.file_name();
+        let n = name
+            .to_str()
+            .and_then(|n| n.strip_prefix("frame_"))
+            .and_then(|n| n.strip_suffix(".png"))
+            .and_then(|n| n.parse::<usize>().ok());
+        if let Some(n) = n {
+            next = next.max(n + 1);
+        }
+    }
+    Ok(next)
+}
