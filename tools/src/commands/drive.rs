@@ -88,6 +88,18 @@ pub fn run(o: &DriveOptions) -> Result<String> {
     config.looping = o.looping;
     config.raw = o.raw;
     let camera = camera::open(&o.camera, config)?;
+    if let Source::Device(d) = &camera {
+        println!(
+            "camera: {} ({}), 640x480 YUYV at {} fps, {} buffers",
+            d.path().display(),
+            d.card(),
+            d.config().fps,
+            d.buffers()
+        );
+        for note in d.notes() {
+            println!("camera: {note}");
+        }
+    }
     let motor = Motor::open(&o.motor, o.dry_run, &motor_settings)?;
     let log = match &o.log {
         Some(p) => Some(
@@ -183,17 +195,19 @@ impl Run<'_> {
             End::Done(r) | End::Fault(r) => r.clone(),
         };
         writeln!(s, "{} stopped: {reason}", secs(now))?;
-        writeln!(
+        write!(
             s,
-            "drove {} frames in {:.1} s ({} dropped); latency mean {:.1} ms, max {:.1} ms; \
-             motor port reopened {} times",
+            "drove {} frames in {:.1} s ({} dropped); latency mean {:.1} ms, max {:.1} ms",
             stats.frames,
             now.seconds_since(Instant(0)),
             self.camera.dropped(),
             stats.latency_sum_ms / stats.frames.max(1) as f64,
             stats.latency_max_ms,
-            self.motor.reconnects(),
         )?;
+        if self.motor.is_serial() {
+            write!(s, "; motor port reopened {} times", self.motor.reconnects())?;
+        }
+        s.push('\n');
         match end {
             End::Done(_) => Ok(s),
             End::Fault(r) => {
