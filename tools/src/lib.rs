@@ -13,6 +13,8 @@
 //! - [`train`] — the paper's networks trained with candle.
 //! - [`metrics`] — MAE, RMSE and argmax agreement beside the paper's numbers.
 //! - [`atomic`] — files written to a temporary name and renamed into place.
+//! - [`robot`] — what `drive` and `record` share on the robot: the motor controller, robot.json,
+//!   Ctrl-C and keyboard teleoperation.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 

@@ -210,3 +210,57 @@ fn a_killed_recording_keeps_all_but_the_last_second() {
     assert!(rows.len() >= 12, "{} rows", rows.len());
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+#[test]
+fn a_controller_fault_stops_the_recording_and_keeps_the_rows() {
+    let d = scratch("record-fault");
+    let (frames, _) = curve_frames(&d, 4);
+    let (emu, port) = emulator::on_pty(Emulator::new()).unwrap();
+    let keys = script(&d, "0 up\n");
+    let out = d.join("run.csv");
+    let child = Command::new(env!("CARGO_BIN_EXE_trajguide"))
+        .args([
+            "record",
+            "--camera",
+            frames.to_str().unwrap(),
+            "--loop",
+            "--fps",
+            "10",
+            "--motor",
+            port.to_str().unwrap(),
+            "--teleop",
+            &keys,
+            "--output",
+            out.to_str().unwrap(),
+        ])
+        .current_dir(&d)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let give_up = std::time::Instant::now() + Duration::from_secs(30);
+    while emu.with(|e| e.speeds()) == [0, 0] {
+        assert!(
+            std::time::Instant::now() < give_up,
+            "the wheels never moved"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    emu.with(|e| e.set_faults(1));
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("motor controller fault: overheat"), "{err}");
+    assert!(err.contains("run.csv"), "{err}");
+    assert_eq!(emu.with(|e| e.speeds()), [0, 0], "motors stopped");
+    // The rows up to the fault are kept under the real name.
+    let rows = rows(&std::fs::read_to_string(&out).unwrap());
+    assert!(rows.len() >= 3, "{} rows", rows.len());
+    assert!(
+        err.contains(&format!("recorded {} frames", rows.len())),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}

@@ -10,8 +10,9 @@
 //! Crash safety: rows go to `RUN.csv.part`, which is flushed and synced at least once a second,
 //! so a crash (or a pulled battery) loses at most the last second; the `bad` flags of earlier
 //! rows are rewritten in place (one byte each). A clean end (`q`, Ctrl-C, end of the frames,
-//! `--frames`) renames the file to `RUN.csv`. An existing `RUN.csv` or `RUN.csv.part` is never
-//! overwritten.
+//! `--frames`) renames the file to `RUN.csv`, and so does a camera or motor fault, after the
+//! motors are stopped (the rows are whole; the error says how many were kept). An existing
+//! `RUN.csv` or `RUN.csv.part` is never overwritten.
 //!
 //! The motor is driven as in `drive` (the same controller setup and watchdog); the command is
 //! sent at least every 50 ms, so the controller's watchdog only trips when the loop stalls.
@@ -117,14 +118,17 @@ pub fn run(o: &RecordOptions) -> Result<String> {
     let kept = rec.writer.finish();
     drop(rec.teleop);
     let (rows, bad) = kept?;
-    let reason = ended?;
-    stopped.map_err(|e| anyhow!("stopping the motors: {e}"))?;
+    // Every row written is whole and synced: keep them under the real name even after a
+    // fault, and then report the fault.
     std::fs::rename(&part, &o.output)
         .with_context(|| format!("cannot rename {} to {}", part.display(), o.output.display()))?;
-    Ok(format!(
-        "recorded {rows} frames ({bad} marked bad) to {}; stopped: {reason}\n",
+    let summary = format!(
+        "recorded {rows} frames ({bad} marked bad) to {}",
         o.output.display()
-    ))
+    );
+    let reason = ended.map_err(|e| anyhow!("{e} ({summary})"))?;
+    stopped.map_err(|e| anyhow!("stopping the motors: {e} ({summary})"))?;
+    Ok(format!("{summary}; stopped: {reason}\n"))
 }
 
 /// `RUN.csv` → `RUN.csv.part`.
@@ -219,6 +223,8 @@ impl Recorder<'_> {
                     bail!("stopped on a camera fault: {e}");
                 }
             }
+            // `?FF` among them: a controller fault ends the recording at the next command.
+            self.motor.poll_status(now);
             self.writer.sync_if_due(seconds)?;
             if let Some(n) = self.o.frames
                 && self.camera.delivered() >= n
