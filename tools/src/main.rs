@@ -11,6 +11,7 @@ use trajguide_hal_linux::files::RawSpec;
 use trajguide_tools::commands::{
     capture, dataset, drive, eval, nn, preprocess, record, sim, suite, threshold,
 };
+use trajguide_tools::robot::RobotArgs;
 use trajguide_tools::train;
 
 #[derive(Parser)]
@@ -106,35 +107,14 @@ enum Command {
     /// safety) to the motor controller, with a status line on a terminal; every stop is printed
     /// with its reason, and the end of the frames or any fault stops the motors before exit.
     Drive {
-        /// A directory of frames to replay (.png, .jpg, .yuyv, .rgb, .bgr, sorted by name);
-        /// `auto` or /dev/videoN (V4L2) is not implemented yet.
-        #[arg(long)]
-        camera: String,
-        /// A serial port (e.g. /dev/ttyACM0, the Roboteq over USB) or `none` (an emulated
-        /// controller in memory: the commands are computed, nothing moves).
-        #[arg(long)]
-        motor: String,
+        #[command(flatten)]
+        robot: RobotArgs,
         /// mlp, mlp-f32, cnn, cnn-f32 (shipped), baseline or a .tgm file.
         #[arg(long)]
         model: String,
         /// Colour tree JSON the model was trained with.
         #[arg(long)]
         tree: PathBuf,
-        /// Robot config JSON (speeds, geometry, safety timings); missing fields keep defaults.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Replay frame rate (frames per second).
-        #[arg(long, default_value_t = 15.0)]
-        fps: f32,
-        /// Replay the frames again after the last one.
-        #[arg(long = "loop")]
-        looping: bool,
-        /// Raw frame width in pixels.
-        #[arg(long, default_value_t = 640)]
-        width: usize,
-        /// Raw frame height in pixels.
-        #[arg(long, default_value_t = 480)]
-        height: usize,
         /// Print the exact bytes for the motor controller every cycle instead of sending them
         /// (the port is not opened).
         #[arg(long)]
@@ -142,9 +122,6 @@ enum Command {
         /// Append one JSON object per cycle to this file (JSONL).
         #[arg(long)]
         log: Option<PathBuf>,
-        /// Stop after this many frames.
-        #[arg(long)]
-        frames: Option<u64>,
     },
     /// Camera frames to PNG files: survey images for `threshold train` (paint a mask beside
     /// each, white = line) or frames to replay with `drive --camera DIR`.
@@ -169,12 +146,8 @@ enum Command {
     /// teleoperated command (unit length), its time and a `bad` flag the `b` key sets for the
     /// last seconds. Keys: arrows or wasd steer, space stops, b marks bad, q ends.
     Record {
-        /// `auto` (the D415), /dev/videoN, or a directory of frames to replay.
-        #[arg(long)]
-        camera: String,
-        /// A serial port (the Roboteq) or `none` (an emulated controller in memory).
-        #[arg(long)]
-        motor: String,
+        #[command(flatten)]
+        robot: RobotArgs,
         /// `keyboard` (the terminal, raw mode) or `script:FILE` (timed keys, one `SECONDS KEY`
         /// per line).
         #[arg(long, default_value = "keyboard")]
@@ -185,21 +158,9 @@ enum Command {
         /// Colour tree JSON; default the shipped yellow-tape tree.
         #[arg(long)]
         tree: Option<PathBuf>,
-        /// Robot config JSON (speeds, geometry, motor wiring); missing fields keep defaults.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Frames per second (6, 15 or 30 for the D415).
-        #[arg(long, default_value_t = 15.0)]
-        fps: f32,
-        /// Replay the frames again after the last one (directories).
-        #[arg(long = "loop")]
-        looping: bool,
         /// How far back the `b` key marks rows bad, seconds.
         #[arg(long, default_value_t = 3.0)]
         bad_seconds: f32,
-        /// Stop after this many frames.
-        #[arg(long)]
-        frames: Option<u64>,
     },
     /// The main job: the shipped int8 MLP drives the simulator on a track it was not trained
     /// on, in low light with objects across the tape; prints the report and writes the run
@@ -482,34 +443,17 @@ fn run(cli: Cli) -> Result<String> {
         }
         Command::Inspect { model } => nn::inspect(&model),
         Command::Drive {
-            camera,
-            motor,
+            robot,
             model,
             tree,
-            config,
-            fps,
-            looping,
-            width,
-            height,
             dry_run,
             log,
-            frames,
         } => drive::run(&drive::DriveOptions {
-            camera,
-            motor,
+            robot,
             model,
             tree,
-            config,
-            fps,
-            looping,
-            raw: RawSpec {
-                width,
-                height,
-                format: None,
-            },
             dry_run,
             log,
-            frames,
         }),
         Command::Capture {
             camera,
@@ -525,32 +469,17 @@ fn run(cli: Cli) -> Result<String> {
             fps,
         }),
         Command::Record {
-            camera,
-            motor,
+            robot,
             teleop,
             output,
             tree,
-            config,
-            fps,
-            looping,
             bad_seconds,
-            frames,
         } => record::run(&record::RecordOptions {
-            camera,
-            motor,
+            robot,
             teleop,
             output,
             tree,
-            config,
-            fps,
-            looping,
-            raw: RawSpec {
-                width: 640,
-                height: 480,
-                format: None,
-            },
             bad_seconds,
-            frames,
         }),
         Command::Demo {
             track,

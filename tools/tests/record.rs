@@ -37,6 +37,27 @@ fn script(dir: &Path, text: &str) -> String {
     format!("script:{}", p.display())
 }
 
+/// `record` looping `frames` at 10 fps with `motor` and the teleop `keys` into `out`.
+fn record_args(frames: &Path, motor: &Path, keys: &str, out: &Path) -> Vec<String> {
+    let mut args = vec!["record", "--camera"];
+    args.push(frames.to_str().unwrap());
+    args.extend(["--loop", "--fps", "10", "--motor", motor.to_str().unwrap()]);
+    args.extend(["--teleop", keys, "--output", out.to_str().unwrap()]);
+    args.into_iter().map(String::from).collect()
+}
+
+/// `record_args` started in `dir` in the background.
+fn spawn_record(args: &[String], dir: &Path, stderr: Stdio) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_trajguide"))
+        .args(args)
+        .current_dir(dir)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .expect("start trajguide record")
+}
+
 #[test]
 fn recording_writes_what_training_reads_and_the_wheels_follow_the_keys() {
     let d = scratch("record");
@@ -44,25 +65,10 @@ fn recording_writes_what_training_reads_and_the_wheels_follow_the_keys() {
     let (emu, port) = emulator::on_pty(Emulator::new()).unwrap();
     let keys = script(&d, "0 up\n0 up\n0 up\n0.8 left\n1.5 bad\n2.0 quit\n");
     let out = d.join("run.csv");
-    let o = trajguide(
-        &[
-            "record",
-            "--camera",
-            frames.to_str().unwrap(),
-            "--loop",
-            "--fps",
-            "10",
-            "--motor",
-            port.to_str().unwrap(),
-            "--teleop",
-            &keys,
-            "--bad-seconds",
-            "0.5",
-            "--output",
-            out.to_str().unwrap(),
-        ],
-        &d,
-    );
+    let mut args = record_args(&frames, &port, &keys, &out);
+    args.extend(["--bad-seconds".into(), "0.5".into()]);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let o = trajguide(&args, &d);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
@@ -176,27 +182,8 @@ fn a_killed_recording_keeps_all_but_the_last_second() {
     let (frames, _) = curve_frames(&d, 4);
     let keys = script(&d, "0 up\n");
     let out = d.join("run.csv");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_trajguide"))
-        .args([
-            "record",
-            "--camera",
-            frames.to_str().unwrap(),
-            "--loop",
-            "--fps",
-            "10",
-            "--motor",
-            "none",
-            "--teleop",
-            &keys,
-            "--output",
-            out.to_str().unwrap(),
-        ])
-        .current_dir(&d)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let args = record_args(&frames, Path::new("none"), &keys, &out);
+    let mut child = spawn_record(&args, &d, Stdio::null());
     std::thread::sleep(Duration::from_millis(3500));
     kill_process(Pid::from_child(&child), Signal::KILL).unwrap();
     child.wait().unwrap();
@@ -218,26 +205,8 @@ fn a_controller_fault_stops_the_recording_and_keeps_the_rows() {
     let (emu, port) = emulator::on_pty(Emulator::new()).unwrap();
     let keys = script(&d, "0 up\n");
     let out = d.join("run.csv");
-    let child = Command::new(env!("CARGO_BIN_EXE_trajguide"))
-        .args([
-            "record",
-            "--camera",
-            frames.to_str().unwrap(),
-            "--loop",
-            "--fps",
-            "10",
-            "--motor",
-            port.to_str().unwrap(),
-            "--teleop",
-            &keys,
-            "--output",
-            out.to_str().unwrap(),
-        ])
-        .current_dir(&d)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let args = record_args(&frames, &port, &keys, &out);
+    let child = spawn_record(&args, &d, Stdio::piped());
     let give_up = std::time::Instant::now() + Duration::from_secs(30);
     while emu.with(|e| e.speeds()) == [0, 0] {
         assert!(

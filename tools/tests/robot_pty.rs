@@ -41,9 +41,8 @@ fn wait_until(secs: u64, what: &str, mut cond: impl FnMut() -> bool) {
 struct Drive(Option<Child>);
 
 impl Drive {
-    fn spawn(args: &[&str], dir: &Path) -> Drive {
+    fn spawn(args: &[String], dir: &Path) -> Drive {
         let child = Command::new(env!("CARGO_BIN_EXE_trajguide"))
-            .arg("drive")
             .args(args)
             .current_dir(dir)
             .stdout(Stdio::piped())
@@ -101,24 +100,10 @@ fn replayed_curves_move_the_emulated_wheels_the_right_way() {
     let (d, left, right, config) = setup("pty-curves");
     for (frames, turns_left) in [(&left, true), (&right, false)] {
         let (emu, port) = emulate();
-        let o = trajguide(
-            &[
-                "drive",
-                "--camera",
-                frames.to_str().unwrap(),
-                "--motor",
-                port.to_str().unwrap(),
-                "--model",
-                "mlp",
-                "--tree",
-                &tree(),
-                "--config",
-                config.to_str().unwrap(),
-                "--fps",
-                "5",
-            ],
-            &d,
-        );
+        let mut args = drive_args(frames, &port, &config);
+        args.extend(["--fps".into(), "5".into()]);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = trajguide(&args, &d);
         let out = text(&o.stdout);
         assert!(o.status.success(), "{out}{}", text(&o.stderr));
         assert!(out.contains("stopped: camera: end of frames"), "{out}");
@@ -151,25 +136,20 @@ fn relink(target: &Path, link: &Path) {
     std::fs::rename(&tmp, link).unwrap();
 }
 
+/// `drive` of the shipped MLP on `frames` with the controller on `port`.
+fn drive_args(frames: &Path, port: &Path, config: &Path) -> Vec<String> {
+    let mut args = vec!["drive", "--camera", frames.to_str().unwrap()];
+    args.extend(["--motor", port.to_str().unwrap(), "--model", "mlp"]);
+    let tree = tree();
+    args.extend(["--tree", &tree, "--config", config.to_str().unwrap()]);
+    args.into_iter().map(String::from).collect()
+}
+
+/// A drive looping `frames` at 10 fps until stopped.
 fn long_run(frames: &Path, port: &Path, config: &Path, dir: &Path) -> Drive {
-    Drive::spawn(
-        &[
-            "--camera",
-            frames.to_str().unwrap(),
-            "--loop",
-            "--fps",
-            "10",
-            "--motor",
-            port.to_str().unwrap(),
-            "--model",
-            "mlp",
-            "--tree",
-            &tree(),
-            "--config",
-            config.to_str().unwrap(),
-        ],
-        dir,
-    )
+    let mut args = drive_args(frames, port, config);
+    args.extend(["--loop", "--fps", "10"].map(String::from));
+    Drive::spawn(&args, dir)
 }
 
 #[test]

@@ -32,13 +32,12 @@ use trajguide_core::guide::{Guide, Steer};
 use trajguide_core::hal::{Camera as _, Instant, WheelSpeeds};
 use trajguide_core::tree::Follow;
 use trajguide_core::{Config, TreeSet};
-use trajguide_hal_linux::camera::{self, CameraConfig, Source};
-use trajguide_hal_linux::files::RawSpec;
+use trajguide_hal_linux::camera::{self, Source};
 
 use super::sim::{self, Controller};
 use crate::robot::interrupt::Interrupt;
 use crate::robot::motor::{self, Motor};
-use crate::robot::settings;
+use crate::robot::{RobotArgs, settings};
 
 /// Longest sleep between two steps: the safety checks (stale frames) run at least this often.
 const MAX_IDLE: Duration = Duration::from_millis(50);
@@ -51,43 +50,27 @@ const RECONNECT_POLL: Duration = Duration::from_millis(20);
 /// Options of `trajguide drive`.
 #[derive(Clone, Debug)]
 pub struct DriveOptions {
-    /// A directory of frames, `auto` or `/dev/videoN`.
-    pub camera: String,
-    /// `none` or a serial port.
-    pub motor: String,
+    /// Camera, motor, robot.json, frame rate and limits.
+    pub robot: RobotArgs,
     /// A shipped model's name, `baseline` or a `.tgm` file.
     pub model: String,
     /// Colour tree JSON.
     pub tree: PathBuf,
-    /// Robot config JSON.
-    pub config: Option<PathBuf>,
-    /// Replay frame rate.
-    pub fps: f32,
-    /// Replay the frames again after the last.
-    pub looping: bool,
-    /// Size of raw frame files.
-    pub raw: RawSpec,
-    /// Print the bytes sent to the controller every cycle.
+    /// Print the bytes for the controller every cycle instead of sending them.
     pub dry_run: bool,
     /// JSONL log, one object per cycle (appended).
     pub log: Option<PathBuf>,
-    /// Stop after this many frames.
-    pub frames: Option<u64>,
 }
 
 /// Runs the command; the live lines go to stdout as they happen, the summary is returned.
 pub fn run(o: &DriveOptions) -> Result<String> {
-    let (robot, motor_settings) = settings::read(o.config.as_deref())?;
+    let (robot, motor_settings) = settings::read(o.robot.config.as_deref())?;
     let trees = sim::read_tree(&o.tree)?;
     let controller = Controller::parse(&o.model)?;
     if let Controller::Expert = controller {
         bail!("the expert needs the simulator; use a model or baseline");
     }
-    let mut config = CameraConfig::default();
-    config.fps = o.fps;
-    config.looping = o.looping;
-    config.raw = o.raw;
-    let camera = camera::open(&o.camera, config)?;
+    let camera = camera::open(&o.robot.camera, o.robot.camera_config())?;
     if let Source::Device(d) = &camera {
         println!(
             "camera: {} ({}), 640x480 YUYV at {} fps, {} buffers",
@@ -100,7 +83,7 @@ pub fn run(o: &DriveOptions) -> Result<String> {
             println!("camera: {note}");
         }
     }
-    let motor = Motor::open(&o.motor, o.dry_run, &motor_settings)?;
+    let motor = Motor::open(&o.robot.motor, o.dry_run, &motor_settings)?;
     let log = match &o.log {
         Some(p) => Some(
             std::fs::OpenOptions::new()
@@ -344,7 +327,7 @@ impl Run<'_> {
     }
 
     fn frame_limit(&self) -> Option<End> {
-        let n = self.o.frames?;
+        let n = self.o.robot.frames?;
         (self.camera.delivered() >= n).then(|| End::Done(format!("--frames {n} reached")))
     }
 

@@ -29,13 +29,12 @@ use trajguide_core::control::RobotConfig;
 use trajguide_core::control::law::wheel_targets;
 use trajguide_core::hal::{Camera as _, Instant};
 use trajguide_core::{Config, Preprocessor, TreeSet};
-use trajguide_hal_linux::camera::{self, CameraConfig, Source};
-use trajguide_hal_linux::files::RawSpec;
+use trajguide_hal_linux::camera::{self, Source};
 
 use crate::robot::interrupt::Interrupt;
 use crate::robot::motor::Motor;
-use crate::robot::settings;
 use crate::robot::teleop::{Command, Key, Teleop};
+use crate::robot::{RobotArgs, settings};
 
 /// Longest time between two wheel commands (keeps the controller's watchdog fed).
 const COMMAND_EVERY: Duration = Duration::from_millis(50);
@@ -49,28 +48,16 @@ const BUFFER: usize = 128 * 1024;
 /// Options of `trajguide record`.
 #[derive(Clone, Debug)]
 pub struct RecordOptions {
-    /// A directory of frames, `auto` or `/dev/videoN`.
-    pub camera: String,
-    /// `none` or a serial port.
-    pub motor: String,
+    /// Camera, motor, robot.json, frame rate and limits.
+    pub robot: RobotArgs,
     /// `keyboard` or `script:FILE`.
     pub teleop: String,
     /// The dataset to write.
     pub output: PathBuf,
     /// Colour tree JSON; default the shipped yellow-tape tree.
     pub tree: Option<PathBuf>,
-    /// Robot config JSON.
-    pub config: Option<PathBuf>,
-    /// Frame rate.
-    pub fps: f32,
-    /// Replay the frames again after the last (file cameras).
-    pub looping: bool,
-    /// Size of raw frame files.
-    pub raw: RawSpec,
     /// How far back the `b` key marks rows bad, seconds.
     pub bad_seconds: f32,
-    /// Stop after this many frames.
-    pub frames: Option<u64>,
 }
 
 /// Runs the command; returns the summary.
@@ -78,7 +65,7 @@ pub fn run(o: &RecordOptions) -> Result<String> {
     if !(o.bad_seconds.is_finite() && o.bad_seconds > 0.0) {
         bail!("--bad-seconds {} must be positive", o.bad_seconds);
     }
-    let (robot, motor_settings) = settings::read(o.config.as_deref())?;
+    let (robot, motor_settings) = settings::read(o.robot.config.as_deref())?;
     let trees = match &o.tree {
         Some(p) => super::sim::read_tree(p)?,
         None => super::sim::default_tree("yellow")?,
@@ -92,12 +79,8 @@ pub fn run(o: &RecordOptions) -> Result<String> {
             );
         }
     }
-    let mut config = CameraConfig::default();
-    config.fps = o.fps;
-    config.looping = o.looping;
-    config.raw = o.raw;
-    let camera = camera::open(&o.camera, config)?;
-    let motor = Motor::open(&o.motor, false, &motor_settings)?;
+    let camera = camera::open(&o.robot.camera, o.robot.camera_config())?;
+    let motor = Motor::open(&o.robot.motor, false, &motor_settings)?;
     let interrupt = Interrupt::install()?;
     let teleop = Teleop::open(&o.teleop)?;
     let writer = Rows::create(&part, o.bad_seconds)?;
@@ -226,7 +209,7 @@ impl Recorder<'_> {
             // `?FF` among them: a controller fault ends the recording at the next command.
             self.motor.poll_status(now);
             self.writer.sync_if_due(seconds)?;
-            if let Some(n) = self.o.frames
+            if let Some(n) = self.o.robot.frames
                 && self.camera.delivered() >= n
             {
                 return Ok(format!("--frames {n} reached"));

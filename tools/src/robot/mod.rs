@@ -6,3 +6,56 @@ pub mod interrupt;
 pub mod motor;
 pub mod settings;
 pub mod teleop;
+
+use std::path::PathBuf;
+
+use trajguide_hal_linux::camera::CameraConfig;
+use trajguide_hal_linux::files::RawSpec;
+
+/// The camera, the motor controller and the run's limits: the options `drive` and `record`
+/// share (flattened into both subcommands).
+#[derive(Clone, Debug, clap::Args)]
+pub struct RobotArgs {
+    /// `auto` (the D415 over V4L2, found from sysfs), /dev/videoN, or a directory of frames to
+    /// replay (.png, .jpg, .yuyv, .rgb, .bgr, sorted by name).
+    #[arg(long)]
+    pub camera: String,
+    /// A serial port (e.g. /dev/ttyACM0, the Roboteq over USB) or `none` (an emulated
+    /// controller in memory: the commands are computed, nothing moves).
+    #[arg(long)]
+    pub motor: String,
+    /// Robot config JSON (speeds, geometry, safety timings, motor wiring); missing fields keep
+    /// their defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Frames per second: 6, 15 or 30 for the D415; any rate for a directory.
+    #[arg(long, default_value_t = 15.0)]
+    pub fps: f32,
+    /// Replay the frames of a directory again after the last one.
+    #[arg(long = "loop")]
+    pub looping: bool,
+    /// Raw frame width in pixels (.yuyv/.rgb/.bgr files).
+    #[arg(long, default_value_t = 640)]
+    pub width: usize,
+    /// Raw frame height in pixels.
+    #[arg(long, default_value_t = 480)]
+    pub height: usize,
+    /// Stop after this many frames.
+    #[arg(long)]
+    pub frames: Option<u64>,
+}
+
+impl RobotArgs {
+    /// The camera settings these options ask for.
+    pub fn camera_config(&self) -> CameraConfig {
+        let mut config = CameraConfig::default();
+        config.fps = self.fps;
+        config.looping = self.looping;
+        config.raw = RawSpec {
+            width: self.width,
+            height: self.height,
+            format: None,
+        };
+        config
+    }
+}
