@@ -244,6 +244,21 @@ impl Source {
             Source::Device(_) => None,
         }
     }
+
+    /// Sleeps until the next frame is due (files) or ready (a device, by `poll(2)`), but at
+    /// most `max`: what a loop does between two steps so that it neither spins nor adds
+    /// latency.
+    pub fn wait(&self, max: Duration) {
+        match self {
+            Source::Files(c) => {
+                let wait = c.next_due().map_or(Duration::ZERO, |due| {
+                    Duration::from_micros(due.0.saturating_sub(c.now().0))
+                });
+                std::thread::sleep(wait.min(max));
+            }
+            Source::Device(d) => d.wait(max),
+        }
+    }
 }
 
 impl Camera for Source {

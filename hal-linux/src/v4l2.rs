@@ -323,9 +323,10 @@ impl hal::Error for V4l2Error {
     }
 }
 
-/// A failed ioctl as an error; `ENODEV` is [`V4l2Error::Disconnected`].
+/// A failed ioctl as an error; `ENODEV`, and `EIO` (what videobuf2 answers once the device
+/// is gone), are [`V4l2Error::Disconnected`].
 fn ioctl_error(path: &Path, op: &'static str, errno: Errno) -> V4l2Error {
-    if errno == Errno::NODEV {
+    if errno == Errno::NODEV || errno == Errno::IO {
         V4l2Error::Disconnected {
             path: path.to_owned(),
         }
@@ -634,6 +635,13 @@ impl V4l2Camera {
         self.stream.buffers()
     }
 
+    /// Sleeps until a frame is ready or `timeout` has passed, whichever is first. Errors are
+    /// left to the next poll, which reports them.
+    pub fn wait(&self, timeout: Duration) {
+        // An error here is not a busy loop: the next poll fails too and ends the caller's run.
+        let _ = self.stream.wait(timeout);
+    }
+
     /// Now on the camera's clock: `CLOCK_MONOTONIC` since the camera was opened.
     pub fn now(&self) -> Instant {
         Instant(monotonic_us().saturating_sub(self.origin_us))
@@ -706,10 +714,11 @@ impl V4l2Camera {
     fn take_newest(&mut self, now: Instant) -> Result<Option<Dequeued>, V4l2Error> {
         let path = &self.path;
         let requeue_op = "requeue a buffer (VIDIOC_QBUF)";
-        if let Some(index) = self.held.take() {
+        if let Some(index) = self.held {
             self.stream
                 .requeue(index)
                 .map_err(|e| ioctl_error(path, requeue_op, e))?;
+            self.held = None;
         }
         self.batch.clear();
         let dequeued = loop {
@@ -720,15 +729,23 @@ impl V4l2Camera {
             }
         };
         let needed = self.stride * HEIGHT as usize;
-        let p = pick(&self.batch, needed, self.last_sequence);
+        let mut p = pick(&self.batch, needed, self.last_sequence);
+        if dequeued.is_err() {
+            // Nothing is delivered after an error: every buffer taken goes back to the ring.
+            p.deliver = None;
+        }
+        // Every buffer but the one delivered goes back, even when one of them fails.
+        let mut requeued = Ok(());
         for (i, d) in self.batch.iter().enumerate() {
-            if Some(i) != p.deliver {
-                self.stream
-                    .requeue(d.index)
-                    .map_err(|e| ioctl_error(path, requeue_op, e))?;
+            if Some(i) != p.deliver
+                && let Err(e) = self.stream.requeue(d.index)
+                && requeued.is_ok()
+            {
+                requeued = Err(ioctl_error(path, requeue_op, e));
             }
         }
         dequeued?;
+        requeued?;
         self.skipped += p.skipped;
         self.lost += p.lost;
         self.last_sequence = p.last_sequence;

@@ -90,7 +90,7 @@ fn recording_writes_what_training_reads_and_the_wheels_follow_the_keys() {
     let near =
         |(l, a): (f32, f32), (el, ea): (f32, f32)| (l - el).abs() < 1e-4 && (a - ea).abs() < 1e-4;
     for &(l, a, t, bad) in &rows {
-        // Keys act within a loop period (5 ms) and a frame (100 ms) of their time.
+        // Keys act within a loop period (20 ms) and a frame (100 ms) of their time.
         if t < 0.75 {
             assert!(near((l, a), straight), "t {t}: {l} {a}");
         } else if t > 0.95 {

@@ -18,6 +18,7 @@ use std::os::fd::{AsFd, BorrowedFd, OwnedFd};
 use std::path::Path;
 use std::ptr::NonNull;
 
+use rustix::event::{PollFd, PollFlags, Timespec};
 use rustix::fs::{Mode, OFlags};
 use rustix::io::Errno;
 use rustix::ioctl::{Opcode, Setter, Updater, opcode};
@@ -566,6 +567,21 @@ impl Stream {
     /// The number of buffers the driver granted.
     pub fn buffers(&self) -> usize {
         self.maps.len()
+    }
+
+    /// Waits until a filled buffer can be dequeued or `timeout` has passed (`poll(2)`);
+    /// whether one can. A signal ends the wait early (`false`).
+    pub fn wait(&self, timeout: std::time::Duration) -> Result<bool, Errno> {
+        let mut fds = [PollFd::new(&self.device.fd, PollFlags::IN)];
+        let timeout = Timespec {
+            tv_sec: i64::try_from(timeout.as_secs()).unwrap_or(i64::MAX),
+            tv_nsec: i64::from(timeout.subsec_nanos()),
+        };
+        match rustix::event::poll(&mut fds, Some(&timeout)) {
+            Ok(n) => Ok(n > 0),
+            Err(Errno::INTR) => Ok(false),
+            Err(e) => Err(e),
+        }
     }
 
     /// The next filled buffer, `None` if none is ready (`EAGAIN`: the device is non-blocking).

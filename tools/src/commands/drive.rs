@@ -41,9 +41,6 @@ use crate::robot::{RobotArgs, settings};
 
 /// Longest sleep between two steps: the safety checks (stale frames) run at least this often.
 const MAX_IDLE: Duration = Duration::from_millis(50);
-/// Sleep between two polls of a camera that cannot say when its next frame is due (V4L2):
-/// short, so a frame waits at most this long for the loop.
-const DEVICE_POLL: Duration = Duration::from_millis(2);
 /// Pause between two reconnection checks while the motor port is gone.
 const RECONNECT_POLL: Duration = Duration::from_millis(20);
 
@@ -166,18 +163,24 @@ impl Run<'_> {
         if self.o.dry_run {
             writeln!(s, "{} tx {}", secs(now), tx.escape_ascii())?;
         }
-        let end = match (ended, stopped) {
-            (Ok(end), Ok(())) => end,
-            (ended, stopped) => {
+        let end = match ended {
+            Ok(end) => end,
+            // Setup failed before anything moved: that error, and the stop's if it failed too.
+            Err(e) => {
                 print!("{s}");
-                stopped.map_err(|e| anyhow!("stopping the motors: {e}"))?;
-                return ended.map(|_| String::new());
+                return Err(match stopped {
+                    Ok(()) => e,
+                    Err(stop) => anyhow!("{e}; stopping the motors: {stop}"),
+                });
             }
         };
         let reason = match &end {
             End::Done(r) | End::Fault(r) => r.clone(),
         };
         writeln!(s, "{} stopped: {reason}", secs(now))?;
+        if let Err(stop) = &stopped {
+            writeln!(s, "{} the stop command failed too: {stop}", secs(now))?;
+        }
         write!(
             s,
             "drove {} frames in {:.1} s ({} dropped); latency mean {:.1} ms, max {:.1} ms",
@@ -191,11 +194,19 @@ impl Run<'_> {
             write!(s, "; motor port reopened {} times", self.motor.reconnects())?;
         }
         s.push('\n');
-        match end {
-            End::Done(_) => Ok(s),
-            End::Fault(r) => {
+        match (end, stopped) {
+            (End::Done(_), Ok(())) => Ok(s),
+            (End::Done(r), Err(stop)) => {
+                print!("{s}");
+                bail!("stopped ({r}), but stopping the motors failed: {stop}")
+            }
+            (End::Fault(r), Ok(())) => {
                 print!("{s}");
                 bail!("stopped on a fault: {r}")
+            }
+            (End::Fault(r), Err(stop)) => {
+                print!("{s}");
+                bail!("stopped on a fault: {r}; stopping the motors failed too: {stop}")
             }
         }
     }
@@ -259,7 +270,21 @@ impl Run<'_> {
                     if !self.motor.is_serial() || self.motor.connected() {
                         return Ok(End::Fault(why));
                     }
-                    if let Some(end) = self.reconnect(guide, &why)? {
+                    let headline = format!(
+                        "motor port lost ({why}); waiting for {} to come back",
+                        self.motor.name()
+                    );
+                    if let Some(end) = self.reconnect(guide, &headline)? {
+                        return Ok(end);
+                    }
+                }
+                _ if self.motor.needs_setup() => {
+                    // Reopened by itself between two checked commands: set up again first.
+                    let headline = format!(
+                        "motor port {} was reopened; setting the controller up again",
+                        self.motor.name()
+                    );
+                    if let Some(end) = self.reconnect(guide, &headline)? {
                         return Ok(end);
                     }
                 }
@@ -269,10 +294,9 @@ impl Run<'_> {
             if let Some(end) = self.frame_limit() {
                 return Ok(end);
             }
-            let wake = self.camera.next_due().map_or(DEVICE_POLL, |due| {
-                Duration::from_micros(due.0.saturating_sub(self.camera.now().0)).min(MAX_IDLE)
-            });
-            std::thread::sleep(wake);
+            // Until the next frame is due or ready: one step (and one wheel command) per frame,
+            // and at least one per MAX_IDLE for the safety checks.
+            self.camera.wait(MAX_IDLE);
         }
     }
 
@@ -281,13 +305,9 @@ impl Run<'_> {
     fn reconnect<S: Steer>(
         &mut self,
         guide: &mut Guide<S, 640, 1, 5>,
-        why: &str,
+        headline: &str,
     ) -> Result<Option<End>> {
-        self.print(&format!(
-            "{} motor port lost ({why}); waiting for {} to come back\n",
-            secs(self.camera.now()),
-            self.motor.name()
-        ))?;
+        self.print(&format!("{} {headline}\n", secs(self.camera.now())))?;
         loop {
             if self.interrupt.raised() {
                 return Ok(Some(End::Done("interrupted (Ctrl-C or SIGTERM)".into())));

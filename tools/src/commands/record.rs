@@ -40,8 +40,8 @@ use crate::robot::{RobotArgs, settings};
 const COMMAND_EVERY: Duration = Duration::from_millis(50);
 /// Longest time rows stay in memory before they are flushed and synced.
 const SYNC_EVERY_S: f32 = 1.0;
-/// Loop period when nothing is due.
-const IDLE: Duration = Duration::from_millis(5);
+/// Longest wait for a frame between two looks at the keyboard.
+const IDLE: Duration = Duration::from_millis(20);
 /// Size of one row's write buffer: a second of 30 fps rows fits.
 const BUFFER: usize = 128 * 1024;
 
@@ -105,13 +105,21 @@ pub fn run(o: &RecordOptions) -> Result<String> {
     // fault, and then report the fault.
     std::fs::rename(&part, &o.output)
         .with_context(|| format!("cannot rename {} to {}", part.display(), o.output.display()))?;
+    sync_dir(&o.output)?;
     let summary = format!(
         "recorded {rows} frames ({bad} marked bad) to {}",
         o.output.display()
     );
-    let reason = ended.map_err(|e| anyhow!("{e} ({summary})"))?;
-    stopped.map_err(|e| anyhow!("stopping the motors: {e} ({summary})"))?;
-    Ok(format!("{summary}; stopped: {reason}\n"))
+    match (ended, stopped) {
+        (Ok(reason), Ok(())) => Ok(format!("{summary}; stopped: {reason}\n")),
+        (Ok(reason), Err(stop)) => {
+            bail!("stopped ({reason}), but stopping the motors failed: {stop} ({summary})")
+        }
+        (Err(e), Ok(())) => bail!("{e} ({summary})"),
+        (Err(e), Err(stop)) => {
+            bail!("{e}; stopping the motors failed too: {stop} ({summary})")
+        }
+    }
 }
 
 /// `RUN.csv` → `RUN.csv.part`.
@@ -173,6 +181,14 @@ impl Recorder<'_> {
                 }
             }
             self.motor.tick(now);
+            if self.motor.is_serial() && self.motor.needs_setup() {
+                let camera = &self.camera;
+                self.motor.setup(&|| camera.now()).map_err(|e| {
+                    anyhow!(
+                        "stopped on a motor fault: the port was reopened, and setup failed: {e}"
+                    )
+                })?;
+            }
             if changed
                 || last_sent.is_none_or(|t| now.seconds_since(t) >= COMMAND_EVERY.as_secs_f32())
             {
@@ -214,7 +230,7 @@ impl Recorder<'_> {
             {
                 return Ok(format!("--frames {n} reached"));
             }
-            std::thread::sleep(IDLE);
+            self.camera.wait(IDLE);
         }
     }
 
@@ -247,6 +263,7 @@ impl Rows {
             .create_new(true)
             .open(path)
             .with_context(|| format!("cannot create {}", path.display()))?;
+        sync_dir(path)?;
         let mut header = (0..1024)
             .map(|i| format!("p{i}"))
             .collect::<Vec<_>>()
@@ -338,4 +355,15 @@ impl Rows {
         self.sync()?;
         Ok((self.rows, self.bad))
     }
+}
+
+/// Syncs the directory holding `path`, so a new or renamed entry survives a power cut.
+fn sync_dir(path: &Path) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .with_context(|| format!("cannot sync {}", dir.display()))
 }

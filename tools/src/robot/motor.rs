@@ -42,6 +42,8 @@ pub enum Link {
 /// [`Emulator`] does.
 pub struct EmulatedPort {
     emulator: Emulator,
+    /// Whether to keep what is written (for `--dry-run`'s printout).
+    keep: bool,
     written: Vec<u8>,
     replies: VecDeque<u8>,
 }
@@ -63,7 +65,9 @@ impl embedded_hal_nb::serial::Write<u8> for Link {
     fn write(&mut self, byte: u8) -> nb::Result<(), SerialError> {
         match self {
             Link::Emulated(p) => {
-                p.written.push(byte);
+                if p.keep {
+                    p.written.push(byte);
+                }
                 let answer = p.emulator.feed(&[byte]);
                 p.replies.extend(answer);
                 Ok(())
@@ -87,6 +91,8 @@ pub struct Motor {
     last_error: Option<String>,
     next_query: Option<Instant>,
     queries: u32,
+    /// [`Motor::reconnects`] when the controller was last set up.
+    set_up_at: Option<usize>,
 }
 
 impl Motor {
@@ -95,6 +101,7 @@ impl Motor {
         let link = if spec == "none" || dry_run {
             Link::Emulated(EmulatedPort {
                 emulator: Emulator::new(),
+                keep: dry_run,
                 written: Vec::new(),
                 replies: VecDeque::new(),
             })
@@ -108,6 +115,7 @@ impl Motor {
             last_error: None,
             next_query: None,
             queries: 0,
+            set_up_at: None,
         })
     }
 
@@ -163,7 +171,14 @@ impl Motor {
         }
     }
 
-    /// The bytes written since the last call (emulated controller only; empty otherwise).
+    /// Whether the port was reopened since the controller was last set up (the port reopens
+    /// by itself when a read or write finds it due): the controller may have lost power too,
+    /// so echo and the watchdog must be set again before it is driven.
+    pub fn needs_setup(&self) -> bool {
+        self.set_up_at != Some(self.reconnects())
+    }
+
+    /// The bytes written since the last call (with `--dry-run`; empty otherwise).
     pub fn take_written(&mut self) -> Vec<u8> {
         match self.driver.serial_mut() {
             Link::Emulated(p) => std::mem::take(&mut p.written),
@@ -174,14 +189,29 @@ impl Motor {
     /// Sets the controller up (`^ECHOF 1`, `^RWD`, optionally `~MXRPM`) and waits for every
     /// answer; the error in words.
     pub fn setup(&mut self, clock: &dyn Fn() -> Instant) -> Result<(), String> {
+        let reconnects = self.reconnects();
         self.driver.setup(clock()).map_err(|e| self.note(&e))?;
-        self.settle(clock)
+        self.settle(clock)?;
+        self.set_up_at = Some(reconnects);
+        Ok(())
     }
 
-    /// Stops both motors (`!MS 1`, `!MS 2`) and waits for the answers.
+    /// Stops both motors (`!MS 1`, `!MS 2`) and waits for the answers. A failure (which may
+    /// be a late reply to an earlier query) is retried once, from a clean queue.
     pub fn stop(&mut self, clock: &dyn Fn() -> Instant) -> Result<(), String> {
-        self.driver.stop_all(clock()).map_err(|e| self.note(&e))?;
-        self.settle(clock)
+        let once = |me: &mut Motor| {
+            me.driver.stop_all(clock()).map_err(|e| me.note(&e))?;
+            me.settle(clock)
+        };
+        once(self).or_else(|first| {
+            once(self).map_err(|again| {
+                if again == first {
+                    first
+                } else {
+                    format!("{first}; again: {again}")
+                }
+            })
+        })
     }
 
     /// Commands the wheels directly (teleoperation), servicing earlier replies first.

@@ -19,6 +19,9 @@ use serde::Deserialize;
 use trajguide_core::control::RobotConfig;
 use trajguide_core::roboteq::{self, Channel, MaxRpm, WheelCommand};
 
+/// Shortest serial watchdog accepted, ms: a few loop periods.
+pub const MIN_WATCHDOG_MS: u16 = 100;
+
 /// The motor controller's settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MotorSettings {
@@ -117,6 +120,15 @@ fn motor_settings(m: MotorJson) -> Result<MotorSettings> {
         right: m.max_rpm[1],
     };
     c.read_max_rpm = m.read_max_rpm;
+    // The watchdog is what stops the motors when trajguide itself dies or hangs: never off, and
+    // not so short that one slow cycle trips it.
+    if m.watchdog_ms < MIN_WATCHDOG_MS {
+        bail!(
+            "motor.watchdog_ms: {} is below {MIN_WATCHDOG_MS} (0 would turn the controller's serial \
+             watchdog off, and the motors would keep running if trajguide died)",
+            m.watchdog_ms
+        );
+    }
     c.watchdog_ms = m.watchdog_ms;
     if m.reply_timeout_ms == 0 {
         bail!("motor.reply_timeout_ms must be positive");
@@ -161,6 +173,7 @@ mod tests {
             (br#"{"motor": {"left_channel": 3}}"#, "left_channel: 3"),
             (br#"{"motor": {"command": "fast"}}"#, "`fast`"),
             (br#"{"motor": {"max_rpm": [0, 10]}}"#, "max_rpm"),
+            (br#"{"motor": {"watchdog_ms": 0}}"#, "watchdog off"),
             (br#"{"v_max": -1}"#, "v_max"),
             (b"[1]", "object"),
         ] {
