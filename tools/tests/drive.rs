@@ -81,6 +81,12 @@ fn replayed_curves_turn_the_right_way_and_the_run_ends_stopped() {
             .lines()
             .find(|l| l.contains(" stopped: camera: end of frames"));
         assert!(stopped.is_some_and(|l| l.contains("5 from")), "{out}");
+        // Said once: the final reason is not repeated after the same state line.
+        assert_eq!(
+            out.matches("stopped: camera: end of frames").count(),
+            1,
+            "{out}"
+        );
         assert!(out.contains("drove 5 frames"), "{out}");
         // One JSON object per cycle, the last one stopped.
         let text = std::fs::read_to_string(&log).unwrap();

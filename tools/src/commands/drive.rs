@@ -100,6 +100,7 @@ pub fn run(o: &DriveOptions) -> Result<String> {
         log,
         out: std::io::stdout(),
         status: std::io::stderr().is_terminal(),
+        last_state_line: None,
     };
     match controller {
         Controller::Baseline | Controller::Expert => run.drive(Baseline::default(), &trees),
@@ -126,6 +127,8 @@ struct Run<'a> {
     log: Option<std::fs::File>,
     out: std::io::Stdout,
     status: bool,
+    /// The last state change printed, to not repeat it as the final reason.
+    last_state_line: Option<String>,
 }
 
 /// Figures of a run, for the status line and the summary.
@@ -177,7 +180,11 @@ impl Run<'_> {
         let reason = match &end {
             End::Done(r) | End::Fault(r) => r.clone(),
         };
-        writeln!(s, "{} stopped: {reason}", secs(now))?;
+        // The final reason, unless the last state line already said exactly that.
+        let last = format!("stopped: {reason}");
+        if self.last_state_line.as_deref() != Some(last.as_str()) {
+            writeln!(s, "{} {last}", secs(now))?;
+        }
         if let Err(stop) = &stopped {
             writeln!(s, "{} the stop command failed too: {stop}", secs(now))?;
         }
@@ -253,7 +260,9 @@ impl Run<'_> {
                 writeln!(lines, "{} frame skipped: {e}", secs(now))?;
             }
             if let Some(t) = r.transition {
-                writeln!(lines, "{} {}", secs(now), self.describe(t.to))?;
+                let text = self.describe(t.to);
+                writeln!(lines, "{} {text}", secs(now))?;
+                self.last_state_line = Some(text);
             }
             self.print(&lines)?;
             self.log_cycle(now, &r, latency_ms)?;
