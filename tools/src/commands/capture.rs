@@ -64,7 +64,7 @@ pub fn run(o: &CaptureOptions) -> Result<String> {
                 kept += 1;
                 bar.inc(1);
             }
-            Err(nb::Error::WouldBlock) => std::thread::sleep(Duration::from_millis(2)),
+            Err(nb::Error::WouldBlock) => camera.wait(Duration::from_millis(50)),
             Err(nb::Error::Other(e)) => {
                 bar.finish_and_clear();
                 bail!("after {kept} of {} frames: {e}", o.count);

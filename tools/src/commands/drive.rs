@@ -32,10 +32,10 @@ use trajguide_core::guide::{Guide, Steer};
 use trajguide_core::hal::{Camera as _, Instant, WheelSpeeds};
 use trajguide_core::tree::Follow;
 use trajguide_core::{Config, TreeSet};
-use trajguide_hal_linux::camera::{self, Source};
+use trajguide_hal_linux::camera::Source;
 
 use super::sim::{self, Controller};
-use crate::robot::interrupt::Interrupt;
+use crate::robot::interrupt::{INTERRUPTED, Interrupt};
 use crate::robot::motor::{self, Motor};
 use crate::robot::{RobotArgs, settings};
 
@@ -67,19 +67,7 @@ pub fn run(o: &DriveOptions) -> Result<String> {
     if let Controller::Expert = controller {
         bail!("the expert needs the simulator; use a model or baseline");
     }
-    let camera = camera::open(&o.robot.camera, o.robot.camera_config())?;
-    if let Source::Device(d) = &camera {
-        println!(
-            "camera: {} ({}), 640x480 YUYV at {} fps, {} buffers",
-            d.path().display(),
-            d.card(),
-            d.config().fps,
-            d.buffers()
-        );
-        for note in d.notes() {
-            println!("camera: {note}");
-        }
-    }
+    let camera = o.robot.open_camera()?;
     let motor = Motor::open(&o.robot.motor, o.dry_run, &motor_settings)?;
     let log = match &o.log {
         Some(p) => Some(
@@ -235,7 +223,7 @@ impl Run<'_> {
         let mut estop = NoEStop;
         loop {
             if self.interrupt.raised() {
-                return Ok(End::Done("interrupted (Ctrl-C or SIGTERM)".into()));
+                return Ok(End::Done(INTERRUPTED.into()));
             }
             let now = self.camera.now();
             self.motor.tick(now);
@@ -319,7 +307,7 @@ impl Run<'_> {
         self.print(&format!("{} {headline}\n", secs(self.camera.now())))?;
         loop {
             if self.interrupt.raised() {
-                return Ok(Some(End::Done("interrupted (Ctrl-C or SIGTERM)".into())));
+                return Ok(Some(End::Done(INTERRUPTED.into())));
             }
             let now = self.camera.now();
             if let Err(nb::Error::Other(_)) = self.camera.at(now).poll_frame() {
@@ -356,8 +344,10 @@ impl Run<'_> {
     }
 
     fn frame_limit(&self) -> Option<End> {
-        let n = self.o.robot.frames?;
-        (self.camera.delivered() >= n).then(|| End::Done(format!("--frames {n} reached")))
+        self.o
+            .robot
+            .frame_limit(self.camera.delivered())
+            .map(End::Done)
     }
 
     /// With `--dry-run`, prints what was written to the controller since the last call.

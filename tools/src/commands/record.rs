@@ -29,9 +29,9 @@ use trajguide_core::control::RobotConfig;
 use trajguide_core::control::law::wheel_targets;
 use trajguide_core::hal::{Camera as _, Instant};
 use trajguide_core::{Config, Preprocessor, TreeSet};
-use trajguide_hal_linux::camera::{self, Source};
+use trajguide_hal_linux::camera::Source;
 
-use crate::robot::interrupt::Interrupt;
+use crate::robot::interrupt::{INTERRUPTED, Interrupt};
 use crate::robot::motor::Motor;
 use crate::robot::teleop::{Command, Key, Teleop};
 use crate::robot::{RobotArgs, settings};
@@ -79,7 +79,7 @@ pub fn run(o: &RecordOptions) -> Result<String> {
             );
         }
     }
-    let camera = camera::open(&o.robot.camera, o.robot.camera_config())?;
+    let camera = o.robot.open_camera()?;
     let motor = Motor::open(&o.robot.motor, false, &motor_settings)?;
     let interrupt = Interrupt::install()?;
     let teleop = Teleop::open(&o.teleop)?;
@@ -162,7 +162,7 @@ impl Recorder<'_> {
         ));
         loop {
             if self.interrupt.raised() {
-                return Ok("interrupted (Ctrl-C or SIGTERM)".into());
+                return Ok(INTERRUPTED.into());
             }
             let now = self.camera.now();
             let seconds = now.seconds_since(start);
@@ -181,7 +181,7 @@ impl Recorder<'_> {
                 }
             }
             self.motor.tick(now);
-            if self.motor.is_serial() && self.motor.needs_setup() {
+            if self.motor.needs_setup() {
                 let camera = &self.camera;
                 self.motor.setup(&|| camera.now()).map_err(|e| {
                     anyhow!(
@@ -225,10 +225,8 @@ impl Recorder<'_> {
             // `?FF` among them: a controller fault ends the recording at the next command.
             self.motor.poll_status(now);
             self.writer.sync_if_due(seconds)?;
-            if let Some(n) = self.o.robot.frames
-                && self.camera.delivered() >= n
-            {
-                return Ok(format!("--frames {n} reached"));
+            if let Some(end) = self.o.robot.frame_limit(self.camera.delivered()) {
+                return Ok(end);
             }
             self.camera.wait(IDLE);
         }
@@ -359,10 +357,7 @@ impl Rows {
 
 /// Syncs the directory holding `path`, so a new or renamed entry survives a power cut.
 fn sync_dir(path: &Path) -> Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
+    let dir = crate::atomic::parent_dir(path);
     File::open(dir)
         .and_then(|d| d.sync_all())
         .with_context(|| format!("cannot sync {}", dir.display()))

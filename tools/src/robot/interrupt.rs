@@ -9,7 +9,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result};
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 
-/// Whether Ctrl-C or `SIGTERM` arrived.
+/// Why a run that saw [`Interrupt::raised`] ended, as printed.
+pub const INTERRUPTED: &str = "interrupted (Ctrl-C, SIGTERM or SIGHUP)";
+
+/// Whether Ctrl-C, `SIGTERM` or `SIGHUP` arrived.
 #[derive(Clone, Debug)]
 pub struct Interrupt(Arc<AtomicBool>);
 

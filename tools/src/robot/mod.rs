@@ -9,7 +9,8 @@ pub mod teleop;
 
 use std::path::PathBuf;
 
-use trajguide_hal_linux::camera::CameraConfig;
+use anyhow::Result;
+use trajguide_hal_linux::camera::{self, CameraConfig, Source};
 use trajguide_hal_linux::files::RawSpec;
 
 /// The camera, the motor controller and the run's limits: the options `drive` and `record`
@@ -57,5 +58,30 @@ impl RobotArgs {
             format: None,
         };
         config
+    }
+
+    /// Opens the camera; for a V4L2 device, prints what was opened and any note (a missing
+    /// `exposure_auto_priority` control).
+    pub fn open_camera(&self) -> Result<Source> {
+        let camera = camera::open(&self.camera, self.camera_config())?;
+        if let Source::Device(d) = &camera {
+            println!(
+                "camera: {} ({}), 640x480 YUYV at {} fps, {} buffers",
+                d.path().display(),
+                d.card(),
+                d.config().fps,
+                d.buffers()
+            );
+            for note in d.notes() {
+                println!("camera: {note}");
+            }
+        }
+        Ok(camera)
+    }
+
+    /// The end reason once `delivered` frames reach `--frames`.
+    pub fn frame_limit(&self, delivered: u64) -> Option<String> {
+        let n = self.frames?;
+        (delivered >= n).then(|| format!("--frames {n} reached"))
     }
 }
