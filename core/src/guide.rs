@@ -5,10 +5,10 @@
 
 use embedded_hal::digital::InputPin;
 
-use crate::control::RobotConfig;
 use crate::control::baseline::Baseline;
 use crate::control::law::{Shaper, wheel_targets};
 use crate::control::safety::{Action, Inputs, Reason, Safety, State, Transition};
+use crate::control::{RobotConfig, Sight};
 use crate::hal::{Camera, Drive, Error as _, Instant, WheelSpeeds};
 use crate::nn::{NnError, fast, int8};
 use crate::preprocess::{Config, Grid, PreprocessError, Preprocessor};
@@ -79,6 +79,8 @@ pub struct StepReport {
     pub direction: Option<(f32, f32)>,
     /// A frame that could not be preprocessed (treated as no frame).
     pub frame_error: Option<PreprocessError>,
+    /// Whether the new frame's grid showed a line, and if not why (`None` without a new frame).
+    pub sight: Option<Sight>,
 }
 
 /// Preprocessing, steering, control and safety for one robot.
@@ -94,6 +96,8 @@ pub struct Guide<S, const MAX_W: usize = 640, const MAX_COLORS: usize = 1, const
     last_frame: Option<Instant>,
     last_step: Option<Instant>,
     line_visible: bool,
+    /// +1 when the line was last steered towards on the left, -1 on the right.
+    last_side: f32,
     target: WheelSpeeds,
     estop_active_low: bool,
 }
@@ -117,10 +121,11 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             steer,
             robot,
             shaper: Shaper::default(),
-            safety: Safety::new(robot.hold_s, robot.stale_s),
+            safety: Safety::new(robot.hold_s, robot.stale_s).with_search(robot.search_duration_s()),
             last_frame: None,
             last_step: None,
             line_visible: false,
+            last_side: 1.0,
             target: WheelSpeeds::ZERO,
             estop_active_low: false,
         }
@@ -164,6 +169,7 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         let mut new_frame = false;
         let mut direction = None;
         let mut frame_error = None;
+        let mut sight = None;
         match camera.poll_frame() {
             Ok(captured) => {
                 let trees = self.trees.trees();
@@ -185,7 +191,16 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
                         };
                         if let Some(grid) = out.grid(pick) {
                             let grid = *grid;
-                            direction = self.steer.steer(&grid, captured.timestamp);
+                            let seen = self.robot.line.judge(&grid);
+                            sight = Some(seen);
+                            if seen.is_seen() {
+                                direction = self.steer.steer(&grid, captured.timestamp);
+                            }
+                            if let Some((_, a)) = direction
+                                && a != 0.0
+                            {
+                                self.last_side = a.signum();
+                            }
                         }
                         new_frame = true;
                         self.last_frame = Some(captured.timestamp);
@@ -234,6 +249,7 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             new_frame,
             direction,
             frame_error,
+            sight,
         }
     }
 
@@ -246,6 +262,11 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
                 self.shaper.next(self.target, dt, &self.robot)
             }
             Action::Hold => self.shaper.next(self.target, dt, &self.robot),
+            Action::Search => {
+                let turn = (self.robot.search_w / self.robot.w_max).min(1.0);
+                self.target = wheel_targets(0.0, self.last_side * turn, &self.robot);
+                self.shaper.next(self.target, dt, &self.robot)
+            }
             Action::Decelerate => {
                 self.target = WheelSpeeds::ZERO;
                 self.shaper.decelerate(dt, &self.robot)

@@ -20,6 +20,7 @@ fn int8_file(name: &str, f32_file: &[u8]) -> Vec<u8> {
         grid_height: 32,
         blur: 5,
         threshold: 127,
+        roi: None,
     };
     trajguide_tools::model::quantize::encode(&q, source.inputs, settings, "", "bench").unwrap()
 }
@@ -34,6 +35,7 @@ fn model_file(name: &str) -> Vec<u8> {
         grid_height: 32,
         blur: 5,
         threshold: 127,
+        roi: None,
     };
     trajguide_tools::model::lower::encode(&layers, source.inputs, settings, "", "bench").unwrap()
 }

@@ -14,6 +14,7 @@ const SETTINGS: PreprocessSettings = PreprocessSettings {
     grid_height: 32,
     blur: 5,
     threshold: 127,
+    roi: None,
 };
 
 fn models(name: &str, calibration: &[Grid]) -> (Vec<u8>, Vec<u8>) {

@@ -159,6 +159,7 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
         grid_height: 32,
         blur: 5,
         threshold: 127,
+        roi: None,
     };
     for (precision, file) in [("f32", "mlp.tgm"), ("i8", "mlp_i8.tgm")] {
         nn::convert(&nn::ConvertOptions {
@@ -209,7 +210,13 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
     let trees = sim::read_tree(&tree).unwrap();
     let robot = trajguide_core::control::RobotConfig::default();
     let report = controller
-        .drive(&mut world, &trees, &robot, |_| {}, None)
+        .drive(
+            &mut world,
+            (&trajguide_core::Config::new(), &trees),
+            &robot,
+            |_| {},
+            None,
+        )
         .unwrap();
     assert!(
         report.progress_m > 3.0 && report.max_cte_m < 0.15,

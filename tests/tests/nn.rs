@@ -15,6 +15,7 @@ const SETTINGS: PreprocessSettings = PreprocessSettings {
     grid_height: 32,
     blur: 5,
     threshold: 127,
+    roi: None,
 };
 
 fn convert(name: &str) -> Vec<u8> {
@@ -98,31 +99,97 @@ fn paper_scratch_constants_match_the_plans() {
 }
 
 #[test]
-fn preprocessing_mismatch_is_refused() {
+fn preprocessing_mismatch_is_refused_and_the_tree_is_not_checked() {
+    use trajguide_core::nn::format::Setting;
     let file = convert("mlp");
     let model = Model::parse(&file).unwrap();
     let ok = trajguide_core::Config::new();
-    assert_eq!(model.check_preprocess(&ok, "rr_line"), Ok(()));
-    let bad = |c: trajguide_core::Config, tree: &str| model.check_preprocess(&c, tree).unwrap_err();
+    assert_eq!(model.check_preprocess(&ok), Ok(()));
+    let bad = |c: trajguide_core::Config| match model.check_preprocess(&c).unwrap_err() {
+        NnError::PreprocessMismatch { setting, .. } => setting,
+        e => panic!("{e}"),
+    };
+    assert_eq!(bad(ok.with_threshold(100)), Setting::Threshold);
+    assert_eq!(bad(ok.with_grid(16, 16)), Setting::Grid);
     assert_eq!(
-        bad(ok.with_threshold(100), "rr_line"),
-        NnError::PreprocessMismatch { field: "threshold" }
+        bad(ok.with_blur(trajguide_core::preprocess::Blur::K3)),
+        Setting::Blur
     );
+    let roi = trajguide_core::Roi {
+        x: 0,
+        y: 100,
+        width: 640,
+        height: 380,
+    };
+    assert_eq!(bad(ok.with_roi(Some(roi))), Setting::Roi);
+    // The message names both values.
+    let e = model.check_preprocess(&ok.with_roi(Some(roi))).unwrap_err();
     assert_eq!(
-        bad(ok.with_grid(16, 16), "rr_line"),
-        NnError::PreprocessMismatch { field: "grid" }
+        e.to_string(),
+        "the model was trained with region of interest whole frame but the pipeline uses \
+         region of interest 0,100,640,380"
     );
+    let e = model.check_preprocess(&ok.with_threshold(100)).unwrap_err();
     assert_eq!(
-        bad(
-            ok.with_blur(trajguide_core::preprocess::Blur::K3),
-            "rr_line"
-        ),
-        NnError::PreprocessMismatch { field: "blur" }
+        e.to_string(),
+        "the model was trained with threshold 127 but the pipeline uses threshold 100"
     );
-    assert_eq!(
-        bad(ok, "blue"),
-        NnError::PreprocessMismatch { field: "tree" }
+}
+
+/// A model written with a region of interest records it (format version 2) and refuses a
+/// pipeline without it; a version 1 file (no region field) still loads as "whole frame".
+#[test]
+fn the_region_of_interest_is_recorded_and_version_1_files_still_load() {
+    let roi = trajguide_core::Roi {
+        x: 10,
+        y: 120,
+        width: 600,
+        height: 360,
+    };
+    let settings = PreprocessSettings {
+        roi: Some(roi),
+        ..SETTINGS
+    };
+    let (w, b) = (vec![0.5f32; 1024 * 2], vec![0.0f32; 2]);
+    let layers = [LayerSpec {
+        kind: trajguide_core::nn::LayerKind::Dense {
+            inputs: 1024,
+            outputs: 2,
+        },
+        activation: trajguide_core::nn::Activation::Linear,
+        kernel: &w,
+        bias: &b,
+        quant: None,
+    }];
+    let header = Header {
+        input: (1, 1024),
+        preprocess: settings,
+        tree: "blue",
+        provenance: "test",
+        int8: false,
+    };
+    let mut out = vec![0u8; format::encoded_len(&header, &layers)];
+    let n = format::encode(&header, &layers, &mut out).unwrap();
+    let model = Model::parse(&out[..n]).unwrap();
+    assert_eq!(model.preprocess().roi, Some(roi));
+    assert_eq!(u16::from_le_bytes([out[8], out[9]]), 2);
+    let config = trajguide_core::Config::new().with_roi(Some(roi));
+    assert_eq!(model.check_preprocess(&config), Ok(()));
+    assert!(
+        model
+            .check_preprocess(&trajguide_core::Config::new())
+            .is_err()
     );
+    // The shipped models are version 1 files: the whole frame.
+    for file in [
+        &include_bytes!("../../assets/models/mlp_i8.tgm")[..],
+        &include_bytes!("../../assets/models/cnn_f32.tgm")[..],
+    ] {
+        assert_eq!(u16::from_le_bytes([file[8], file[9]]), 1);
+        let m = Model::parse(file).unwrap();
+        assert_eq!(m.preprocess().roi, None);
+        assert_eq!(m.check_preprocess(&trajguide_core::Config::new()), Ok(()));
+    }
 }
 
 /// A random small model: either MLP-like (Dense stack) or CNN-like (Conv1d, pool, Dense,

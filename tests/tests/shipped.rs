@@ -86,7 +86,13 @@ fn shipped_int8_models_drive_unseen_laps() {
         let mut world = World::new(Track::random(seed, 2.0), suite::sim_config(&c, seed));
         let report = sim::Controller::parse(name)
             .unwrap()
-            .drive(&mut world, &trees, &robot, |_| {}, None)
+            .drive(
+                &mut world,
+                (&trajguide_core::Config::new(), &trees),
+                &robot,
+                |_| {},
+                None,
+            )
             .unwrap();
         assert!(
             report.completed && report.mean_cte_m < 0.05,

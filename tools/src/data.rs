@@ -146,12 +146,18 @@ pub fn parse(text: &str, inputs: usize) -> Result<Rows> {
     let mut lines = text.lines();
     let header = lines.next().context("empty file")?;
     let cols: Vec<&str> = header.split(',').map(str::trim).collect();
-    if cols.len() < inputs + 2
+    // `trajguide preprocess` writes a `frame` column right after the pixels; it is skipped.
+    let frame_column = cols.get(inputs) == Some(&"frame");
+    let labels = inputs + usize::from(frame_column);
+    if cols.len() < labels + 2
         || (0..inputs).any(|i| cols[i] != format!("p{i}"))
-        || cols[inputs] != "linear"
-        || cols[inputs + 1] != "angular"
+        || cols[labels] != "linear"
+        || cols[labels + 1] != "angular"
     {
-        bail!("header must be p0,...,p{},linear,angular[,...]", inputs - 1);
+        bail!(
+            "header must be p0,...,p{}[,frame],linear,angular[,...]",
+            inputs - 1
+        );
     }
     let bad_column = cols.iter().position(|&c| c == "bad");
     let side = (inputs as f64).sqrt() as usize;
@@ -184,6 +190,9 @@ pub fn parse(text: &str, inputs: usize) -> Result<Rows> {
                 Some(other) => bail!("row {row}: p{i} is `{other}`, expected 0 or 1"),
                 None => bail!("row {row}: only {i} of {inputs} pixel columns"),
             }
+        }
+        if frame_column {
+            fields.next();
         }
         let mut number = |name: &str| -> Result<f32> {
             let v = fields

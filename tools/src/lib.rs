@@ -12,6 +12,8 @@
 //! - [`data`] — labelled dataset CSVs: reading, splitting, mirroring.
 //! - [`train`] — the paper's networks trained with candle.
 //! - [`metrics`] — MAE, RMSE and argmax agreement beside the paper's numbers.
+//! - [`pipeline`] — the preprocessing options (`--blur`, `--binarize`, `--grid`, `--roi`) and
+//!   the check of a model against them.
 //! - [`atomic`] — files written to a temporary name and renamed into place.
 //! - [`robot`] — what `drive` and `record` share on the robot: the motor controller, robot.json,
 //!   Ctrl-C and keyboard teleoperation.
@@ -25,6 +27,7 @@ pub mod data;
 pub mod metrics;
 pub mod model;
 pub mod pictures;
+pub mod pipeline;
 pub mod progress;
 pub mod robot;
 pub mod stages;

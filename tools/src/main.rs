@@ -6,11 +6,11 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_hal_linux::files::RawSpec;
 use trajguide_tools::commands::{
     capture, dataset, drive, eval, nn, preprocess, record, sim, suite, threshold,
 };
+use trajguide_tools::pipeline::PreprocessArgs;
 use trajguide_tools::robot::RobotArgs;
 use trajguide_tools::train;
 
@@ -45,15 +45,9 @@ enum Command {
         /// Colour tree the training data was made with (its name is recorded).
         #[arg(long)]
         tree: Option<PathBuf>,
-        /// Blur kernel size used for the training data.
-        #[arg(long, default_value_t = 5)]
-        blur: usize,
-        /// Binarisation threshold used for the training data.
-        #[arg(long, default_value_t = 127)]
-        binarize: u8,
-        /// Grid size used for the training data.
-        #[arg(long, default_value = "32x32")]
-        grid: String,
+        /// The preprocessing of the training data (recorded; the robot must use the same).
+        #[command(flatten)]
+        preprocess: PreprocessArgs,
     },
     /// Runs the closed loop in the simulated world, headless, and reports how it drove.
     Sim {
@@ -102,6 +96,9 @@ enum Command {
         /// Save the first camera frame into this directory.
         #[arg(long)]
         frames: Option<PathBuf>,
+        /// The robot's preprocessing (must match the model's).
+        #[command(flatten)]
+        preprocess: PreprocessArgs,
     },
     /// Drives the robot live: camera frames through the guide's loop (preprocessing, network,
     /// safety) to the motor controller, with a status line on a terminal; every stop is printed
@@ -220,6 +217,16 @@ enum Command {
         /// Write every run's result (JSON).
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Tape colours, each driven in every condition: yellow, blue, red, green, black.
+        #[arg(long, value_delimiter = ',', default_value = "yellow")]
+        colors: Vec<String>,
+        /// Tree set with a tree named after each colour (or one tree for all); default: the
+        /// shipped yellow tree and the hand-made trees of the other colours.
+        #[arg(long)]
+        tree: Option<PathBuf>,
+        /// The robot's preprocessing (must match the models').
+        #[command(flatten)]
+        preprocess: PreprocessArgs,
     },
     /// Colour trees.
     #[command(subcommand)]
@@ -298,18 +305,8 @@ enum Command {
         /// With --color auto: frames a new colour must lead before it is followed.
         #[arg(long, default_value_t = 3)]
         switch_after: u16,
-        /// Gaussian blur kernel size: 1 (none), 3, 5 or 7.
-        #[arg(long, default_value_t = 5)]
-        blur: usize,
-        /// A cell is 1 when its 8-bit area mean is greater than this.
-        #[arg(long, default_value_t = 127)]
-        binarize: u8,
-        /// Grid size, WxH.
-        #[arg(long, default_value = "32x32")]
-        grid: String,
-        /// Region of interest, x,y,w,h in pixels.
-        #[arg(long)]
-        roi: Option<String>,
+        #[command(flatten)]
+        preprocess: PreprocessArgs,
         /// Frame file (.png, .jpg, .yuyv, .rgb, .bgr) or a directory of them; default: the
         /// bundled sample frame.
         #[arg(long)]
@@ -418,29 +415,15 @@ fn run(cli: Cli) -> Result<String> {
             precision,
             calibration,
             tree,
-            blur,
-            binarize,
-            grid,
-        } => {
-            let (gw, gh) = preprocess::parse_grid(&grid)?;
-            preprocess::parse_blur(blur)?;
-            if gw > 255 || gh > 255 {
-                anyhow::bail!("grid {grid} is too large");
-            }
-            nn::convert(&nn::ConvertOptions {
-                input,
-                output,
-                precision,
-                calibration,
-                tree,
-                preprocess: PreprocessSettings {
-                    grid_width: gw as u8,
-                    grid_height: gh as u8,
-                    blur: blur as u8,
-                    threshold: binarize,
-                },
-            })
-        }
+            preprocess,
+        } => nn::convert(&nn::ConvertOptions {
+            input,
+            output,
+            precision,
+            calibration,
+            tree,
+            preprocess: preprocess.settings()?,
+        }),
         Command::Inspect { model } => nn::inspect(&model),
         Command::Drive {
             robot,
@@ -505,6 +488,7 @@ fn run(cli: Cli) -> Result<String> {
                 report: Some(output.join("report.json")),
                 plot: Some(output.join("run.png")),
                 frames: None,
+                preprocess: PreprocessArgs::default(),
             })?;
             Ok(format!(
                 "demo: low light, {} objects across the tape, {track}\n{text}wrote {} and {}\n",
@@ -537,12 +521,18 @@ fn run(cli: Cli) -> Result<String> {
             controllers,
             conditions,
             report,
+            colors,
+            tree,
+            preprocess,
         } => suite::run(&suite::SuiteOptions {
             tracks,
             first_seed,
             controllers,
             conditions,
             report,
+            colors,
+            tree,
+            preprocess,
         }),
         Command::Train {
             arch,
@@ -636,6 +626,7 @@ fn run(cli: Cli) -> Result<String> {
             report,
             plot,
             frames,
+            preprocess,
         } => sim::run(&sim::SimOptions {
             track,
             controller,
@@ -652,6 +643,7 @@ fn run(cli: Cli) -> Result<String> {
             report,
             plot,
             frames,
+            preprocess,
         }),
         Command::Infer {
             model,
@@ -662,10 +654,7 @@ fn run(cli: Cli) -> Result<String> {
             tree,
             color,
             switch_after,
-            blur,
-            binarize,
-            grid,
-            roi,
+            preprocess,
             input,
             width,
             height,
@@ -673,12 +662,7 @@ fn run(cli: Cli) -> Result<String> {
             output,
             stages,
         } => {
-            let (gw, gh) = preprocess::parse_grid(&grid)?;
-            let config = trajguide_core::Config::new()
-                .with_blur(preprocess::parse_blur(blur)?)
-                .with_threshold(binarize)
-                .with_grid(gw, gh)
-                .with_roi(roi.as_deref().map(preprocess::parse_roi).transpose()?);
+            let config = preprocess.config()?;
             let format = format
                 .as_deref()
                 .map(preprocess::parse_format)

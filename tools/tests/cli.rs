@@ -76,11 +76,17 @@ fn csv_of_a_directory_matches_the_opencv_golden_grids() {
     let csv = std::fs::read_to_string(d.join("grids.csv")).unwrap();
     let mut lines = csv.lines();
     let header = lines.next().unwrap();
-    assert!(header.starts_with("p0,p1,") && header.ends_with(",p1023"));
-    let rows: Vec<String> = lines.map(|l| l.replace(',', "")).collect();
+    assert!(header.starts_with("p0,p1,") && header.ends_with(",p1023,frame"));
+    // Each row names its frame: match by name, not by order.
+    let rows: std::collections::HashMap<String, String> = lines
+        .map(|l| {
+            let (bits, frame) = l.rsplit_once(',').unwrap();
+            (frame.to_owned(), bits.replace(',', ""))
+        })
+        .collect();
     assert_eq!(rows.len(), want.len());
-    for (row, (file, bits)) in rows.iter().zip(&want) {
-        assert_eq!(row, bits, "{file:?}");
+    for (file, bits) in &want {
+        assert_eq!(rows.get(file.to_str().unwrap()), Some(bits), "{file:?}");
     }
 }
 
@@ -171,7 +177,9 @@ fn convert_inspect_infer_round_trip() {
         let text = String::from_utf8_lossy(&o.stdout);
         assert!(
             text.contains(if precision == "i8" { "int8" } else { "f32" })
-                && text.contains("tree \"rr_line\""),
+                && text
+                    .contains("colour tree (for information; any tree may be used): \"rr_line\"")
+                && text.contains("region whole frame"),
             "{text}"
         );
         let pred = format!("{precision}.csv");
@@ -470,7 +478,7 @@ fn learning_commands_give_one_error_line_for_bad_input() {
         ),
         (
             &["train", "--data", "bad.csv", "--output", "m.safetensors"],
-            "header must be p0,...,p1023,linear,angular",
+            "header must be p0,...,p1023[,frame],linear,angular",
         ),
         (
             &["train", "--data", small, "--output", "m.bin"],
@@ -517,4 +525,137 @@ fn demo_drives_the_shipped_mlp_and_writes_its_picture() {
     assert_eq!(report["completed"], true);
     assert!(report["mean_cte_m"].as_f64().unwrap() < 0.03, "{report}");
     assert!(image::open(d.join("out/run.png")).is_ok());
+}
+
+/// The paper's colour-transfer run is allowed: a model trained with the yellow tree drives
+/// blue tape with the blue tree, with one note and no refusal. A pipeline whose preprocessing
+/// differs from the model's is refused with both values and the option that fixes it.
+#[test]
+fn another_tree_is_a_note_and_a_preprocessing_mismatch_names_the_fix() {
+    let d = scratch("model-check");
+    let o = trajguide(
+        &[
+            "sim",
+            "--controller",
+            "mlp",
+            "--color",
+            "blue",
+            "--seconds",
+            "2",
+            "--report",
+            "r.json",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("note: the model was trained with colour tree `yellow`; following `sim_blue`"),
+        "{err}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("r.json")).unwrap()).unwrap();
+    assert!(report["progress_m"].as_f64().unwrap() > 0.3, "{report}");
+    let mlp = ["sim", "--controller", "mlp", "--seconds", "1"];
+    let with = |extra: &[&'static str]| -> Vec<&'static str> { [&mlp[..], extra].concat() };
+    let (blur, binarize, grid, roi) = (
+        with(&["--blur", "3"]),
+        with(&["--binarize", "100"]),
+        with(&["--grid", "16x16"]),
+        with(&["--roi", "0,100,640,380"]),
+    );
+    assert_one_error_line(
+        &[
+            (
+                &blur,
+                "trained with blur 5 but the pipeline uses blur 3; run with --blur 5",
+            ),
+            (
+                &binarize,
+                "trained with threshold 127 but the pipeline uses threshold 100; run with --binarize 127",
+            ),
+            (
+                &grid,
+                "grid 32x32 but the pipeline uses grid 16x16; run with --grid 32x32",
+            ),
+            (
+                &roi,
+                "region of interest whole frame but the pipeline uses region of interest 0,100,640,380; drop --roi",
+            ),
+            (&with(&["--roi", "0,0,0,5"]), "region `0,0,0,5` is empty"),
+            (&with(&["--grid", "65x65"]), "between 1x1 and 64x64"),
+        ],
+        &d,
+    );
+}
+
+/// `preprocess` names each row's frame; `infer` carries the name to its predictions.
+#[test]
+fn the_frame_column_goes_from_preprocess_through_infer() {
+    let d = scratch("frame-column");
+    std::fs::create_dir_all(d.join("frames")).unwrap();
+    for name in ["r2d2_img.png", "r2d2_img1.png"] {
+        std::fs::copy(
+            fixtures().join("frames").join(name),
+            d.join("frames").join(name),
+        )
+        .unwrap();
+    }
+    let tree = fixtures().join("trees/r2d2_dark.json");
+    let o = trajguide(
+        &[
+            "preprocess",
+            "--tree",
+            tree.to_str().unwrap(),
+            "--input",
+            "frames",
+            "--output",
+            "grids.csv",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = trajguide(
+        &[
+            "infer",
+            "--model",
+            &format!("{}/../assets/models/mlp_i8.tgm", env!("CARGO_MANIFEST_DIR")),
+            "--input",
+            "grids.csv",
+            "--output",
+            "pred.csv",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let pred = std::fs::read_to_string(d.join("pred.csv")).unwrap();
+    let lines: Vec<&str> = pred.lines().collect();
+    assert_eq!(lines[0], "linear,angular,frame");
+    let frames: Vec<&str> = lines[1..]
+        .iter()
+        .map(|l| l.rsplit(',').next().unwrap())
+        .collect();
+    assert_eq!(frames, ["r2d2_img.png", "r2d2_img1.png"]);
+    // A frame name the unquoted CSV cannot hold is refused before anything is written.
+    std::fs::copy(
+        fixtures().join("frames/r2d2_img.png"),
+        d.join("frames/a,b.png"),
+    )
+    .unwrap();
+    assert_one_error_line(
+        &[(
+            &[
+                "preprocess",
+                "--tree",
+                tree.to_str().unwrap(),
+                "--input",
+                "frames",
+                "--output",
+                "new.csv",
+            ],
+            "`a,b.png` contains a comma",
+        )],
+        &d,
+    );
+    assert!(!d.join("new.csv").exists());
 }

@@ -17,6 +17,7 @@ const SETTINGS: PreprocessSettings = PreprocessSettings {
     grid_height: 32,
     blur: 5,
     threshold: 127,
+    roi: None,
 };
 
 fn rows() -> Rows {

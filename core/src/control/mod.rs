@@ -4,11 +4,15 @@
 //! - [`law`] — `(linear, angular)` on the unit circle → v, w → differential-drive wheel RPM,
 //!   clamped, acceleration-limited and optionally smoothed.
 //! - [`baseline`] — a classical controller (line centroid → PID) for comparison and fallback.
-//! - [`safety`] — the state machine that holds, slows or stops the robot and says why.
+//! - [`sight`] — whether a grid shows a line at all (not just "some cell set").
+//! - [`safety`] — the state machine that holds, searches, slows or stops the robot and says why.
 
 pub mod baseline;
 pub mod law;
 pub mod safety;
+pub mod sight;
+
+pub use sight::{LineRule, Sight};
 
 /// The robot's geometry, limits and safety timings. Units: metres, seconds, RPM.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Deserialize)]
@@ -36,6 +40,15 @@ pub struct RobotConfig {
     pub decel_rpm_s: f32,
     /// Stop when no frame arrived for this long (s).
     pub stale_s: f32,
+    /// After the hold, turn in place towards the side the line was last seen on for at most
+    /// this long (s) before slowing to a stop; 0 (the default) turns the search off.
+    pub search_s: f32,
+    /// ... turning at most this far (degrees) ...
+    pub search_deg: f32,
+    /// ... at this angular speed (rad/s).
+    pub search_w: f32,
+    /// When a grid counts as showing the line.
+    pub line: LineRule,
 }
 
 impl Default for RobotConfig {
@@ -52,6 +65,10 @@ impl Default for RobotConfig {
             hold_s: 0.5,
             decel_rpm_s: 150.0,
             stale_s: 0.6,
+            search_s: 0.0,
+            search_deg: 90.0,
+            search_w: 0.8,
+            line: LineRule::default(),
         }
     }
 }
@@ -78,6 +95,13 @@ impl core::fmt::Display for ConfigError {
 impl core::error::Error for ConfigError {}
 
 impl RobotConfig {
+    /// How long a search lasts: `search_s`, shortened so that turning at `search_w` never
+    /// passes `search_deg` (0 when the search is off).
+    pub fn search_duration_s(&self) -> f32 {
+        self.search_s
+            .min(self.search_deg.to_radians() / self.search_w)
+    }
+
     /// Parses a JSON object; missing fields keep their defaults.
     pub fn from_json(json: &[u8]) -> Result<RobotConfig, ConfigError> {
         let (c, _): (RobotConfig, _) =
@@ -96,15 +120,20 @@ impl RobotConfig {
             ("max_accel_rpm_s", self.max_accel_rpm_s),
             ("decel_rpm_s", self.decel_rpm_s),
             ("stale_s", self.stale_s),
+            ("search_deg", self.search_deg),
+            ("search_w", self.search_w),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
                 return Err(ConfigError::OutOfRange(name));
             }
         }
-        if !(self.hold_s.is_finite() && self.hold_s >= 0.0) {
-            return Err(ConfigError::OutOfRange("hold_s"));
+        for (name, v) in [("hold_s", self.hold_s), ("search_s", self.search_s)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ConfigError::OutOfRange(name));
+            }
         }
+        self.line.validate().map_err(ConfigError::OutOfRange)?;
         if !(0.0..1.0).contains(&self.smoothing) {
             return Err(ConfigError::OutOfRange("smoothing"));
         }

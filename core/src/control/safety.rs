@@ -3,7 +3,7 @@
 //! | state | robot | leaves when |
 //! |---|---|---|
 //! | `Following` | drives the new command | line lost, stale frames, e-stop, drive error |
-//! | `LineLost` | repeats the last command for `hold_s`, then slows at `decel_rpm_s` | line back (→ Following) |
+//! | `LineLost` | repeats the last command for `hold_s`, then searches (turns towards the line's last side) for the search time if one is set, then slows at `decel_rpm_s` | line back (→ Following) |
 //! | `Stopped(reason)` | motors stopped | the reason clears: frames flow again, line back, e-stop released; a drive error latches until [`Safety::clear_fault`] |
 //!
 //! Every change of state is returned as a [`Transition`] with its reason, for the caller to log.
@@ -81,6 +81,8 @@ pub enum Action {
     Follow,
     /// Repeat the last command.
     Hold,
+    /// Turn in place towards the side the line was last seen on.
+    Search,
     /// Slow down towards zero.
     Decelerate,
     /// Stop the motors now.
@@ -111,6 +113,7 @@ pub struct Safety {
     state: State,
     hold_s: f32,
     stale_s: f32,
+    search_s: f32,
     latched: Option<Reason>,
 }
 
@@ -121,8 +124,15 @@ impl Safety {
             state: State::Stopped(Reason::StaleFrame),
             hold_s,
             stale_s,
+            search_s: 0.0,
             latched: None,
         }
+    }
+
+    /// With a search of `search_s` seconds after the hold (0: none).
+    pub fn with_search(mut self, search_s: f32) -> Safety {
+        self.search_s = search_s;
+        self
     }
 
     /// The current state.
@@ -158,7 +168,7 @@ impl Safety {
                     (State::LineLost { since: now }, Reason::LineLost)
                 }
                 State::LineLost { since }
-                    if i.stopped && now.seconds_since(since) > self.hold_s =>
+                    if i.stopped && now.seconds_since(since) > self.hold_s + self.search_s =>
                 {
                     (
                         State::Stopped(Reason::LineLostTimeout),
@@ -177,6 +187,11 @@ impl Safety {
         let action = match to {
             State::Following => Action::Follow,
             State::LineLost { since } if now.seconds_since(since) <= self.hold_s => Action::Hold,
+            State::LineLost { since }
+                if now.seconds_since(since) <= self.hold_s + self.search_s =>
+            {
+                Action::Search
+            }
             State::LineLost { .. } => Action::Decelerate,
             State::Stopped(_) => Action::Stop,
         };

@@ -11,7 +11,8 @@
 //! | 20 | 4 | preprocessing: grid width, grid height, blur kernel size, binarise threshold (u8 each) |
 //! | 24 | 32 | colour-tree name, UTF-8, zero-padded |
 //! | 56 | 2 | provenance length P; then 2 reserved bytes |
-//! | 60 | P | provenance, UTF-8 (source file, training-data hash, ...), zero-padded to 4 bytes |
+//! | 60 | 8 | region of interest x, y, width, height (u16 each; all zero = the whole frame); version 2 only |
+//! | 68 | P | provenance, UTF-8 (source file, training-data hash, ...), zero-padded to 4 bytes (at 60 in version 1) |
 //! | | 24 L | layer records: kind u8, activation u8, 2 reserved, three u32 sizes, weights offset u32, weights length u32 |
 //! | | | weights: f32 arrays at 4-byte-aligned offsets |
 //! | end - 4 | 4 | CRC-32 (IEEE) of every preceding byte |
@@ -33,15 +34,17 @@
 //! outside the buffer or sees inconsistent shapes, whatever the bytes.
 
 use super::{Activation, LayerKind, NnError};
+use crate::preprocess::{Config, Roi};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"TGMODEL\0";
-/// Format version written and read.
-pub const VERSION: u16 = 1;
+/// Format version written. Version 1 files (no region of interest: the whole frame) are read too.
+pub const VERSION: u16 = 2;
 /// Most layers a model may have.
 pub const MAX_LAYERS: usize = 16;
-/// Bytes before the provenance text.
-pub const HEADER_LEN: usize = 60;
+/// Bytes before the provenance text (version 2; version 1 has no region and 60).
+pub const HEADER_LEN: usize = 68;
+const HEADER_LEN_V1: usize = 60;
 /// Bytes of one layer record.
 pub const RECORD_LEN: usize = 24;
 /// Largest size of any one dimension.
@@ -54,7 +57,9 @@ const PRECISION_INT8: u8 = 1;
 /// Zero point of the quantised input grid (0 → -128, 1 → 127, scale 1/255).
 pub const INPUT_ZERO_POINT: i32 = -128;
 
-/// The preprocessing a model was trained with; a pipeline with other settings is refused.
+/// The preprocessing a model was trained with; a pipeline with other settings is refused by
+/// [`Model::check_preprocess`]. The colour tree is deliberately not part of it: a tree is the
+/// per-colour adapter, and the grid it produces is colour-free.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct PreprocessSettings {
@@ -66,6 +71,67 @@ pub struct PreprocessSettings {
     pub blur: u8,
     /// Binarisation threshold.
     pub threshold: u8,
+    /// Region of interest (`None`: the whole frame). Each value must fit in a `u16` to be
+    /// written to a file.
+    pub roi: Option<Roi>,
+}
+
+impl PreprocessSettings {
+    /// The settings of a pipeline configuration. Sizes beyond a byte saturate at 255: no
+    /// model file can hold them, so they never match one.
+    pub fn of(config: &Config) -> PreprocessSettings {
+        let byte = |v: usize| u8::try_from(v).unwrap_or(u8::MAX);
+        PreprocessSettings {
+            grid_width: byte(config.grid_width),
+            grid_height: byte(config.grid_height),
+            blur: byte(config.blur.size()),
+            threshold: config.threshold,
+            roi: config.roi,
+        }
+    }
+}
+
+/// Which preprocessing setting differs between a model and a pipeline.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Setting {
+    /// Grid size.
+    Grid,
+    /// Blur kernel size.
+    Blur,
+    /// Binarisation threshold.
+    Threshold,
+    /// Region of interest.
+    Roi,
+}
+
+impl Setting {
+    /// The setting's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Setting::Grid => "grid",
+            Setting::Blur => "blur",
+            Setting::Threshold => "threshold",
+            Setting::Roi => "region of interest",
+        }
+    }
+
+    /// Writes this setting's value in `s`: `32x32`, `5`, `127`, `x,y,w,h` or `whole frame`.
+    pub fn write_value(
+        self,
+        s: &PreprocessSettings,
+        f: &mut impl core::fmt::Write,
+    ) -> core::fmt::Result {
+        match self {
+            Setting::Grid => write!(f, "{}x{}", s.grid_width, s.grid_height),
+            Setting::Blur => write!(f, "{}", s.blur),
+            Setting::Threshold => write!(f, "{}", s.threshold),
+            Setting::Roi => match s.roi {
+                Some(r) => write!(f, "{},{},{},{}", r.x, r.y, r.width, r.height),
+                None => f.write_str("whole frame"),
+            },
+        }
+    }
 }
 
 /// One validated layer, with its weights borrowed from the file.
@@ -219,15 +285,20 @@ impl<'a> Model<'a> {
             needed,
             got: bytes.len(),
         };
-        if bytes.len() < HEADER_LEN + 4 {
-            return Err(truncated(HEADER_LEN + 4));
+        if bytes.len() < HEADER_LEN_V1 + 4 {
+            return Err(truncated(HEADER_LEN_V1 + 4));
         }
         if bytes[..8] != MAGIC {
             return Err(NnError::BadMagic);
         }
         let version = u16_at(bytes, 8) as u16;
-        if version != VERSION {
-            return Err(NnError::UnsupportedVersion(version));
+        let header_len = match version {
+            1 => HEADER_LEN_V1,
+            VERSION => HEADER_LEN,
+            _ => return Err(NnError::UnsupportedVersion(version)),
+        };
+        if bytes.len() < header_len + 4 {
+            return Err(truncated(header_len + 4));
         }
         let declared = u32_at(bytes, 12);
         if declared != bytes.len() {
@@ -256,22 +327,35 @@ impl<'a> Model<'a> {
             return Err(NnError::TooManyLayers(count));
         }
         let input = (u16_at(bytes, 16), u16_at(bytes, 18));
+        let roi = match version {
+            1 => None,
+            _ => match [60, 62, 64, 66].map(|at| u16_at(bytes, at)) {
+                [_, _, 0, 0] => None,
+                [x, y, width, height] => Some(Roi {
+                    x,
+                    y,
+                    width,
+                    height,
+                }),
+            },
+        };
         let preprocess = PreprocessSettings {
             grid_width: bytes[20],
             grid_height: bytes[21],
             blur: bytes[22],
             threshold: bytes[23],
+            roi,
         };
         let name = &bytes[24..56];
         let name_len = name.iter().position(|&c| c == 0).unwrap_or(name.len());
         let tree = core::str::from_utf8(&name[..name_len]).map_err(|_| NnError::BadText)?;
         let prov_len = u16_at(bytes, 56);
-        let records = HEADER_LEN + prov_len.next_multiple_of(4);
+        let records = header_len + prov_len.next_multiple_of(4);
         let weights_start = records + count * RECORD_LEN;
         if weights_start > body.len() {
             return Err(truncated(weights_start + 4));
         }
-        let provenance = core::str::from_utf8(&bytes[HEADER_LEN..HEADER_LEN + prov_len])
+        let provenance = core::str::from_utf8(&bytes[header_len..header_len + prov_len])
             .map_err(|_| NnError::BadText)?;
         if input.0 == 0 || input.1 == 0 || input.0 * input.1 > MAX_ELEMENTS {
             return Err(NnError::BadShape { index: 0 });
@@ -454,29 +538,30 @@ impl<'a> Model<'a> {
         self.layers.iter().map(Layer::parameters).sum()
     }
 
-    /// Refuses a pipeline whose settings differ from those the model was trained with.
-    pub fn check_preprocess(
-        &self,
-        config: &crate::preprocess::Config,
-        tree: &str,
-    ) -> Result<(), NnError> {
-        let p = self.preprocess;
-        let mismatch = |field| Err(NnError::PreprocessMismatch { field });
-        if (p.grid_width as usize, p.grid_height as usize)
-            != (config.grid_width, config.grid_height)
+    /// Refuses a pipeline whose grid, blur, threshold or region of interest differ from those
+    /// the model was trained with. The colour tree is not checked (see [`PreprocessSettings`]);
+    /// compare [`Model::tree`] with the pipeline's tree to tell the user.
+    pub fn check_preprocess(&self, config: &Config) -> Result<(), NnError> {
+        let model = self.preprocess;
+        let pipeline = PreprocessSettings::of(config);
+        let setting = if (model.grid_width, model.grid_height)
+            != (pipeline.grid_width, pipeline.grid_height)
         {
-            return mismatch("grid");
-        }
-        if p.blur as usize != config.blur.size() {
-            return mismatch("blur");
-        }
-        if p.threshold != config.threshold {
-            return mismatch("threshold");
-        }
-        if !self.tree.is_empty() && self.tree != tree {
-            return mismatch("tree");
-        }
-        Ok(())
+            Setting::Grid
+        } else if model.blur != pipeline.blur {
+            Setting::Blur
+        } else if model.threshold != pipeline.threshold {
+            Setting::Threshold
+        } else if model.roi != pipeline.roi {
+            Setting::Roi
+        } else {
+            return Ok(());
+        };
+        Err(NnError::PreprocessMismatch {
+            setting,
+            model,
+            pipeline,
+        })
     }
 }
 
@@ -591,6 +676,15 @@ pub fn encode(
     out[18..20].copy_from_slice(&header.input.1.to_le_bytes());
     let p = header.preprocess;
     out[20..24].copy_from_slice(&[p.grid_width, p.grid_height, p.blur, p.threshold]);
+    if let Some(r) = p.roi {
+        for (at, v) in [60, 62, 64, 66]
+            .into_iter()
+            .zip([r.x, r.y, r.width, r.height])
+        {
+            let v = u16::try_from(v).map_err(|_| NnError::BadShape { index: 0 })?;
+            out[at..at + 2].copy_from_slice(&v.to_le_bytes());
+        }
+    }
     out[24..24 + header.tree.len()].copy_from_slice(header.tree.as_bytes());
     out[56..58].copy_from_slice(&(header.provenance.len() as u16).to_le_bytes());
     out[HEADER_LEN..HEADER_LEN + header.provenance.len()]

@@ -173,8 +173,12 @@ pub enum NnError {
     },
     /// The model was trained with other preprocessing settings than the pipeline's.
     PreprocessMismatch {
-        /// `grid`, `blur`, `threshold` or `tree`.
-        field: &'static str,
+        /// The first setting that differs.
+        setting: format::Setting,
+        /// The model's settings.
+        model: format::PreprocessSettings,
+        /// The pipeline's settings.
+        pipeline: format::PreprocessSettings,
     },
 }
 
@@ -235,10 +239,17 @@ impl fmt::Display for NnError {
             NnError::FastUnsupported { index } => {
                 write!(f, "layer {index}: not supported by the fast engine")
             }
-            NnError::PreprocessMismatch { field } => write!(
-                f,
-                "model was trained with a different preprocessing {field} than the pipeline uses"
-            ),
+            NnError::PreprocessMismatch {
+                setting,
+                model,
+                pipeline,
+            } => {
+                let name = setting.name();
+                write!(f, "the model was trained with {name} ")?;
+                setting.write_value(&model, f)?;
+                write!(f, " but the pipeline uses {name} ")?;
+                setting.write_value(&pipeline, f)
+            }
         }
     }
 }

@@ -147,7 +147,7 @@ fn infer(file: &'static [u8]) -> Result<[f32; 2], &'static str> {
     use trajguide_core::nn::{Model, int8};
     let model = Model::parse(file).map_err(|_| "model file rejected")?;
     model
-        .check_preprocess(&Config::new(), "rr_line")
+        .check_preprocess(&Config::new())
         .map_err(|_| "model preprocessing differs from the pipeline")?;
     // SAFETY: single-threaded; the only references to these statics.
     #[allow(clippy::deref_addrof)]

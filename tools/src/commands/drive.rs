@@ -67,6 +67,10 @@ pub fn run(o: &DriveOptions) -> Result<String> {
     if let Controller::Expert = controller {
         bail!("the expert needs the simulator; use a model or baseline");
     }
+    let config = o.robot.preprocess.config()?;
+    if let Some(note) = controller.check(&config, &trees)? {
+        eprintln!("{note}");
+    }
     let camera = o.robot.open_camera()?;
     let motor = Motor::open(&o.robot.motor, o.dry_run, &motor_settings)?;
     let log = match &o.log {
@@ -91,9 +95,11 @@ pub fn run(o: &DriveOptions) -> Result<String> {
         last_state_line: None,
     };
     match controller {
-        Controller::Baseline | Controller::Expert => run.drive(Baseline::default(), &trees),
+        Controller::Baseline | Controller::Expert => {
+            run.drive(Baseline::default(), (&config, &trees))
+        }
         Controller::Model(bytes) => {
-            sim::with_network(&bytes, &trees, |net| run.drive(net, &trees))?
+            sim::with_network(&bytes, &config, |net| run.drive(net, (&config, &trees)))?
         }
     }
 }
@@ -132,9 +138,10 @@ struct Stats {
 }
 
 impl Run<'_> {
-    fn drive<S: Steer>(&mut self, steer: S, trees: &TreeSet) -> Result<String> {
+    fn drive<S: Steer>(&mut self, steer: S, pipeline: (&Config, &TreeSet)) -> Result<String> {
+        let (config, trees) = pipeline;
         let mut guide: Box<Guide<S, 640, 1, 5>> = Box::new(Guide::new(
-            Config::new(),
+            *config,
             trees.clone(),
             Follow::Index(0),
             steer,

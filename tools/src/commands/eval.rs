@@ -43,12 +43,8 @@ pub fn load_model(path: &Path) -> Result<Vec<u8>> {
         _ => {
             let source = safetensors::read(&bytes).with_context(|| path.display().to_string())?;
             let layers = lower::lower(&source).with_context(|| path.display().to_string())?;
-            let settings = PreprocessSettings {
-                grid_width: 32,
-                grid_height: 32,
-                blur: 5,
-                threshold: 127,
-            };
+            // A safetensors file records no preprocessing: the defaults, as `train` uses.
+            let settings = PreprocessSettings::of(&trajguide_core::Config::new());
             lower::encode(&layers, source.inputs, settings, "", "eval")
         }
     }

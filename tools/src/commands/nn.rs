@@ -4,7 +4,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use trajguide_core::nn::format::PreprocessSettings;
+use trajguide_core::nn::format::{PreprocessSettings, Setting};
 use trajguide_core::nn::{LayerKind, Model, fast, int8, naive};
 use trajguide_core::preprocess::Grid;
 
@@ -244,6 +244,14 @@ fn self_check(model: &Model<'_>) -> Result<f32> {
 
 /// The grids of a dataset CSV with `inputs` pixel columns (extra columns ignored).
 pub fn read_grids(path: &Path, inputs: usize) -> Result<Vec<Grid>> {
+    Ok(read_grids_and_frames(path, inputs)?.0)
+}
+
+/// [`read_grids`], with the `frame` column's values when the file has one.
+pub fn read_grids_and_frames(
+    path: &Path,
+    inputs: usize,
+) -> Result<(Vec<Grid>, Option<Vec<String>>)> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut lines = text.lines();
@@ -264,8 +272,13 @@ pub fn read_grids(path: &Path, inputs: usize) -> Result<Vec<Grid>> {
     } else {
         (inputs.min(64), inputs.div_ceil(64))
     };
+    let frame_column = cols.iter().position(|&c| c == "frame");
+    let mut frames = Vec::new();
     let mut grids = Vec::new();
     for (r, line) in lines.filter(|l| !l.trim().is_empty()).enumerate() {
+        if let Some(c) = frame_column {
+            frames.push(line.split(',').nth(c).unwrap_or("").trim().to_owned());
+        }
         let mut grid = Grid::new(gw, gh);
         let mut seen = 0;
         for (i, v) in line.split(',').take(inputs).enumerate() {
@@ -292,7 +305,7 @@ pub fn read_grids(path: &Path, inputs: usize) -> Result<Vec<Grid>> {
     if grids.is_empty() {
         bail!("{}: no data rows", path.display());
     }
-    Ok(grids)
+    Ok((grids, frame_column.map(|_| frames)))
 }
 
 /// The layers of a parsed model with shapes and parameter counts.
@@ -344,13 +357,16 @@ pub fn inspect(path: &Path) -> Result<String> {
         m.layers().len(),
         m.parameters()
     )?;
+    let mut roi = String::new();
+    Setting::Roi.write_value(&p, &mut roi)?;
     writeln!(
         s,
-        "  preprocessing: grid {}x{}, blur {}, binarize {}, tree \"{}\"",
-        p.grid_width,
-        p.grid_height,
-        p.blur,
-        p.threshold,
+        "  preprocessing (checked): grid {}x{}, blur {}, binarize {}, region {roi}",
+        p.grid_width, p.grid_height, p.blur, p.threshold,
+    )?;
+    writeln!(
+        s,
+        "  colour tree (for information; any tree may be used): \"{}\"",
         m.tree()
     )?;
     writeln!(s, "  provenance: {}", m.provenance())?;
@@ -375,15 +391,23 @@ pub fn inspect(path: &Path) -> Result<String> {
 pub fn infer(model_path: &Path, input: &Path, output: &Path) -> Result<String> {
     let bytes = read_model(model_path)?;
     let m = Model::parse(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
-    let grids = read_grids(input, m.inputs())?;
+    let (grids, frames) = read_grids_and_frames(input, m.inputs())?;
     let mut scratch = Scratch::for_model(&m)?;
     let mut engine = AnyEngine::new(&m, &mut scratch)?;
-    let mut out_csv = String::from("linear,angular\n");
+    let mut out_csv = String::from(if frames.is_some() {
+        "linear,angular,frame\n"
+    } else {
+        "linear,angular\n"
+    });
     let mut y = vec![0f32; m.outputs()];
     let bar = crate::progress::bar(grids.len() as u64, "infer");
-    for g in &grids {
+    for (i, g) in grids.iter().enumerate() {
         engine.run(g, &mut y)?;
-        writeln!(out_csv, "{},{}", y[0], y.get(1).copied().unwrap_or(0.0))?;
+        write!(out_csv, "{},{}", y[0], y.get(1).copied().unwrap_or(0.0))?;
+        if let Some(f) = &frames {
+            write!(out_csv, ",{}", f[i])?;
+        }
+        out_csv.push('\n');
         bar.inc(1);
     }
     bar.finish_and_clear();

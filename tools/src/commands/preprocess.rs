@@ -4,7 +4,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use trajguide_core::preprocess::{Blur, Config, Grid, Roi};
+use trajguide_core::preprocess::{Config, Grid};
 use trajguide_core::tree::{ColorSelector, Follow, TreeSet};
 use trajguide_core::{PixelFormat, Preprocessor};
 use trajguide_hal_linux::files::{self, OwnedFrame, RawSpec};
@@ -41,43 +41,7 @@ pub struct Options {
     pub stages: Option<PathBuf>,
 }
 
-/// Parses `WxH`.
-pub fn parse_grid(s: &str) -> Result<(usize, usize)> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .with_context(|| format!("grid `{s}` is not WxH, e.g. 32x32"))?;
-    Ok((
-        w.trim()
-            .parse()
-            .with_context(|| format!("grid width `{w}` is not a number"))?,
-        h.trim()
-            .parse()
-            .with_context(|| format!("grid height `{h}` is not a number"))?,
-    ))
-}
-
-/// Parses `x,y,w,h`.
-pub fn parse_roi(s: &str) -> Result<Roi> {
-    let v: Vec<usize> = s
-        .split(',')
-        .map(|p| p.trim().parse::<usize>())
-        .collect::<Result<_, _>>()
-        .with_context(|| format!("region `{s}` is not x,y,w,h in pixels"))?;
-    match v[..] {
-        [x, y, width, height] => Ok(Roi {
-            x,
-            y,
-            width,
-            height,
-        }),
-        _ => bail!("region `{s}` is not x,y,w,h in pixels"),
-    }
-}
-
-/// Parses a blur kernel size.
-pub fn parse_blur(k: usize) -> Result<Blur> {
-    Blur::from_size(k).with_context(|| format!("blur size {k} is not one of 1, 3, 5, 7"))
-}
+pub use crate::pipeline::{parse_blur, parse_grid, parse_roi};
 
 /// Parses `yuyv|rgb|bgr`.
 pub fn parse_format(s: &str) -> Result<PixelFormat> {
@@ -107,6 +71,22 @@ pub fn csv_header(cells: usize) -> String {
         .map(|i| format!("p{i}"))
         .collect::<Vec<_>>()
         .join(",")
+}
+
+/// The name written in the `frame` column for `path`: its file name, which must not contain
+/// a comma, a quote or a line break (the CSV is not quoted; `docs/dataset.md`).
+fn frame_name(path: Option<&Path>) -> Result<String> {
+    let name = match path {
+        Some(p) => p
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .with_context(|| format!("{}: not a file name", p.display()))?,
+        None => "sample.png".into(),
+    };
+    if name.contains([',', '"', '\n', '\r']) {
+        bail!("frame file name `{name}` contains a comma, quote or line break; rename it");
+    }
+    Ok(name)
 }
 
 /// One CSV row of 0/1 values.
@@ -181,10 +161,14 @@ pub fn run(opts: &Options) -> Result<String> {
     let mut pre: Box<Preprocessor<MAX_WIDTH, 8>> = Box::default();
     let mut selector = ColorSelector::new(follow);
     let mut csv = csv_header(opts.config.grid_width * opts.config.grid_height);
-    csv.push('\n');
+    csv.push_str(",frame\n");
+    let names = inputs
+        .iter()
+        .map(|(_, p)| frame_name(p.as_deref()))
+        .collect::<Result<Vec<_>>>()?;
     let mut printed = String::new();
     let bar = crate::progress::bar(inputs.len() as u64, "preprocess");
-    for (name, path) in &inputs {
+    for ((name, path), file_name) in inputs.iter().zip(&names) {
         let frame = match path {
             Some(p) => files::load(p, opts.raw)?,
             None => files::decode(Path::new("sample.png"), SAMPLE_FRAME)?,
@@ -200,6 +184,8 @@ pub fn run(opts: &Options) -> Result<String> {
         let grid = *processed.grid(pick).context("selected colour has a grid")?;
         let tree = &selected[pick];
         csv.push_str(&csv_row(&grid));
+        csv.push(',');
+        csv.push_str(file_name);
         csv.push('\n');
         if let Some(dir) = &opts.stages {
             write_stages(dir, name, &frame, tree, &opts.config, &grid)?;

@@ -28,7 +28,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use trajguide_core::control::RobotConfig;
 use trajguide_core::control::law::wheel_targets;
 use trajguide_core::hal::{Camera as _, Instant};
-use trajguide_core::{Config, Preprocessor, TreeSet};
+use trajguide_core::{Preprocessor, TreeSet};
 use trajguide_hal_linux::camera::Source;
 
 use crate::robot::interrupt::{INTERRUPTED, Interrupt};
@@ -65,6 +65,7 @@ pub fn run(o: &RecordOptions) -> Result<String> {
     if !(o.bad_seconds.is_finite() && o.bad_seconds > 0.0) {
         bail!("--bad-seconds {} must be positive", o.bad_seconds);
     }
+    o.robot.preprocess.config()?;
     let (robot, motor_settings) = settings::read(o.robot.config.as_deref())?;
     let trees = match &o.tree {
         Some(p) => super::sim::read_tree(p)?,
@@ -149,7 +150,7 @@ impl Recorder<'_> {
             .setup(&|| camera.now())
             .map_err(|e| anyhow!("motor setup on {}: {e}", self.motor.name()))?;
         let mut pre: Box<Preprocessor<640, 1, 5>> = Box::default();
-        let config = Config::new();
+        let config = self.o.robot.preprocess.config()?;
         let mut command = Command::default();
         let mut last_sent: Option<Instant> = None;
         let nl = self.teleop.newline();

@@ -14,6 +14,8 @@ use trajguide_core::{Config, TreeSet};
 use trajguide_hal_mock::sim::track::Track;
 use trajguide_hal_mock::sim::{Expert, Report, SimConfig, World};
 
+use crate::pipeline::{self, PreprocessArgs};
+
 /// Hand-made trees for the simulator's tape colours, named `sim_<colour>` (see the file's note).
 pub const SIM_TREES: &[u8] = include_bytes!("../../../assets/trees/sim_colors.json");
 
@@ -78,6 +80,8 @@ pub struct SimOptions {
     pub frames: Option<PathBuf>,
     /// Tape colour name.
     pub color: String,
+    /// The robot's preprocessing.
+    pub preprocess: PreprocessArgs,
 }
 
 /// Parses a track name.
@@ -132,6 +136,10 @@ pub fn run(o: &SimOptions) -> Result<String> {
     robot.v_max = o.speed;
     let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
     let controller = Controller::parse(&o.controller)?;
+    let config = o.preprocess.config()?;
+    if let Some(note) = controller.check(&config, &trees)? {
+        eprintln!("{note}");
+    }
     let mut world = World::new(track(&o.track)?, sim);
     if let Some(dir) = &o.frames {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -139,7 +147,7 @@ pub fn run(o: &SimOptions) -> Result<String> {
     let bar = crate::progress::bar(1000, "sim");
     let report = controller.drive(
         &mut world,
-        &trees,
+        (&config, &trees),
         &robot,
         |f: f32| bar.set_position((f * 1000.0) as u64),
         o.frames.as_deref(),
@@ -250,43 +258,64 @@ impl Controller {
         })
     }
 
-    /// Drives `world` once; `progress` sees the fraction done.
+    /// Checks a model against the pipeline before a run: a preprocessing mismatch is an
+    /// error; a model trained with another tree than the first of `trees` gives a note to
+    /// print once (see [`pipeline::check_model`]).
+    pub fn check(&self, config: &Config, trees: &TreeSet) -> Result<Option<String>> {
+        let tree = trees.trees().first().context("the tree set is empty")?;
+        match self {
+            Controller::Model(bytes) => {
+                let model = Model::parse(bytes).map_err(|e| anyhow::anyhow!("model: {e}"))?;
+                pipeline::check_model(&model, config, tree.name())
+            }
+            _ => Ok(None),
+        }
+    }
+
+    /// Drives `world` once with the preprocessing and trees of `pipeline`; `progress` sees
+    /// the fraction done.
     pub fn drive(
         &self,
         world: &mut World,
-        trees: &TreeSet,
+        pipeline: (&Config, &TreeSet),
         robot: &RobotConfig,
         progress: impl FnMut(f32),
         frames: Option<&std::path::Path>,
     ) -> Result<Report> {
+        let (config, trees) = pipeline;
+        if trees.trees().is_empty() {
+            bail!("the tree set is empty");
+        }
+        let run = Run {
+            config,
+            trees,
+            robot,
+            frames,
+        };
         Ok(match self {
-            Controller::Baseline => {
-                drive(world, Baseline::default(), trees, robot, progress, frames)
-            }
+            Controller::Baseline => run.drive(world, Baseline::default(), progress),
             Controller::Expert => {
                 let e = Expert::new(world.track.clone(), world.pose.clone(), *robot);
-                drive(world, e, trees, robot, progress, frames)
+                run.drive(world, e, progress)
             }
-            Controller::Model(bytes) => with_network(bytes, trees, |net| {
-                drive(world, net, trees, robot, progress, frames)
-            })?,
+            Controller::Model(bytes) => {
+                with_network(bytes, config, |net| run.drive(world, net, progress))?
+            }
         })
     }
 }
 
-/// Parses a `.tgm` model, checks it was trained with the default preprocessing and the first
-/// tree of `trees`, and hands `f` the fast engine of its precision (f32 or int8).
+/// Parses a `.tgm` model, checks it was trained with the preprocessing `config` (see
+/// [`pipeline::check_model`]; the tree is not checked), and hands `f` the fast engine of its
+/// precision (f32 or int8).
 pub fn with_network<R>(
     bytes: &[u8],
-    trees: &TreeSet,
+    config: &Config,
     f: impl FnOnce(Network<'_, '_>) -> R,
 ) -> Result<R> {
     let e = |e: trajguide_core::nn::NnError| anyhow::anyhow!("model: {e}");
     let model = Model::parse(bytes).map_err(e)?;
-    let tree = trees.trees().first().context("the tree set is empty")?;
-    model
-        .check_preprocess(&Config::new(), tree.name())
-        .map_err(e)?;
+    pipeline::check_model(&model, config, "")?;
     let int8 = model.is_int8();
     let mut is = vec![
         0i32;
@@ -312,42 +341,46 @@ pub fn with_network<R>(
     Ok(f(net))
 }
 
-fn drive<S: Steer>(
-    world: &mut World,
-    steer: S,
-    trees: &TreeSet,
-    robot: &RobotConfig,
-    progress: impl FnMut(f32),
-    frames: Option<&std::path::Path>,
-) -> Report {
-    let mut guide: Box<Guide<S, 640, 1, 5>> = Box::new(Guide::new(
-        Config::new(),
-        trees.clone(),
-        Follow::Index(0),
-        steer,
-        *robot,
-    ));
-    let (w, h) = world.config.image;
-    let mut pre: Box<trajguide_core::Preprocessor<640, 1, 5>> = Box::default();
-    let mut save = |n: u32, rgb: &[u8]| {
-        // Every 6th frame (one per second at the default rate), the first 60 of them.
-        let Some(dir) = frames.filter(|_| n.is_multiple_of(6) && n < 360) else {
-            return;
+/// What one simulated run needs besides the world and the steering.
+struct Run<'a> {
+    config: &'a Config,
+    trees: &'a TreeSet,
+    robot: &'a RobotConfig,
+    frames: Option<&'a std::path::Path>,
+}
+
+impl Run<'_> {
+    fn drive<S: Steer>(&self, world: &mut World, steer: S, progress: impl FnMut(f32)) -> Report {
+        let mut guide: Box<Guide<S, 640, 1, 5>> = Box::new(Guide::new(
+            *self.config,
+            self.trees.clone(),
+            Follow::Index(0),
+            steer,
+            *self.robot,
+        ));
+        let (w, h) = world.config.image;
+        let mut pre: Box<trajguide_core::Preprocessor<640, 1, 5>> = Box::default();
+        let mut save = |n: u32, rgb: &[u8]| {
+            // Every 6th frame (one per second at the default rate), the first 60 of them.
+            let Some(dir) = self.frames.filter(|_| n.is_multiple_of(6) && n < 360) else {
+                return;
+            };
+            if let Some(img) = RgbImage::from_raw(w as u32, h as u32, rgb.to_vec()) {
+                let _ = crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}.png")));
+            }
+            // The grid the robot sees in that frame, through the same preprocessing.
+            if let Ok(frame) =
+                trajguide_core::Frame::new(rgb, w, h, trajguide_core::PixelFormat::Rgb888)
+                && let Ok(out) = pre.process(&frame, &self.trees.trees()[..1], self.config)
+                && let Some(grid) = out.grid(0)
+            {
+                let img = crate::pictures::grid_image(grid, 12);
+                let _ =
+                    crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}_grid.png")));
+            }
         };
-        if let Some(img) = RgbImage::from_raw(w as u32, h as u32, rgb.to_vec()) {
-            let _ = crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}.png")));
-        }
-        // The grid the robot sees in that frame, through the same preprocessing.
-        if let Ok(frame) =
-            trajguide_core::Frame::new(rgb, w, h, trajguide_core::PixelFormat::Rgb888)
-            && let Ok(out) = pre.process(&frame, &trees.trees()[..1], &Config::new())
-            && let Some(grid) = out.grid(0)
-        {
-            let img = crate::pictures::grid_image(grid, 12);
-            let _ = crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}_grid.png")));
-        }
-    };
-    world.run(&mut guide, robot, progress, &mut save)
+        world.run(&mut guide, self.robot, progress, &mut save)
+    }
 }
 
 /// REPORT.json.

@@ -9,11 +9,13 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
+use trajguide_core::TreeSet;
 use trajguide_core::control::RobotConfig;
-use trajguide_hal_mock::sim::{SimConfig, World};
+use trajguide_hal_mock::sim::{SimConfig, World, tape_colour};
 
-use super::sim::{Controller, default_tree, track};
+use super::sim::{Controller, default_tree, read_tree, track};
+use crate::pipeline::PreprocessArgs;
 
 /// A named test condition.
 #[derive(Clone, Copy, Debug)]
@@ -101,6 +103,52 @@ pub struct SuiteOptions {
     pub conditions: Vec<String>,
     /// Write every run's result here (JSON).
     pub report: Option<PathBuf>,
+    /// Tape colours (yellow, blue, red, green, black); every condition runs in each.
+    pub colors: Vec<String>,
+    /// Tree set to follow each colour with: the tree named like the colour, or the only tree
+    /// of a one-tree file. Default: the shipped yellow tree, the hand-made ones for the others.
+    pub tree: Option<PathBuf>,
+    /// The robot's preprocessing.
+    pub preprocess: PreprocessArgs,
+}
+
+impl Default for SuiteOptions {
+    fn default() -> Self {
+        SuiteOptions {
+            tracks: 20,
+            first_seed: 5000,
+            controllers: vec!["mlp".into()],
+            conditions: vec!["full".into()],
+            report: None,
+            colors: vec!["yellow".into()],
+            tree: None,
+            preprocess: PreprocessArgs::default(),
+        }
+    }
+}
+
+/// The one-tree set that follows tape of `color` (see [`SuiteOptions::tree`]).
+pub fn tree_for(color: &str, file: Option<&std::path::Path>) -> Result<TreeSet> {
+    let Some(path) = file else {
+        return default_tree(color);
+    };
+    let all = read_tree(path)?;
+    let tree = match all.get(color) {
+        Some((_, t)) => t.clone(),
+        None if all.trees().len() == 1 => all.trees()[0].clone(),
+        None => bail!(
+            "{}: no tree named `{color}` (it has {})",
+            path.display(),
+            all.trees()
+                .iter()
+                .map(|t| t.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    let mut one = TreeSet::new();
+    one.push(tree).map_err(|(_, e)| anyhow::anyhow!("{e}"))?;
+    Ok(one)
 }
 
 /// One run's result.
@@ -110,6 +158,8 @@ pub struct Run {
     pub controller: String,
     /// Condition name.
     pub condition: &'static str,
+    /// Tape colour.
+    pub color: String,
     /// Track seed.
     pub seed: u64,
     /// Lap completed.
@@ -122,8 +172,10 @@ pub struct Run {
     pub stops: Vec<String>,
 }
 
-/// Runs every controller on every track in every condition, on all cores.
-pub fn runs(o: &SuiteOptions) -> Result<Vec<Run>> {
+/// Runs every controller on every track in every condition and colour, on all cores; also
+/// returns the notes of [`Controller::check`] (a model driven with another tree).
+pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
+    let mut notes = Vec::new();
     let controllers: Vec<(String, Controller)> = o
         .controllers
         .iter()
@@ -134,16 +186,31 @@ pub fn runs(o: &SuiteOptions) -> Result<Vec<Run>> {
         .iter()
         .map(|n| condition(n))
         .collect::<Result<_>>()?;
-    if o.tracks == 0 || controllers.is_empty() || conditions.is_empty() {
-        bail!("nothing to run: give --tracks, --controllers and --conditions");
+    if o.tracks == 0 || controllers.is_empty() || conditions.is_empty() || o.colors.is_empty() {
+        bail!("nothing to run: give --tracks, --controllers, --conditions and --colors");
     }
-    let trees = default_tree("yellow")?;
+    let config = o.preprocess.config()?;
+    let mut colors = Vec::new();
+    for name in &o.colors {
+        let tape = tape_colour(name).with_context(|| {
+            format!("colour `{name}` is not one of yellow, blue, red, green, black")
+        })?;
+        let trees = tree_for(name, o.tree.as_deref())?;
+        for (_, controller) in &controllers {
+            if let Some(note) = controller.check(&config, &trees)? {
+                notes.push(note);
+            }
+        }
+        colors.push((name.clone(), tape, trees));
+    }
     let robot = RobotConfig::default();
     let mut jobs = Vec::new();
     for (ci, _) in controllers.iter().enumerate() {
-        for c in &conditions {
-            for k in 0..o.tracks {
-                jobs.push((ci, *c, o.first_seed + k as u64));
+        for k in 0..colors.len() {
+            for c in &conditions {
+                for t in 0..o.tracks {
+                    jobs.push((ci, k, *c, o.first_seed + t as u64));
+                }
             }
         }
     }
@@ -157,13 +224,18 @@ pub fn runs(o: &SuiteOptions) -> Result<Vec<Run>> {
             scope.spawn(|| {
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(ci, c, seed)) = jobs.get(i) else {
+                    let Some(&(ci, k, c, seed)) = jobs.get(i) else {
                         break;
                     };
                     let (name, controller) = &controllers[ci];
+                    let (color, tape, trees) = &colors[k];
                     let outcome = track(&format!("random:{seed}")).and_then(|t| {
-                        let mut world = World::new(t, sim_config(&c, seed));
-                        controller.drive(&mut world, &trees, &robot, |_| {}, None)
+                        let sim = SimConfig {
+                            tape: *tape,
+                            ..sim_config(&c, seed)
+                        };
+                        let mut world = World::new(t, sim);
+                        controller.drive(&mut world, (&config, trees), &robot, |_| {}, None)
                     });
                     match outcome {
                         Ok(r) => results.lock().expect("no panics").push((
@@ -171,6 +243,7 @@ pub fn runs(o: &SuiteOptions) -> Result<Vec<Run>> {
                             Run {
                                 controller: name.clone(),
                                 condition: c.name,
+                                color: color.clone(),
                                 seed,
                                 completed: r.completed,
                                 mean_cte_m: r.mean_cte_m,
@@ -194,7 +267,8 @@ pub fn runs(o: &SuiteOptions) -> Result<Vec<Run>> {
     }
     let mut results = results.into_inner().expect("no panics");
     results.sort_by_key(|r| r.0);
-    Ok(results.into_iter().map(|r| r.1).collect())
+    notes.dedup();
+    Ok((results.into_iter().map(|r| r.1).collect(), notes))
 }
 
 /// The table: completion and mean cross-track error per controller and condition.
@@ -202,26 +276,27 @@ pub fn table(runs: &[Run]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<12} {:<14} {:>14} {:>14} {:>13}",
-        "controller", "condition", "completed", "mean CTE (cm)", "max CTE (cm)"
+        "{:<12} {:<7} {:<14} {:>14} {:>14} {:>13}",
+        "controller", "colour", "condition", "completed", "mean CTE (cm)", "max CTE (cm)"
     );
-    let mut keys: Vec<(&str, &str)> = Vec::new();
+    let mut keys: Vec<(&str, &str, &str)> = Vec::new();
     for r in runs {
-        if !keys.contains(&(&r.controller, r.condition)) {
-            keys.push((&r.controller, r.condition));
+        let key = (r.controller.as_str(), r.color.as_str(), r.condition);
+        if !keys.contains(&key) {
+            keys.push(key);
         }
     }
-    for (ctl, cond) in keys {
+    for (ctl, color, cond) in keys {
         let group: Vec<&Run> = runs
             .iter()
-            .filter(|r| r.controller == ctl && r.condition == cond)
+            .filter(|r| r.controller == ctl && r.color == color && r.condition == cond)
             .collect();
         let done = group.iter().filter(|r| r.completed).count();
         let mean = group.iter().map(|r| r.mean_cte_m).sum::<f32>() / group.len() as f32;
         let max = group.iter().map(|r| r.max_cte_m).fold(0.0, f32::max);
         let _ = writeln!(
             s,
-            "{ctl:<12} {cond:<14} {:>14} {:>14.1} {:>13.1}",
+            "{ctl:<12} {color:<7} {cond:<14} {:>14} {:>14.1} {:>13.1}",
             format!(
                 "{done}/{} ({:.0} %)",
                 group.len(),
@@ -236,13 +311,17 @@ pub fn table(runs: &[Run]) -> String {
 
 /// Runs the command.
 pub fn run(o: &SuiteOptions) -> Result<String> {
-    let runs = runs(o)?;
+    let (runs, notes) = runs(o)?;
+    for note in notes {
+        eprintln!("{note}");
+    }
     if let Some(p) = &o.report {
         let json: Vec<serde_json::Value> = runs
             .iter()
             .map(|r| {
                 serde_json::json!({
-                    "controller": r.controller, "condition": r.condition, "track": r.seed,
+                    "controller": r.controller, "condition": r.condition, "color": r.color,
+                    "track": r.seed,
                     "completed": r.completed, "mean_cte_m": r.mean_cte_m,
                     "max_cte_m": r.max_cte_m, "stops": r.stops,
                 })
@@ -260,8 +339,9 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
     for r in runs.iter().filter(|r| !r.completed) {
         let _ = writeln!(
             s,
-            "not completed: {} {} random:{}: {}",
+            "not completed: {} {} {} random:{}: {}",
             r.controller,
+            r.color,
             r.condition,
             r.seed,
             r.stops.join("; ")

@@ -44,6 +44,9 @@ pub struct RobotArgs {
     /// Stop after this many frames.
     #[arg(long)]
     pub frames: Option<u64>,
+    /// The preprocessing (must match the model's; `inspect` shows a model's).
+    #[command(flatten)]
+    pub preprocess: crate::pipeline::PreprocessArgs,
 }
 
 impl RobotArgs {

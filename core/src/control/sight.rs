@@ -1,0 +1,337 @@
+//! Is there a line in this grid? "Some cell set" is not enough: a vignetted lens, a dark floor
+//! patch or an object of the tape's hue also set cells, and a guide that took them for a line
+//! would steer at it instead of entering "line lost".
+//!
+//! [`LineRule::judge`] calls the line seen when the grid is not too full and at least one
+//! 8-connected group of set cells looks like a piece of tape: large enough, and either
+//! elongated (the ratio of the axes of its second moments) or sparse in its bounding box (a
+//! curve or a crossing, whose cells spread over a large box). Blobs — a lens corner, a floor
+//! patch, a box — are compact on both counts. The defaults come from simulated and real frames
+//! with and without tape (`docs/line-rule.md`).
+
+use crate::preprocess::{Grid, MAX_GRID_SIDE};
+
+/// The thresholds of the "line seen" decision; in `robot.json` as `"line": {...}`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[serde(default)]
+#[non_exhaustive]
+pub struct LineRule {
+    /// More than this fraction of the cells set is not a line (0..=1; 1 turns the test off).
+    pub max_fill: f32,
+    /// Fewest cells in a group that can be a line.
+    pub min_cells: u16,
+    /// A group whose long axis is at least this many times its short axis is a line.
+    pub min_elongation: f32,
+    /// ... or whose cells fill at most this fraction of `w² + h²` of its bounding box.
+    pub max_density: f32,
+}
+
+impl Default for LineRule {
+    fn default() -> LineRule {
+        LineRule {
+            max_fill: 0.3,
+            min_cells: 4,
+            min_elongation: 2.0,
+            max_density: 0.2,
+        }
+    }
+}
+
+/// What [`LineRule::judge`] decided about one grid.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Sight {
+    /// A group of cells shaped like a line.
+    Seen,
+    /// No cell set.
+    Empty,
+    /// Too many cells set (percent of the grid).
+    TooFull {
+        /// Cells set, percent.
+        percent: u8,
+    },
+    /// No group of cells has the size and shape of a line.
+    NoLineShape {
+        /// Cells in the largest group.
+        largest: u16,
+        /// Groups found.
+        groups: u16,
+    },
+}
+
+impl Sight {
+    /// Whether the line is seen.
+    pub fn is_seen(self) -> bool {
+        self == Sight::Seen
+    }
+}
+
+impl core::fmt::Display for Sight {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            Sight::Seen => f.write_str("line seen"),
+            Sight::Empty => f.write_str("no line cells"),
+            Sight::TooFull { percent } => {
+                write!(f, "grid implausible as a line: {percent} % set")
+            }
+            Sight::NoLineShape { largest, groups } => write!(
+                f,
+                "grid implausible as a line: {groups} groups, the largest {largest} cells, none line-shaped"
+            ),
+        }
+    }
+}
+
+/// Shape of one connected group of cells.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Group {
+    /// Cells.
+    pub cells: u16,
+    /// Long axis over short axis of its second moments (1 for a disc or square).
+    pub elongation: f32,
+    /// `cells / (w² + h²)` of its bounding box.
+    pub density: f32,
+}
+
+impl LineRule {
+    /// Checks every value is finite and in range; the name of the first that is not.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        if !(self.max_fill.is_finite() && self.max_fill > 0.0 && self.max_fill <= 1.0) {
+            return Err("line.max_fill");
+        }
+        if !(self.min_elongation.is_finite() && self.min_elongation >= 1.0) {
+            return Err("line.min_elongation");
+        }
+        if !(self.max_density.is_finite() && self.max_density >= 0.0) {
+            return Err("line.max_density");
+        }
+        Ok(())
+    }
+
+    /// Whether `group` can be a piece of line.
+    pub fn is_line(&self, group: &Group) -> bool {
+        group.cells >= self.min_cells
+            && (group.elongation >= self.min_elongation || group.density <= self.max_density)
+    }
+
+    /// Decides whether `grid` shows a line.
+    pub fn judge(&self, grid: &Grid) -> Sight {
+        let ones = grid.count_ones() as usize;
+        if ones == 0 {
+            return Sight::Empty;
+        }
+        let fill = ones as f32 / grid.len() as f32;
+        if fill > self.max_fill {
+            return Sight::TooFull {
+                percent: (100.0 * fill).round() as u8,
+            };
+        }
+        let (mut largest, mut groups) = (0u16, 0u16);
+        let seen = for_each_group(grid, |g| {
+            largest = largest.max(g.cells);
+            groups = groups.saturating_add(1);
+            self.is_line(g)
+        });
+        if seen {
+            Sight::Seen
+        } else {
+            Sight::NoLineShape { largest, groups }
+        }
+    }
+}
+
+/// Calls `f` with each 8-connected group of set cells, top row first, until it returns true;
+/// returns whether it did. Needs no allocation: groups grow by row-wise bit dilation.
+pub fn for_each_group(grid: &Grid, mut f: impl FnMut(&Group) -> bool) -> bool {
+    let (w, h) = (grid.width(), grid.height());
+    let row_mask = if w == 64 { u64::MAX } else { (1u64 << w) - 1 };
+    let mut rest = [0u64; MAX_GRID_SIDE];
+    for (y, row) in rest.iter_mut().enumerate().take(h) {
+        for x in 0..w {
+            *row |= u64::from(grid.get(x, y)) << x;
+        }
+    }
+    while let Some(y0) = rest[..h].iter().position(|&r| r != 0) {
+        let mut group = [0u64; MAX_GRID_SIDE];
+        group[y0] = rest[y0] & rest[y0].wrapping_neg();
+        // Grow until nothing changes; each sweep reaches at least one more row or cell.
+        loop {
+            let mut changed = false;
+            for y in 0..h {
+                let mut near = group[y];
+                if y > 0 {
+                    near |= group[y - 1];
+                }
+                if y + 1 < h {
+                    near |= group[y + 1];
+                }
+                let grown = (near | (near << 1) | (near >> 1)) & row_mask & rest[y];
+                if grown != group[y] {
+                    group[y] = grown;
+                    changed = true;
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+        let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) =
+            (0f32, 0f32, 0f32, 0f32, 0f32, 0f32);
+        let (mut x_lo, mut x_hi, mut y_lo, mut y_hi) = (w, 0, h, 0);
+        for y in 0..h {
+            rest[y] &= !group[y];
+            let mut bits = group[y];
+            if bits != 0 {
+                y_lo = y_lo.min(y);
+                y_hi = y;
+                x_lo = x_lo.min(bits.trailing_zeros() as usize);
+                x_hi = x_hi.max(63 - bits.leading_zeros() as usize);
+            }
+            while bits != 0 {
+                let x = bits.trailing_zeros() as f32;
+                bits &= bits - 1;
+                let yf = y as f32;
+                n += 1.0;
+                sx += x;
+                sy += yf;
+                sxx += x * x;
+                syy += yf * yf;
+                sxy += x * yf;
+            }
+        }
+        // Second moments about the centre, plus a cell's own extent (1/12) so that a line one
+        // cell wide has a finite elongation.
+        let (mx, my) = (sx / n, sy / n);
+        let a = sxx / n - mx * mx + 1.0 / 12.0;
+        let c = syy / n - my * my + 1.0 / 12.0;
+        let b = sxy / n - mx * my;
+        let half = 0.5 * (a + c);
+        let d = (0.25 * (a - c) * (a - c) + b * b).sqrt();
+        let elongation = ((half + d) / (half - d).max(1e-6)).sqrt();
+        let (bw, bh) = ((x_hi + 1 - x_lo) as f32, (y_hi + 1 - y_lo) as f32);
+        let group = Group {
+            cells: n as u16,
+            elongation,
+            density: n / (bw * bw + bh * bh),
+        };
+        if f(&group) {
+            return true;
+        }
+    }
+    false
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(rows: &[&str]) -> Grid {
+        let mut g = Grid::new(rows[0].len(), rows.len());
+        for (y, r) in rows.iter().enumerate() {
+            for (x, c) in r.bytes().enumerate() {
+                g.set_bit(y * rows[0].len() + x, c == b'#');
+            }
+        }
+        g
+    }
+
+    fn groups(g: &Grid) -> heapless::Vec<Group, 16> {
+        let mut v = heapless::Vec::new();
+        for_each_group(g, |grp| {
+            let _ = v.push(*grp);
+            false
+        });
+        v
+    }
+
+    #[test]
+    fn groups_are_8_connected_and_measured() {
+        let g = grid(&[
+            "#.......", //
+            ".#....##", //
+            "..#...##", //
+            "........", //
+            "...#....",
+        ]);
+        let v = groups(&g);
+        assert_eq!(
+            v.iter().map(|g| g.cells).collect::<heapless::Vec<u16, 4>>(),
+            [3, 4, 1]
+        );
+        // A diagonal of three cells: elongated; a 2x2 square: not at all.
+        assert!(v[0].elongation > 3.0, "{:?}", v[0]);
+        assert!((v[1].elongation - 1.0).abs() < 1e-4, "{:?}", v[1]);
+        assert!((v[1].density - 4.0 / 8.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_line_is_seen_and_blobs_and_floods_are_not() {
+        let rule = LineRule::default();
+        let mut line = Grid::new(32, 32);
+        let mut blob = Grid::new(32, 32);
+        let mut flood = Grid::new(32, 32);
+        for y in 0..32 {
+            for x in 0..32 {
+                let i = y * 32 + x;
+                // A tape two or three cells wide, leaning right towards the top.
+                line.set_bit(i, (14 + (31 - y) / 4..17 + (31 - y) / 4).contains(&x));
+                // A lens corner: a quarter disc of radius 10.
+                blob.set_bit(i, x * x + y * y < 100);
+                flood.set_bit(i, (x + y) % 2 == 0);
+            }
+        }
+        assert_eq!(rule.judge(&line), Sight::Seen);
+        assert!(
+            matches!(rule.judge(&blob), Sight::NoLineShape { groups: 1, .. }),
+            "{}",
+            rule.judge(&blob)
+        );
+        assert_eq!(rule.judge(&flood), Sight::TooFull { percent: 50 });
+        assert_eq!(rule.judge(&Grid::new(32, 32)), Sight::Empty);
+        // The blob beside the line does not hide it.
+        let mut both = line;
+        for i in 0..1024 {
+            if blob.bit(i) {
+                both.set_bit(i, true);
+            }
+        }
+        assert_eq!(rule.judge(&both), Sight::Seen);
+    }
+
+    #[test]
+    fn a_u_turn_is_sparse_enough_to_be_a_line() {
+        // A hairpin: two legs joined at the top, three cells wide each.
+        let mut g = Grid::new(32, 32);
+        for y in 8..32 {
+            for x in (8..11).chain(20..23) {
+                g.set_bit(y * 32 + x, true);
+            }
+        }
+        for y in 5..8 {
+            for x in 8..23 {
+                g.set_bit(y * 32 + x, true);
+            }
+        }
+        let v = groups(&g);
+        assert_eq!(v.len(), 1);
+        assert!(v[0].elongation < 2.0 && v[0].density < 0.2, "{:?}", v[0]);
+        assert_eq!(LineRule::default().judge(&g), Sight::Seen);
+    }
+
+    #[test]
+    fn full_width_rows_and_bad_settings() {
+        let mut g = Grid::new(64, 2);
+        for i in 0..64 {
+            g.set_bit(i, true);
+        }
+        let v = groups(&g);
+        assert_eq!((v.len(), v[0].cells), (1, 64));
+        let bad = LineRule {
+            max_fill: 0.0,
+            ..LineRule::default()
+        };
+        assert_eq!(bad.validate(), Err("line.max_fill"));
+        assert_eq!(LineRule::default().validate(), Ok(()));
+    }
+}

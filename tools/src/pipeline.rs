@@ -1,0 +1,149 @@
+//! The preprocessing settings every command that makes or reads grids shares (`--blur`,
+//! `--binarize`, `--grid`, `--roi`), and the check of a model against them.
+//!
+//! A model file records the grid size, blur, binarisation threshold and region of interest it
+//! was trained with; a pipeline that differs in any of them is refused, with both values and
+//! the option that fixes it. The colour tree is only recorded: a tree is the per-colour
+//! adapter, so following another tape colour with a newly learned tree is expected, and only
+//! gets a note (`docs/models.md`).
+
+use anyhow::{Context, Result, bail};
+use trajguide_core::Config;
+use trajguide_core::nn::format::{PreprocessSettings, Setting};
+use trajguide_core::nn::{Model, NnError};
+use trajguide_core::preprocess::{Blur, MAX_GRID_SIDE, Roi};
+
+/// `--blur`, `--binarize`, `--grid` and `--roi`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct PreprocessArgs {
+    /// Gaussian blur kernel size: 1 (none), 3, 5 or 7.
+    #[arg(long, default_value_t = 5)]
+    pub blur: usize,
+    /// A grid cell is 1 when its 8-bit area mean is greater than this.
+    #[arg(long, default_value_t = 127)]
+    pub binarize: u8,
+    /// Grid size, WxH.
+    #[arg(long, default_value = "32x32")]
+    pub grid: String,
+    /// Region of interest, x,y,w,h in pixels (default: the whole frame).
+    #[arg(long)]
+    pub roi: Option<String>,
+}
+
+impl Default for PreprocessArgs {
+    fn default() -> Self {
+        PreprocessArgs {
+            blur: 5,
+            binarize: 127,
+            grid: "32x32".into(),
+            roi: None,
+        }
+    }
+}
+
+impl PreprocessArgs {
+    /// The pipeline configuration these options ask for.
+    pub fn config(&self) -> Result<Config> {
+        let (w, h) = parse_grid(&self.grid)?;
+        Ok(Config::new()
+            .with_blur(parse_blur(self.blur)?)
+            .with_threshold(self.binarize)
+            .with_grid(w, h)
+            .with_roi(self.roi.as_deref().map(parse_roi).transpose()?))
+    }
+
+    /// The settings to record in a model file.
+    pub fn settings(&self) -> Result<PreprocessSettings> {
+        let settings = PreprocessSettings::of(&self.config()?);
+        if let Some(r) = settings.roi
+            && [r.x, r.y, r.width, r.height]
+                .iter()
+                .any(|&v| v > u16::MAX as usize)
+        {
+            bail!(
+                "region {} does not fit a model file (at most 65535 per value)",
+                self.roi.as_deref().unwrap_or("")
+            );
+        }
+        Ok(settings)
+    }
+}
+
+/// Parses `x,y,w,h` (pixels, width and height at least 1).
+pub fn parse_roi(s: &str) -> Result<Roi> {
+    let bad = || format!("region `{s}` is not x,y,w,h in pixels");
+    let v: Vec<usize> = s
+        .split(',')
+        .map(|p| p.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .with_context(bad)?;
+    match v[..] {
+        [x, y, width, height] if width > 0 && height > 0 => Ok(Roi {
+            x,
+            y,
+            width,
+            height,
+        }),
+        [_, _, _, _] => bail!("region `{s}` is empty: width and height must be at least 1"),
+        _ => bail!(bad()),
+    }
+}
+
+/// Parses a blur kernel size.
+pub fn parse_blur(k: usize) -> Result<Blur> {
+    Blur::from_size(k).with_context(|| format!("blur size {k} is not one of 1, 3, 5, 7"))
+}
+
+/// Parses `WxH` (each 1..=64).
+pub fn parse_grid(s: &str) -> Result<(usize, usize)> {
+    let bad = || format!("grid `{s}` is not WxH (e.g. 32x32)");
+    let (w, h) = s.split_once(['x', 'X']).with_context(bad)?;
+    let (w, h): (usize, usize) = (
+        w.trim().parse().with_context(bad)?,
+        h.trim().parse().with_context(bad)?,
+    );
+    if !(1..=MAX_GRID_SIDE).contains(&w) || !(1..=MAX_GRID_SIDE).contains(&h) {
+        bail!("grid `{s}` must be between 1x1 and {MAX_GRID_SIDE}x{MAX_GRID_SIDE}");
+    }
+    Ok((w, h))
+}
+
+/// The option that sets `setting`.
+fn option(setting: Setting) -> &'static str {
+    match setting {
+        Setting::Grid => "--grid",
+        Setting::Blur => "--blur",
+        Setting::Threshold => "--binarize",
+        Setting::Roi => "--roi",
+    }
+}
+
+/// Checks `model` against the pipeline's `config`: a mismatch is an error naming both values
+/// and the option to change; a tree other than the one the model was trained with gives the
+/// note returned (`None` when they agree or the model records no tree).
+pub fn check_model(model: &Model<'_>, config: &Config, tree: &str) -> Result<Option<String>> {
+    if let Err(e) = model.check_preprocess(config) {
+        let NnError::PreprocessMismatch {
+            setting, model: m, ..
+        } = e
+        else {
+            bail!("model: {e}");
+        };
+        let mut value = String::new();
+        setting
+            .write_value(&m, &mut value)
+            .expect("writing to a String cannot fail");
+        let fix = match (setting, m.roi) {
+            (Setting::Roi, None) => "drop --roi".to_owned(),
+            _ => format!("run with {} {value}", option(setting)),
+        };
+        bail!("model: {e}; {fix}, or retrain the model");
+    }
+    Ok((!model.tree().is_empty() && model.tree() != tree).then(|| {
+        format!(
+            "note: the model was trained with colour tree `{}`; following `{tree}` (a tree is \
+             the per-colour adapter, so this is expected for another tape colour)",
+            model.tree()
+        )
+    }))
+}
