@@ -7,10 +7,13 @@
 //! - here — differential-drive physics with motor lag and limits, the expert demonstrator (pure
 //!   pursuit on the ground truth), and the run loop with its metrics.
 //!
-//! Floors can be concrete, wood or tiles, lit with a gradient and shadows; frames can be RGB or
-//! YUYV (as a D415 delivers them) and arrive after a configurable latency.
+//! Floors can be concrete, wood or tiles, lit with a gradient and shadows; the tape can have gaps
+//! or be left out; the lens can vignette; frames can be RGB or YUYV (as a D415 delivers them)
+//! and arrive after a configurable latency. [`survey`] makes varied still scenes with their
+//! ground-truth masks.
 
 pub mod render;
+pub mod survey;
 pub mod track;
 
 use std::cell::Cell;
@@ -80,6 +83,49 @@ pub struct SimConfig {
     pub yuyv: bool,
     /// Time from capture until the frame reaches the guide (s).
     pub latency_s: f32,
+    /// Lens vignetting strength, 0..=1 (see [`CameraModel::vignette`]): 0 = none (the
+    /// default), 1 = black corners.
+    pub vignette: f32,
+    /// Fraction of the track's length with the tape removed, 0..=0.9, in gaps 5–20 cm long
+    /// placed from `seed` (see [`render::Tape::gaps`]); the ground-truth mask has no tape there.
+    /// 0 = unbroken tape (the default).
+    pub gaps: f32,
+    /// Lay no tape at all: the floor, clutter and occluders stay, the mask is all black (for
+    /// "phantom line" frames). Default `false`.
+    pub no_tape: bool,
+}
+
+/// A [`SimConfig`] value out of its range.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ConfigError {
+    /// `vignette` is negative, above 1 or not finite.
+    Vignette(f32),
+    /// `gaps` is negative, above 0.9 or not finite.
+    Gaps(f32),
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ConfigError::Vignette(v) => write!(f, "vignette strength {v} is not in 0..=1"),
+            ConfigError::Gaps(v) => write!(f, "tape gap fraction {v} is not in 0..=0.9"),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+impl SimConfig {
+    /// Checks the values that have a range: `vignette` in 0..=1, `gaps` in 0..=0.9.
+    pub fn check(&self) -> Result<(), ConfigError> {
+        if !(0.0..=1.0).contains(&self.vignette) {
+            return Err(ConfigError::Vignette(self.vignette));
+        }
+        if !(0.0..=0.9).contains(&self.gaps) {
+            return Err(ConfigError::Gaps(self.gaps));
+        }
+        Ok(())
+    }
 }
 
 impl Default for SimConfig {
@@ -103,6 +149,9 @@ impl Default for SimConfig {
             look: render::Look::default(),
             yuyv: false,
             latency_s: 0.0,
+            vignette: 0.0,
+            gaps: 0.0,
+            no_tape: false,
         }
     }
 }
@@ -274,13 +323,18 @@ impl World {
             config.clutter,
             config.occlusion,
             &config.look,
+            render::Tape {
+                gaps: config.gaps,
+                laid: !config.no_tape,
+            },
         );
-        let camera_model = CameraModel::d415(
+        let mut camera_model = CameraModel::d415(
             config.image.0,
             config.image.1,
             config.mount.0,
             config.mount.1,
         );
+        camera_model.vignette = config.vignette;
         let pose = Rc::new(Cell::new(track.start()));
         World {
             track: Rc::new(track),
@@ -290,6 +344,11 @@ impl World {
             pose,
             wheels: WheelSpeeds::ZERO,
         }
+    }
+
+    /// The floor (texture, ground-truth tape and gaps).
+    pub fn floor(&self) -> &Floor {
+        &self.floor
     }
 
     /// Renders the camera's view from the current pose into `out` (RGB).
@@ -429,6 +488,18 @@ impl World {
             ));
         }
         report
+    }
+}
+
+/// Uniform numbers in `0..1` from `seed` (xorshift), the stream the dataset generators draw
+/// their conditions from.
+pub fn uniform(seed: u64) -> impl FnMut() -> f32 {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f32 / (1u64 << 53) as f32
     }
 }
 

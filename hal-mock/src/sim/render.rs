@@ -29,6 +29,68 @@ pub struct Look {
     pub shadows: usize,
 }
 
+/// How the tape is laid along the track.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tape {
+    /// Fraction of the track's length with no tape, 0..=0.9: the tape is cut into pieces with
+    /// gaps 5–20 cm long between them (shorter only when the whole removed length is under
+    /// 5 cm), placed from the floor's seed. 0 = unbroken tape.
+    pub gaps: f32,
+    /// Whether there is tape at all; `false` leaves the floor, clutter and occluders as they
+    /// would be (the track still places them) with no tape, for frames that must show no line.
+    pub laid: bool,
+}
+
+impl Default for Tape {
+    fn default() -> Tape {
+        Tape {
+            gaps: 0.0,
+            laid: true,
+        }
+    }
+}
+
+/// Arc-length intervals `(start, end)` (m) of the gaps: `gaps` of `length` removed in pieces
+/// 5–20 cm long, `start` in `0..length`, `end` possibly past `length` (the interval wraps).
+fn gap_intervals(length: f32, gaps: f32, rnd: &mut impl FnMut() -> f32) -> Vec<(f32, f32)> {
+    let removed = gaps.clamp(0.0, 0.9) * length;
+    if removed <= 0.0 {
+        return Vec::new();
+    }
+    let (lo, hi) = (0.05f32, 0.20f32);
+    let fewest = (removed / hi).ceil().max(1.0);
+    let most = (removed / lo).floor().max(fewest);
+    let n = (removed / 0.125).round().clamp(fewest, most) as usize;
+    // Equal gaps, then random transfers between pairs that keep every gap within 5–20 cm.
+    let mut len = vec![removed / n as f32; n];
+    for _ in 0..4 * n {
+        let (a, b) = (
+            (rnd() * n as f32) as usize % n,
+            (rnd() * n as f32) as usize % n,
+        );
+        let room = (len[a] - lo).min(hi - len[b]).max(0.0);
+        let d = rnd() * room;
+        len[a] -= d;
+        len[b] += d;
+    }
+    // Tape pieces between the gaps, of random relative lengths.
+    let weights: Vec<f32> = (0..n).map(|_| 0.5 + rnd()).collect();
+    let total: f32 = weights.iter().sum();
+    let mut s = rnd() * length;
+    let mut out = Vec::with_capacity(n);
+    for (g, w) in len.iter().zip(&weights) {
+        out.push((s % length, s % length + g));
+        s += g + (length - removed) * w / total;
+    }
+    out
+}
+
+/// Whether arc length `s` (m, `0..length`) falls in one of `gaps`.
+pub fn in_gap(gaps: &[(f32, f32)], s: f32, length: f32) -> bool {
+    gaps.iter()
+        .any(|&(a, b)| (s >= a && s < b) || (s + length >= a && s + length < b))
+}
+
 /// The floor as a top-down RGB texture.
 pub struct Floor {
     origin: (f32, f32),
@@ -39,6 +101,8 @@ pub struct Floor {
     concrete: [u8; 3],
     /// Ground truth: which texels show tape (after clutter and occluders are painted).
     tape_mask: Vec<bool>,
+    /// Arc-length intervals of the track with no tape (see [`Tape::gaps`]).
+    gaps: Vec<(f32, f32)>,
 }
 
 fn hash(mut x: u64) -> u64 {
@@ -68,11 +132,13 @@ impl Floor {
             clutter,
             occlusion,
             &Look::default(),
+            Tape::default(),
         )
     }
 
-    /// [`Floor::new`] with a floor material and lighting: a gradient across the floor and
-    /// shadows (both baked into the texture).
+    /// [`Floor::new`] with a floor material and lighting (a gradient across the floor and
+    /// shadows, both baked into the texture) and the tape's layout: gaps, or no tape at all.
+    #[allow(clippy::too_many_arguments)]
     pub fn with_look(
         track: &Track,
         tape_width: f32,
@@ -81,6 +147,7 @@ impl Floor {
         clutter: usize,
         occlusion: usize,
         look: &Look,
+        layout: Tape,
     ) -> Floor {
         let (x0, y0, x1, y1) = track.bounds();
         let margin = 2.0;
@@ -120,9 +187,25 @@ impl Floor {
             })
             .collect();
         let mut tape_mask = vec![false; width * height];
+        let gaps = {
+            let mut state = hash(seed ^ 0x6A95) | 1;
+            let mut rnd = move || {
+                state = hash(state);
+                (state >> 11) as f32 / (1u64 << 53) as f32
+            };
+            gap_intervals(track.length(), layout.gaps, &mut rnd)
+        };
+        // With gaps, a texel is tape when the nearest centre-line point within the tape's
+        // half-width lies outside every gap, so gaps are cut square across the tape.
+        let mut nearest: Vec<(f32, u32)> = if gaps.is_empty() {
+            Vec::new()
+        } else {
+            vec![(f32::MAX, 0); width * height]
+        };
         let r = (tape_width / 2.0 * TEXELS_PER_M).ceil() as i64;
         let r2 = (tape_width / 2.0 * TEXELS_PER_M).powi(2);
-        for &(px, py) in track.points() {
+        let points = if layout.laid { track.points() } else { &[] };
+        for (i, &(px, py)) in points.iter().enumerate() {
             let (cx, cy) = (
                 (px - origin.0) * TEXELS_PER_M,
                 (py - origin.1) * TEXELS_PER_M,
@@ -137,10 +220,22 @@ impl Floor {
                         && (tx as usize) < width
                         && (ty as usize) < height
                     {
-                        texels[ty as usize * width + tx as usize] = tape;
-                        tape_mask[ty as usize * width + tx as usize] = true;
+                        let t = ty as usize * width + tx as usize;
+                        if nearest.is_empty() {
+                            texels[t] = tape;
+                            tape_mask[t] = true;
+                        } else if d2 < nearest[t].0 {
+                            nearest[t] = (d2, i as u32);
+                        }
                     }
                 }
+            }
+        }
+        let length = track.length();
+        for (t, &(d2, i)) in nearest.iter().enumerate() {
+            if d2 < f32::MAX && !in_gap(&gaps, track.arc(i as usize), length) {
+                texels[t] = tape;
+                tape_mask[t] = true;
             }
         }
         let mut floor = Floor {
@@ -151,6 +246,7 @@ impl Floor {
             wall: [150, 150, 145],
             concrete,
             tape_mask,
+            gaps,
         };
         let mut state = hash(seed ^ 0xC1u64) | 1;
         let mut rnd = move || {
@@ -264,6 +360,12 @@ impl Floor {
             && self.tape_mask[ty as usize * self.width + tx as usize]
     }
 
+    /// Arc-length intervals `(start, end)` (m) of the track with no tape; `end` may pass the
+    /// track's length, wrapping to its start.
+    pub fn gaps(&self) -> &[(f32, f32)] {
+        &self.gaps
+    }
+
     /// The colour of whatever lies above the horizon.
     pub fn wall(&self) -> [u8; 3] {
         self.wall
@@ -285,6 +387,10 @@ pub struct CameraModel {
     pub tilt: f32,
     /// How far in front of the wheel axle the camera sits (m).
     pub mount_forward: f32,
+    /// Vignetting strength S, 0..=1: a pixel at distance r from the image centre is scaled by
+    /// `max(0, 1 - S * (r / r_corner)^2)`, r_corner being the centre-to-corner distance, before
+    /// the sensor noise. 0 = none (the centre is never darkened); 1 = black corners.
+    pub vignette: f32,
     /// Per pixel: the floor point in the robot frame (forward, left), or `None` above the
     /// horizon / beyond 8 m.
     rays: Vec<Option<(f32, f32)>>,
@@ -300,6 +406,7 @@ impl CameraModel {
             mount_height,
             tilt: tilt_deg.to_radians(),
             mount_forward: 0.2,
+            vignette: 0.0,
             rays: vec![],
         };
         c.rays = c.cast();
@@ -344,7 +451,8 @@ impl CameraModel {
     }
 
     /// Renders the view from pose `(x, y, heading)` into `out` (RGB, `width * height * 3`),
-    /// with `gain` for the lighting and `noise` (± levels) of sensor noise seeded by `seed`.
+    /// with `gain` for the lighting, the lens's [vignetting](CameraModel::vignette) and `noise`
+    /// (± levels) of sensor noise seeded by `seed`.
     pub fn render(
         &self,
         floor: &Floor,
@@ -357,6 +465,11 @@ impl CameraModel {
         let (x, y, th) = pose;
         let (s, c) = th.sin_cos();
         let wall = floor.wall();
+        let (cx, cy) = (
+            (self.width as f32 - 1.0) / 2.0,
+            (self.height as f32 - 1.0) / 2.0,
+        );
+        let corner2 = (cx * cx + cy * cy).max(1.0);
         for (i, (ray, px)) in self.rays.iter().zip(out.chunks_exact_mut(3)).enumerate() {
             let rgb = match ray {
                 Some((f, l)) => floor.at(x + f * c - l * s, y + f * s + l * c),
@@ -367,8 +480,14 @@ impl CameraModel {
             } else {
                 0.0
             };
+            let lens = if self.vignette > 0.0 {
+                let (du, dv) = ((i % self.width) as f32 - cx, (i / self.width) as f32 - cy);
+                (1.0 - self.vignette * (du * du + dv * dv) / corner2).max(0.0)
+            } else {
+                1.0
+            };
             for k in 0..3 {
-                px[k] = (rgb[k] as f32 * gain + n).clamp(0.0, 255.0) as u8;
+                px[k] = (rgb[k] as f32 * gain * lens + n).clamp(0.0, 255.0) as u8;
             }
         }
     }
