@@ -244,7 +244,7 @@ fn no_tape_frames_have_black_masks_but_still_show_the_floor() {
             },
         );
         // The same pose sees tape when there is some.
-        assert!(mask(&with).iter().any(|&m| m == 255));
+        assert!(mask(&with).contains(&255));
         assert!(mask(&without).iter().all(|&m| m == 0));
         let rgb = frame(&without);
         assert!(rgb.chunks_exact(3).all(|p| p != YELLOW));

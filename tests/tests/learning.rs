@@ -26,6 +26,7 @@ fn survey(dir: &Path, count: usize, seed: u64) {
         color: "yellow".into(),
         count,
         seed,
+        plain: true,
         output: dir.to_path_buf(),
     })
     .unwrap();
@@ -40,6 +41,8 @@ fn synth(out: &Path, tree: &Path, tracks: usize, frames: usize, seed: u64) {
         mirror: false,
         colors: vec!["yellow".into()],
         tree: Some(tree.to_path_buf()),
+        vignette: 0.0,
+        gaps: 0.0,
         output: out.to_path_buf(),
     })
     .unwrap();

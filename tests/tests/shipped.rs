@@ -32,6 +32,8 @@ fn unseen_rows() -> data::Rows {
         mirror: false,
         colors: vec!["yellow".into()],
         tree: Some(tree),
+        vignette: 0.0,
+        gaps: 0.0,
         output: csv.clone(),
     })
     .unwrap();

@@ -93,6 +93,12 @@ enum Command {
         /// Objects lying across the tape.
         #[arg(long, default_value_t = 0)]
         occlusion: usize,
+        /// Lens vignetting strength, 0 (none) to 1 (black corners).
+        #[arg(long, default_value_t = 0.0)]
+        vignette: f32,
+        /// Fraction of the tape removed, 0 to 0.9, in gaps 5-20 cm long.
+        #[arg(long, default_value_t = 0.0)]
+        gaps: f32,
         /// Write REPORT.json.
         #[arg(long)]
         report: Option<PathBuf>,
@@ -217,6 +223,12 @@ enum Command {
             default_value = "full,low,clutter,occlusion"
         )]
         conditions: Vec<String>,
+        /// Lens vignetting strength in every condition, 0 (none) to 1 (black corners).
+        #[arg(long, default_value_t = 0.0)]
+        vignette: f32,
+        /// Fraction of the tape removed in every condition, 0 to 0.9, in gaps 5-20 cm long.
+        #[arg(long, default_value_t = 0.0)]
+        gaps: f32,
         /// Write every run's result (JSON).
         #[arg(long)]
         report: Option<PathBuf>,
@@ -389,11 +401,19 @@ enum DatasetCommand {
         /// Colour tree used for every colour instead of the built-in hand-made ones.
         #[arg(long)]
         tree: Option<PathBuf>,
+        /// Lens vignetting strength on every track, 0 (none) to 1 (black corners).
+        #[arg(long, default_value_t = 0.0)]
+        vignette: f32,
+        /// Fraction of the tape removed on every track, 0 to 0.9, in gaps 5-20 cm long.
+        #[arg(long, default_value_t = 0.0)]
+        gaps: f32,
         /// Output CSV.
         #[arg(long)]
         output: PathBuf,
     },
     /// Renders survey images with ground-truth line masks (white = line) for threshold training.
+    /// Each image varies the floor, light, vignetting, noise and camera mount; every tenth has
+    /// no tape in view (black mask).
     Survey {
         /// Tape colour: yellow, blue, red, green or black.
         #[arg(long, default_value = "yellow")]
@@ -404,6 +424,10 @@ enum DatasetCommand {
         /// Seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// The unvaried images of earlier versions: concrete, default noise, no vignetting,
+        /// tape in every view.
+        #[arg(long)]
+        plain: bool,
         /// Output directory.
         #[arg(long)]
         output: PathBuf,
@@ -501,6 +525,8 @@ fn run(cli: Cli) -> Result<String> {
                 seed: 1,
                 clutter: c.clutter,
                 occlusion: c.occlusion,
+                vignette: 0.0,
+                gaps: 0.0,
                 color: "yellow".into(),
                 report: Some(output.join("report.json")),
                 plot: Some(output.join("run.png")),
@@ -536,12 +562,16 @@ fn run(cli: Cli) -> Result<String> {
             first_seed,
             controllers,
             conditions,
+            vignette,
+            gaps,
             report,
         } => suite::run(&suite::SuiteOptions {
             tracks,
             first_seed,
             controllers,
             conditions,
+            vignette,
+            gaps,
             report,
         }),
         Command::Train {
@@ -594,11 +624,13 @@ fn run(cli: Cli) -> Result<String> {
             color,
             count,
             seed,
+            plain,
             output,
         }) => dataset::survey(&dataset::SurveyOptions {
             color,
             count,
             seed,
+            plain,
             output,
         }),
         Command::Dataset(DatasetCommand::Synth {
@@ -609,6 +641,8 @@ fn run(cli: Cli) -> Result<String> {
             mirror,
             colors,
             tree,
+            vignette,
+            gaps,
             output,
         }) => dataset::synth(&dataset::SynthOptions {
             tracks,
@@ -618,6 +652,8 @@ fn run(cli: Cli) -> Result<String> {
             mirror,
             colors,
             tree,
+            vignette,
+            gaps,
             output,
         }),
         Command::Sim {
@@ -632,6 +668,8 @@ fn run(cli: Cli) -> Result<String> {
             seed,
             clutter,
             occlusion,
+            vignette,
+            gaps,
             color,
             report,
             plot,
@@ -648,6 +686,8 @@ fn run(cli: Cli) -> Result<String> {
             seed,
             clutter,
             occlusion,
+            vignette,
+            gaps,
             color,
             report,
             plot,

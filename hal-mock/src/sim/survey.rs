@@ -58,7 +58,7 @@ pub fn scene(tape: [u8; 3], seed: u64, i: usize, plain: bool) -> (World, Option<
     };
     let variation = (!plain).then(|| {
         // Its own stream, so the plain draws (track, pose) stay as they were.
-        let mut v = uniform(seed ^ (i as u64 * 104_729) ^ 0x5EED_0F_F100);
+        let mut v = uniform(seed ^ (i as u64 * 104_729) ^ 0x5EED_F100);
         let default = SimConfig::default().mount;
         let variation = Variation {
             material: [Material::Concrete, Material::Wood, Material::Tiles]

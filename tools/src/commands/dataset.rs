@@ -1,7 +1,8 @@
 //! `trajguide dataset synth`: the expert drives generated tracks in varied conditions (light,
 //! floor material, light gradient and shadows, camera height and tilt, frame rate, clutter,
-//! occlusion, RGB or YUYV frames); every
-//! camera frame is preprocessed exactly as on the robot and written with the expert's command.
+//! occlusion, RGB or YUYV frames, and optionally lens vignetting and tape gaps); every camera
+//! frame is preprocessed exactly as on the robot and written with the expert's command.
+//! `trajguide dataset survey`: still scenes with exact tape masks ([`survey`](fn@survey)).
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -14,7 +15,7 @@ use trajguide_core::tree::Follow;
 use trajguide_core::{Config, Frame, PixelFormat, Preprocessor, TreeSet};
 use trajguide_hal_mock::sim::render::Material;
 use trajguide_hal_mock::sim::track::Track;
-use trajguide_hal_mock::sim::{Expert, SimConfig, World};
+use trajguide_hal_mock::sim::{Expert, SimConfig, World, survey, uniform as rng};
 
 /// Options of `trajguide dataset synth`.
 #[derive(Clone, Debug)]
@@ -33,18 +34,12 @@ pub struct SynthOptions {
     pub colors: Vec<String>,
     /// Colour tree for every colour instead of the built-in ones (e.g. a learned one).
     pub tree: Option<PathBuf>,
+    /// Lens vignetting strength on every track, 0..=1 (0 = none).
+    pub vignette: f32,
+    /// Fraction of the tape removed in gaps on every track, 0..=0.9.
+    pub gaps: f32,
     /// Output CSV.
     pub output: PathBuf,
-}
-
-fn rng(seed: u64) -> impl FnMut() -> f32 {
-    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    move || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 11) as f32 / (1u64 << 53) as f32
-    }
 }
 
 fn row(out: &mut String, grid: &Grid, l: f32, a: f32, run: usize, mirror: bool) {
@@ -82,6 +77,8 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
             shadows: (r() * 5.0) as usize,
         },
         yuyv: r() < 0.5,
+        vignette: o.vignette,
+        gaps: o.gaps,
         laps: 100,
         seconds: frames as f32 / fps,
         seed: o.seed ^ k as u64,
@@ -148,6 +145,13 @@ pub fn synth(o: &SynthOptions) -> Result<String> {
     if !matches!(o.light.as_str(), "mixed" | "full" | "low") {
         bail!("light `{}` is not one of mixed, full, low", o.light);
     }
+    SimConfig {
+        vignette: o.vignette,
+        gaps: o.gaps,
+        ..SimConfig::default()
+    }
+    .check()
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
     let per_track = o.frames.div_ceil(o.tracks);
     let bar = crate::progress::bar(o.tracks as u64, "dataset");
     let workers = std::thread::available_parallelism()
@@ -201,12 +205,16 @@ pub struct SurveyOptions {
     pub count: usize,
     /// Seed.
     pub seed: u64,
+    /// The unvaried images of earlier versions (see [`survey::scene`]).
+    pub plain: bool,
     /// Output directory.
     pub output: PathBuf,
 }
 
 /// Renders survey images with their ground-truth line masks (white = line): the input of the
-/// threshold trainer. Poses are near the line in varied light, with clutter and occluders.
+/// threshold trainer. Poses are near the line in varied light, with clutter and occluders;
+/// unless `plain`, each image also varies the floor, vignetting, noise and camera mount, and
+/// every tenth has no tape in view ([`survey::scene`]). The last line says what varied.
 pub fn survey(o: &SurveyOptions) -> Result<String> {
     let Some(tape) = trajguide_hal_mock::sim::tape_colour(&o.color) else {
         bail!(
@@ -216,31 +224,13 @@ pub fn survey(o: &SurveyOptions) -> Result<String> {
     };
     std::fs::create_dir_all(&o.output)?;
     let bar = crate::progress::bar(o.count as u64, "survey");
+    let mut drawn = Vec::new();
     for i in 0..o.count {
-        let mut r = rng(o.seed ^ (i as u64 * 104_729));
-        let sim = SimConfig {
-            tape,
-            light: 0.45 + 0.55 * r(),
-            mount: (0.45 + 0.1 * r(), 35.0 + 10.0 * r()),
-            clutter: 10 + (r() * 20.0) as usize,
-            occlusion: (r() * 4.0) as usize,
-            seed: o.seed ^ i as u64,
-            ..SimConfig::default()
-        };
-        let world = World::new(Track::random(o.seed.wrapping_add(i as u64), 1.6 + r()), sim);
-        let pts = world.track.points();
-        let k = (r() * pts.len() as f32) as usize % pts.len();
-        let (p, q) = (pts[k], pts[(k + 5) % pts.len()]);
-        let heading = (q.1 - p.1).atan2(q.0 - p.0) + (r() - 0.5) * 0.7;
-        let side = (r() - 0.5) * 0.3;
-        world.pose.set((
-            p.0 - side * heading.sin(),
-            p.1 + side * heading.cos(),
-            heading,
-        ));
+        let (world, variation) = survey::scene(tape, o.seed, i, o.plain);
+        drawn.extend(variation);
         let (w, h) = world.config.image;
         let (mut rgb, mut mask) = (vec![0u8; w * h * 3], vec![0u8; w * h]);
-        world.render(&mut rgb, o.seed ^ i as u64);
+        world.render(&mut rgb, survey::frame_seed(o.seed, i));
         world.render_mask(&mut mask);
         let img = image::RgbImage::from_raw(w as u32, h as u32, rgb).expect("sizes agree");
         let m = image::GrayImage::from_raw(w as u32, h as u32, mask).expect("sizes agree");
@@ -254,10 +244,62 @@ pub fn survey(o: &SurveyOptions) -> Result<String> {
         bar.inc(1);
     }
     bar.finish_and_clear();
-    Ok(format!(
+    let mut text = format!(
         "{} survey images and masks ({} tape) in {}\n",
         o.count,
         o.color,
         o.output.display()
-    ))
+    );
+    text.push_str(&if o.plain {
+        "plain: concrete floor, noise 6, no vignetting, tape in every view\n".to_owned()
+    } else {
+        variety(&drawn)
+    });
+    Ok(text)
+}
+
+/// One line: what the varied survey scenes drew.
+fn variety(drawn: &[survey::Variation]) -> String {
+    if drawn.is_empty() {
+        return "varied: nothing drawn\n".to_owned();
+    }
+    let span = |f: &dyn Fn(&survey::Variation) -> f32| {
+        drawn
+            .iter()
+            .map(f)
+            .fold((f32::MAX, f32::MIN), |(lo, hi), x| (lo.min(x), hi.max(x)))
+    };
+    let count = |m: Material| drawn.iter().filter(|v| v.material == m).count();
+    let (l, v, n) = (
+        span(&|d| d.light),
+        span(&|d| d.vignette),
+        span(&|d| d.noise as f32),
+    );
+    let (mh, mt, c) = (
+        span(&|d| d.mount.0),
+        span(&|d| d.mount.1),
+        span(&|d| d.clutter as f32),
+    );
+    format!(
+        "varied: floors concrete {} wood {} tiles {}; light {:.2}-{:.2}; vignette {:.2}-{:.2}; \
+         noise {}-{}; camera {:.2}-{:.2} m, {:.0}-{:.0} deg; {} with tape gaps; {} without \
+         tape; clutter {}-{} (a third of the tape's hue)\n",
+        count(Material::Concrete),
+        count(Material::Wood),
+        count(Material::Tiles),
+        l.0,
+        l.1,
+        v.0,
+        v.1,
+        n.0,
+        n.1,
+        mh.0,
+        mh.1,
+        mt.0,
+        mt.1,
+        drawn.iter().filter(|d| d.gaps > 0.0).count(),
+        drawn.iter().filter(|d| !d.tape).count(),
+        c.0,
+        c.1,
+    )
 }

@@ -70,6 +70,10 @@ pub struct SimOptions {
     pub clutter: usize,
     /// Occluders across the tape.
     pub occlusion: usize,
+    /// Lens vignetting strength, 0..=1 (0 = none).
+    pub vignette: f32,
+    /// Fraction of the tape removed in gaps, 0..=0.9.
+    pub gaps: f32,
     /// REPORT.json.
     pub report: Option<PathBuf>,
     /// RUN.png.
@@ -125,9 +129,12 @@ pub fn run(o: &SimOptions) -> Result<String> {
         seed: o.seed,
         clutter: o.clutter,
         occlusion: o.occlusion,
+        vignette: o.vignette,
+        gaps: o.gaps,
         tape,
         ..SimConfig::default()
     };
+    sim.check().map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut robot = RobotConfig::default();
     robot.v_max = o.speed;
     let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -146,7 +153,7 @@ pub fn run(o: &SimOptions) -> Result<String> {
     )?;
     bar.finish_and_clear();
     if let Some(p) = &o.report {
-        crate::atomic::write(p, report_json(&report).as_bytes())?;
+        crate::atomic::write(p, report_json(&report, o).as_bytes())?;
     }
     if let Some(p) = &o.plot {
         let mut img = plot(&world, &report);
@@ -350,9 +357,16 @@ fn drive<S: Steer>(
     world.run(&mut guide, robot, progress, &mut save)
 }
 
-/// REPORT.json.
-pub fn report_json(r: &Report) -> String {
+/// REPORT.json: the run's results and the conditions it ran in.
+pub fn report_json(r: &Report, o: &SimOptions) -> String {
     serde_json::json!({
+        "conditions": {
+            "light": o.light,
+            "clutter": o.clutter,
+            "occlusion": o.occlusion,
+            "vignette": o.vignette,
+            "gaps": o.gaps,
+        },
         "completed": r.completed,
         "laps": r.laps,
         "progress_m": r.progress_m,

@@ -99,6 +99,10 @@ pub struct SuiteOptions {
     pub controllers: Vec<String>,
     /// Condition names.
     pub conditions: Vec<String>,
+    /// Lens vignetting strength added to every condition, 0..=1 (0 = none).
+    pub vignette: f32,
+    /// Fraction of the tape removed in gaps in every condition, 0..=0.9.
+    pub gaps: f32,
     /// Write every run's result here (JSON).
     pub report: Option<PathBuf>,
 }
@@ -137,6 +141,14 @@ pub fn runs(o: &SuiteOptions) -> Result<Vec<Run>> {
     if o.tracks == 0 || controllers.is_empty() || conditions.is_empty() {
         bail!("nothing to run: give --tracks, --controllers and --conditions");
     }
+    let world_config = |c: &Condition, seed: u64| SimConfig {
+        vignette: o.vignette,
+        gaps: o.gaps,
+        ..sim_config(c, seed)
+    };
+    world_config(&conditions[0], o.first_seed)
+        .check()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let trees = default_tree("yellow")?;
     let robot = RobotConfig::default();
     let mut jobs = Vec::new();
@@ -162,7 +174,7 @@ pub fn runs(o: &SuiteOptions) -> Result<Vec<Run>> {
                     };
                     let (name, controller) = &controllers[ci];
                     let outcome = track(&format!("random:{seed}")).and_then(|t| {
-                        let mut world = World::new(t, sim_config(&c, seed));
+                        let mut world = World::new(t, world_config(&c, seed));
                         controller.drive(&mut world, &trees, &robot, |_| {}, None)
                     });
                     match outcome {
@@ -243,7 +255,7 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
             .map(|r| {
                 serde_json::json!({
                     "controller": r.controller, "condition": r.condition, "track": r.seed,
-                    "completed": r.completed, "mean_cte_m": r.mean_cte_m,
+                    "vignette": o.vignette, "gaps": o.gaps, "completed": r.completed, "mean_cte_m": r.mean_cte_m,
                     "max_cte_m": r.max_cte_m, "stops": r.stops,
                 })
             })
@@ -251,10 +263,15 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
         crate::atomic::write(p, serde_json::to_string_pretty(&json)?.as_bytes())?;
     }
     let mut s = format!(
-        "{} tracks (random:{}..{}) per condition, 1 lap each\n",
+        "{} tracks (random:{}..{}) per condition, 1 lap each{}\n",
         o.tracks,
         o.first_seed,
-        o.first_seed + o.tracks as u64 - 1
+        o.first_seed + o.tracks as u64 - 1,
+        if o.vignette > 0.0 || o.gaps > 0.0 {
+            format!("; vignette {}, tape gaps {}", o.vignette, o.gaps)
+        } else {
+            String::new()
+        }
     );
     s.push_str(&table(&runs));
     for r in runs.iter().filter(|r| !r.completed) {
