@@ -94,10 +94,10 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         occlusion: usize,
         /// Lens vignetting strength, 0 (none) to 1 (black corners).
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         vignette: f32,
         /// Fraction of the tape removed, 0 to 0.9, in gaps 5-20 cm long.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         gaps: f32,
         /// Write REPORT.json.
         #[arg(long)]
@@ -224,10 +224,10 @@ enum Command {
         )]
         conditions: Vec<String>,
         /// Lens vignetting strength in every condition, 0 (none) to 1 (black corners).
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         vignette: f32,
         /// Fraction of the tape removed in every condition, 0 to 0.9, in gaps 5-20 cm long.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         gaps: f32,
         /// Write every run's result (JSON).
         #[arg(long)]
@@ -402,10 +402,10 @@ enum DatasetCommand {
         #[arg(long)]
         tree: Option<PathBuf>,
         /// Lens vignetting strength on every track, 0 (none) to 1 (black corners).
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         vignette: f32,
         /// Fraction of the tape removed on every track, 0 to 0.9, in gaps 5-20 cm long.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         gaps: f32,
         /// Output CSV.
         #[arg(long)]
