@@ -10,7 +10,7 @@ cargo build --release -p trajguide-tools
 T=./target/release/trajguide
 step() { echo "== $*" >&2; "$@"; }
 # 1. Colour tree for the simulator's default (yellow) tape, from survey images and masks.
-step $T dataset survey --color yellow --count 40 --seed 11 --output "$W/survey"
+step $T dataset survey --plain --color yellow --count 40 --seed 11 --output "$W/survey"
 step $T threshold train --images "$W/survey" --masks "$W/survey" --name yellow \
     --output assets/trees/yellow.json
 # 2. Demonstrations: a late, noisy expert drives 60 generated tracks (random:1000..1059) in
