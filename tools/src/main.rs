@@ -87,6 +87,12 @@ enum Command {
         /// Objects lying across the tape.
         #[arg(long, default_value_t = 0)]
         occlusion: usize,
+        /// Lens vignetting strength, 0 (none) to 1 (black corners).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        vignette: f32,
+        /// Fraction of the tape removed, 0 to 0.9, in gaps 5-20 cm long.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        gaps: f32,
         /// Write REPORT.json.
         #[arg(long)]
         report: Option<PathBuf>,
@@ -214,6 +220,12 @@ enum Command {
             default_value = "full,low,clutter,occlusion"
         )]
         conditions: Vec<String>,
+        /// Lens vignetting strength in every condition, 0 (none) to 1 (black corners).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        vignette: f32,
+        /// Fraction of the tape removed in every condition, 0 to 0.9, in gaps 5-20 cm long.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        gaps: f32,
         /// Write every run's result (JSON).
         #[arg(long)]
         report: Option<PathBuf>,
@@ -386,11 +398,19 @@ enum DatasetCommand {
         /// Colour tree used for every colour instead of the built-in hand-made ones.
         #[arg(long)]
         tree: Option<PathBuf>,
+        /// Lens vignetting strength on every track, 0 (none) to 1 (black corners).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        vignette: f32,
+        /// Fraction of the tape removed on every track, 0 to 0.9, in gaps 5-20 cm long.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        gaps: f32,
         /// Output CSV.
         #[arg(long)]
         output: PathBuf,
     },
     /// Renders survey images with ground-truth line masks (white = line) for threshold training.
+    /// Each image varies the floor, light, vignetting, noise and camera mount; every tenth has
+    /// no tape in view (black mask).
     Survey {
         /// Tape colour: yellow, blue, red, green or black.
         #[arg(long, default_value = "yellow")]
@@ -401,6 +421,10 @@ enum DatasetCommand {
         /// Seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// The unvaried images of earlier versions: concrete, default noise, no vignetting,
+        /// tape in every view.
+        #[arg(long)]
+        plain: bool,
         /// Output directory.
         #[arg(long)]
         output: PathBuf,
@@ -484,6 +508,8 @@ fn run(cli: Cli) -> Result<String> {
                 seed: 1,
                 clutter: c.clutter,
                 occlusion: c.occlusion,
+                vignette: 0.0,
+                gaps: 0.0,
                 color: "yellow".into(),
                 report: Some(output.join("report.json")),
                 plot: Some(output.join("run.png")),
@@ -520,6 +546,8 @@ fn run(cli: Cli) -> Result<String> {
             first_seed,
             controllers,
             conditions,
+            vignette,
+            gaps,
             report,
             colors,
             tree,
@@ -529,6 +557,8 @@ fn run(cli: Cli) -> Result<String> {
             first_seed,
             controllers,
             conditions,
+            vignette,
+            gaps,
             report,
             colors,
             tree,
@@ -584,11 +614,13 @@ fn run(cli: Cli) -> Result<String> {
             color,
             count,
             seed,
+            plain,
             output,
         }) => dataset::survey(&dataset::SurveyOptions {
             color,
             count,
             seed,
+            plain,
             output,
         }),
         Command::Dataset(DatasetCommand::Synth {
@@ -599,6 +631,8 @@ fn run(cli: Cli) -> Result<String> {
             mirror,
             colors,
             tree,
+            vignette,
+            gaps,
             output,
         }) => dataset::synth(&dataset::SynthOptions {
             tracks,
@@ -608,6 +642,8 @@ fn run(cli: Cli) -> Result<String> {
             mirror,
             colors,
             tree,
+            vignette,
+            gaps,
             output,
         }),
         Command::Sim {
@@ -622,6 +658,8 @@ fn run(cli: Cli) -> Result<String> {
             seed,
             clutter,
             occlusion,
+            vignette,
+            gaps,
             color,
             report,
             plot,
@@ -639,6 +677,8 @@ fn run(cli: Cli) -> Result<String> {
             seed,
             clutter,
             occlusion,
+            vignette,
+            gaps,
             color,
             report,
             plot,

@@ -101,6 +101,10 @@ pub struct SuiteOptions {
     pub controllers: Vec<String>,
     /// Condition names.
     pub conditions: Vec<String>,
+    /// Lens vignetting strength added to every condition, 0..=1 (0 = none).
+    pub vignette: f32,
+    /// Fraction of the tape removed in gaps in every condition, 0..=0.9.
+    pub gaps: f32,
     /// Write every run's result here (JSON).
     pub report: Option<PathBuf>,
     /// Tape colours (yellow, blue, red, green, black); every condition runs in each.
@@ -120,6 +124,8 @@ impl Default for SuiteOptions {
             controllers: vec!["mlp".into()],
             conditions: vec!["full".into()],
             report: None,
+            vignette: 0.0,
+            gaps: 0.0,
             colors: vec!["yellow".into()],
             tree: None,
             preprocess: PreprocessArgs::default(),
@@ -203,6 +209,14 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
         }
         colors.push((name.clone(), tape, trees));
     }
+    let world_config = |c: &Condition, seed: u64| SimConfig {
+        vignette: o.vignette,
+        gaps: o.gaps,
+        ..sim_config(c, seed)
+    };
+    world_config(&conditions[0], o.first_seed)
+        .check()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let robot = RobotConfig::default();
     let mut jobs = Vec::new();
     for (ci, _) in controllers.iter().enumerate() {
@@ -232,7 +246,7 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
                     let outcome = track(&format!("random:{seed}")).and_then(|t| {
                         let sim = SimConfig {
                             tape: *tape,
-                            ..sim_config(&c, seed)
+                            ..world_config(&c, seed)
                         };
                         let mut world = World::new(t, sim);
                         controller.drive(&mut world, (&config, trees), &robot, |_| {}, None)
@@ -321,7 +335,7 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
             .map(|r| {
                 serde_json::json!({
                     "controller": r.controller, "condition": r.condition, "color": r.color,
-                    "track": r.seed,
+                    "track": r.seed, "vignette": o.vignette, "gaps": o.gaps,
                     "completed": r.completed, "mean_cte_m": r.mean_cte_m,
                     "max_cte_m": r.max_cte_m, "stops": r.stops,
                 })
@@ -330,10 +344,15 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
         crate::atomic::write(p, serde_json::to_string_pretty(&json)?.as_bytes())?;
     }
     let mut s = format!(
-        "{} tracks (random:{}..{}) per condition, 1 lap each\n",
+        "{} tracks (random:{}..{}) per condition, 1 lap each{}\n",
         o.tracks,
         o.first_seed,
-        o.first_seed + o.tracks as u64 - 1
+        o.first_seed + o.tracks as u64 - 1,
+        if o.vignette > 0.0 || o.gaps > 0.0 {
+            format!("; vignette {}, tape gaps {}", o.vignette, o.gaps)
+        } else {
+            String::new()
+        }
     );
     s.push_str(&table(&runs));
     for r in runs.iter().filter(|r| !r.completed) {
