@@ -335,8 +335,9 @@ enum Command {
 #[derive(Subcommand)]
 enum ThresholdCommand {
     /// Learns a colour tree (CART, Gini, balanced classes) from survey images and masks
-    /// (white = line), after the same blur and HSV conversion the robot uses; prints the tree
-    /// and its train and held-out pixel accuracy.
+    /// (white = line), after the same region of interest, blur and HSV conversion the robot
+    /// uses; prints the tree, the depth reached, and per split (train, held-out) pixel accuracy,
+    /// precision, recall and IoU of line pixels and the 32x32 grid agreement.
     Train {
         /// Directory of survey images.
         #[arg(long)]
@@ -344,15 +345,31 @@ enum ThresholdCommand {
         /// Directory of masks (`<stem>_mask.png` or `<stem>.png`); may be the images directory.
         #[arg(long)]
         masks: PathBuf,
-        /// Tree depth.
-        #[arg(long, default_value_t = 2)]
-        max_depth: usize,
+        /// Tree depth, 1 to 4, or `auto` (the shallowest whose held-out IoU is within 0.5
+        /// points of the best).
+        #[arg(long, default_value = "2")]
+        max_depth: String,
+        /// Held out at random: this share of the images (at least one).
+        #[arg(long, default_value_t = 0.2)]
+        holdout_fraction: f64,
+        /// Seed of the held-out choice.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// A separate held-out survey (images and masks); then all of --images trains.
+        #[arg(long, conflicts_with_all = ["holdout_fraction", "seed"])]
+        holdout: Option<PathBuf>,
+        /// Region of interest, x,y,w,h in pixels (as `preprocess --roi`).
+        #[arg(long)]
+        roi: Option<String>,
         /// Colour name.
         #[arg(long, default_value = "line")]
         name: String,
         /// Blur kernel size the robot uses.
         #[arg(long, default_value_t = 5)]
         blur: usize,
+        /// Binarisation threshold the robot uses (for the grid agreement).
+        #[arg(long, default_value_t = 127)]
+        binarize: u8,
         /// Add the tree to this set file (replacing a tree of the same name).
         #[arg(long)]
         append: Option<PathBuf>,
@@ -577,16 +594,30 @@ fn run(cli: Cli) -> Result<String> {
             images,
             masks,
             max_depth,
+            holdout_fraction,
+            seed,
+            holdout,
+            roi,
             name,
             blur,
+            binarize,
             append,
             output,
         }) => threshold::train(&threshold::TrainOptions {
             images,
             masks,
-            max_depth,
+            holdout: match holdout {
+                Some(dir) => threshold::Holdout::Dir(dir),
+                None => threshold::Holdout::Random {
+                    fraction: holdout_fraction,
+                    seed,
+                },
+            },
+            max_depth: threshold::parse_depth(&max_depth)?,
             name,
             blur: preprocess::parse_blur(blur)?,
+            binarize,
+            roi: roi.as_deref().map(preprocess::parse_roi).transpose()?,
             append,
             output,
         }),
