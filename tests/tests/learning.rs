@@ -7,7 +7,6 @@
 
 use std::path::{Path, PathBuf};
 
-use trajguide_core::preprocess::Blur;
 use trajguide_core::{Config, Frame, PixelFormat};
 use trajguide_hal_mock::sim::track::Track;
 use trajguide_hal_mock::sim::{SimConfig, World};
@@ -82,15 +81,12 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
     // must give the same tree.
     survey(&dir.join("survey"), 40, 11);
     let tree = dir.join("yellow.json");
-    threshold::train(&threshold::TrainOptions {
-        images: dir.join("survey"),
-        masks: dir.join("survey"),
-        max_depth: 2,
-        name: "yellow".into(),
-        blur: Blur::K5,
-        append: None,
-        output: tree.clone(),
-    })
+    threshold::train(&threshold::TrainOptions::new(
+        dir.join("survey"),
+        dir.join("survey"),
+        "yellow",
+        tree.clone(),
+    ))
     .unwrap();
     let shipped = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/trees/yellow.json");
     assert_eq!(
@@ -223,26 +219,21 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
 
 /// Trees learned from the real frames and the hand-made masks of `tests/fixtures/real_masks`
 /// (RacingRobot: human-labelled points; R2D2: our labels) classify pixels as the masks say,
-/// clearly better than calling nothing a line.
+/// clearly better than calling nothing a line: on all pixels of all frames, and on the frames
+/// held out of training, where the line pixels' IoU and the agreement of the robot's 32x32 grid
+/// with the mask's grid are checked too. The bounds sit a little below what the default seed
+/// gives (racingrobot: held-out IoU 0.621, grid 0.9805; r2d2: 0.927, 0.971).
 #[test]
 fn trees_learned_from_real_frames_match_their_masks() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/real_masks");
-    for (set, name, want) in [
-        ("racingrobot", "yellow_green", 0.97),
-        ("r2d2", "dark", 0.93),
+    for (set, name, want, want_iou, want_grid) in [
+        ("racingrobot", "yellow_green", 0.97, 0.58, 0.975),
+        ("r2d2", "dark", 0.93, 0.90, 0.96),
     ] {
         let dir = root.join(set);
         let out = tmp(set).join("tree.json");
-        threshold::train(&threshold::TrainOptions {
-            images: dir.clone(),
-            masks: dir.clone(),
-            max_depth: 2,
-            name: name.into(),
-            blur: Blur::K5,
-            append: None,
-            output: out.clone(),
-        })
-        .unwrap();
+        let options = threshold::TrainOptions::new(dir.clone(), dir.clone(), name, out.clone());
+        threshold::train(&options).unwrap();
         let trees = sim::read_tree(&out).unwrap();
         let (mut agree, mut line, mut total) = (0usize, 0usize, 0usize);
         for image in trajguide_hal_linux::files::list(&dir).unwrap() {
@@ -272,6 +263,25 @@ fn trees_learned_from_real_frames_match_their_masks() {
         assert!(
             accuracy >= want && accuracy > never + 0.02,
             "{set}: pixel accuracy {accuracy:.4} (calling nothing a line: {never:.4})"
+        );
+
+        // The same tree, scored by the trainer on the frames it did not learn from.
+        let learned = threshold::learn(&options).unwrap();
+        assert_eq!(learned.tree, trees.trees()[0]);
+        let held = learned.held_out;
+        assert!(held.images >= 4, "{set}: {held:?}");
+        let never_grid = 1.0 - held.cells_line as f64 / held.cells as f64;
+        let never_pixels = (held.true_neg + held.false_pos) as f64 / held.pixels() as f64;
+        assert!(
+            held.iou() >= want_iou
+                && held.grid_agreement() >= want_grid
+                && held.grid_agreement() > never_grid
+                && held.accuracy() > never_pixels,
+            "{set}: held-out IoU {:.4}, grid agreement {:.4} (nothing a line: {never_grid:.4}), \
+             accuracy {:.4} (nothing a line: {never_pixels:.4})",
+            held.iou(),
+            held.grid_agreement(),
+            held.accuracy()
         );
     }
 }

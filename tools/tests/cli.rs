@@ -409,13 +409,13 @@ fn threshold_train_learns_the_survey_tape() {
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8_lossy(&o.stdout);
-    let held: f64 = text
-        .split("held-out ")
-        .nth(1)
-        .and_then(|t| t.split(' ').next())
-        .and_then(|v| v.parse().ok())
-        .expect("held-out accuracy printed");
-    assert!(held > 95.0, "held-out accuracy {held}: {text}");
+    assert!(text.contains("held-out"), "{text}");
+    let written: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("t.json")).unwrap()).unwrap();
+    let held = written["training"]["held_out"]["accuracy"]
+        .as_f64()
+        .expect("held-out accuracy in the JSON");
+    assert!(held > 0.95, "held-out accuracy {held}: {text}");
     let set =
         trajguide_core::TreeSet::from_json(&std::fs::read(d.join("t.json")).unwrap()).unwrap();
     assert_eq!(set.trees()[0].name(), "green");

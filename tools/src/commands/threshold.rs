@@ -179,8 +179,14 @@ impl Labelled {
         });
         let inside = roi.width > 0
             && roi.height > 0
-            && roi.x.checked_add(roi.width).is_some_and(|e| e <= frame.width)
-            && roi.y.checked_add(roi.height).is_some_and(|e| e <= frame.height);
+            && roi
+                .x
+                .checked_add(roi.width)
+                .is_some_and(|e| e <= frame.width)
+            && roi
+                .y
+                .checked_add(roi.height)
+                .is_some_and(|e| e <= frame.height);
         if !inside {
             bail!(
                 "{}: region {}x{} at ({}, {}) is empty or outside the {}x{} image",
@@ -245,7 +251,11 @@ impl Labelled {
             width: self.width,
             height: self.height,
             channels: 1,
-            data: self.truth.iter().map(|&t| if t { 255 } else { 0 }).collect(),
+            data: self
+                .truth
+                .iter()
+                .map(|&t| if t { 255 } else { 0 })
+                .collect(),
         };
         let small = stages::resize_area(&mask, GRID, GRID);
         let mut grid = Grid::new(GRID, GRID);
@@ -338,7 +348,11 @@ impl Scores {
 
     /// Intersection over union of the line pixels; 1 when there is no line and none was found.
     pub fn iou(&self) -> f64 {
-        ratio(self.true_pos, self.true_pos + self.false_pos + self.false_neg).unwrap_or(1.0)
+        ratio(
+            self.true_pos,
+            self.true_pos + self.false_pos + self.false_neg,
+        )
+        .unwrap_or(1.0)
     }
 
     /// Share of 32x32 cells where the robot's grid equals the true mask's grid.
@@ -395,8 +409,7 @@ fn pixel_scores(tree: &Tree, set: &[Labelled]) -> Scores {
 /// Pixel counts and the grid agreement through the core's streaming pipeline.
 fn scores(tree: &Tree, set: &[Labelled], config: &Config) -> Result<Scores> {
     let mut s = pixel_scores(tree, set);
-    let mut pre: Box<Preprocessor<{ crate::commands::preprocess::MAX_WIDTH }, 1>> =
-        Box::default();
+    let mut pre: Box<Preprocessor<{ crate::commands::preprocess::MAX_WIDTH }, 1>> = Box::default();
     for img in set {
         let view = img
             .frame
@@ -408,7 +421,11 @@ fn scores(tree: &Tree, set: &[Labelled], config: &Config) -> Result<Scores> {
         let robot = *processed.grid(0).context("one tree gives one grid")?;
         let truth = img.true_grid(config.threshold);
         s.cells += robot.len();
-        s.cells_equal += robot.iter().zip(truth.iter()).filter(|(a, b)| a == b).count();
+        s.cells_equal += robot
+            .iter()
+            .zip(truth.iter())
+            .filter(|(a, b)| a == b)
+            .count();
         s.cells_line += truth.count_ones() as usize;
     }
     Ok(s)
@@ -730,19 +747,16 @@ pub fn learn(o: &TrainOptions) -> Result<Learned> {
                     o.images.display()
                 );
             }
-            let held = ((images.len() as f64 * fraction).round() as usize)
-                .clamp(1, images.len() - 1);
+            let held =
+                ((images.len() as f64 * fraction).round() as usize).clamp(1, images.len() - 1);
             let mut order: Vec<usize> = (0..images.len()).collect();
             data::shuffle(&mut order, *seed);
             let mut is_held = vec![false; images.len()];
             for &i in &order[..held] {
                 is_held[i] = true;
             }
-            let (h, t): (Vec<_>, Vec<_>) = images
-                .iter()
-                .cloned()
-                .zip(&is_held)
-                .partition(|(_, h)| **h);
+            let (h, t): (Vec<_>, Vec<_>) =
+                images.iter().cloned().zip(&is_held).partition(|(_, h)| **h);
             (
                 t.into_iter().map(|(p, _)| p).collect::<Vec<_>>(),
                 h.into_iter().map(|(p, _)| p).collect::<Vec<_>>(),
@@ -876,7 +890,11 @@ pub fn train(o: &TrainOptions) -> Result<String> {
         )?;
         writeln!(s, "  depth  reached  held-out IoU")?;
         for t in &l.trials {
-            let mark = if t.asked == l.asked { "  <- chosen" } else { "" };
+            let mark = if t.asked == l.asked {
+                "  <- chosen"
+            } else {
+                ""
+            };
             writeln!(
                 s,
                 "  {:>5}  {:>7}  {:>10.2} %{mark}",
