@@ -190,8 +190,7 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
                             self.selector.select(&counts[..count])
                         };
                         if let Some(grid) = out.grid(pick) {
-                            let grid = *grid;
-                            let seen = self.robot.line.judge(&grid);
+                            let (seen, grid) = self.robot.line.filter(grid);
                             sight = Some(seen);
                             if seen.is_seen() {
                                 direction = self.steer.steer(&grid, captured.timestamp);

@@ -105,6 +105,10 @@ enum Command {
         /// The robot's preprocessing (must match the model's).
         #[command(flatten)]
         preprocess: PreprocessArgs,
+        /// robot.json, the same file the robot uses (speeds, geometry, safety, line rule,
+        /// search); --speed overrides its v_max.
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// Drives the robot live: camera frames through the guide's loop (preprocessing, network,
     /// safety) to the motor controller, with a status line on a terminal; every stop is printed
@@ -239,6 +243,10 @@ enum Command {
         /// The robot's preprocessing (must match the models').
         #[command(flatten)]
         preprocess: PreprocessArgs,
+        /// robot.json, the same file the robot uses (speeds, geometry, safety, line rule,
+        /// search).
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// Colour trees.
     #[command(subcommand)]
@@ -379,6 +387,10 @@ enum ThresholdCommand {
         /// Binarisation threshold the robot uses (for the grid agreement).
         #[arg(long, default_value_t = 127)]
         binarize: u8,
+        /// Non-line training samples per line sample: 1 balances the classes (more recall),
+        /// more favours precision.
+        #[arg(long, default_value_t = threshold::DEFAULT_NEGATIVES_PER_LINE)]
+        negatives_per_line: usize,
         /// Add the tree to this set file (replacing a tree of the same name).
         #[arg(long)]
         append: Option<PathBuf>,
@@ -532,6 +544,7 @@ fn run(cli: Cli) -> Result<String> {
                 plot: Some(output.join("run.png")),
                 frames: None,
                 preprocess: PreprocessArgs::default(),
+                config: None,
             })?;
             Ok(format!(
                 "demo: low light, {} objects across the tape, {track}\n{text}wrote {} and {}\n",
@@ -569,6 +582,7 @@ fn run(cli: Cli) -> Result<String> {
             colors,
             tree,
             preprocess,
+            config,
         } => suite::run(&suite::SuiteOptions {
             tracks,
             first_seed,
@@ -580,6 +594,7 @@ fn run(cli: Cli) -> Result<String> {
             colors,
             tree,
             preprocess,
+            config,
         }),
         Command::Train {
             arch,
@@ -621,6 +636,7 @@ fn run(cli: Cli) -> Result<String> {
             name,
             blur,
             binarize,
+            negatives_per_line,
             append,
             output,
         }) => threshold::train(&threshold::TrainOptions {
@@ -640,6 +656,10 @@ fn run(cli: Cli) -> Result<String> {
             roi: roi.as_deref().map(preprocess::parse_roi).transpose()?,
             append,
             output,
+            negatives_per_line: match negatives_per_line {
+                1..=100 => negatives_per_line,
+                n => anyhow::bail!("--negatives-per-line {n} is not in 1..=100"),
+            },
         }),
         Command::Dataset(DatasetCommand::Survey {
             color,
@@ -696,6 +716,7 @@ fn run(cli: Cli) -> Result<String> {
             plot,
             frames,
             preprocess,
+            config,
         } => sim::run(&sim::SimOptions {
             track,
             controller,
@@ -715,6 +736,7 @@ fn run(cli: Cli) -> Result<String> {
             plot,
             frames,
             preprocess,
+            config,
         }),
         Command::Infer {
             model,

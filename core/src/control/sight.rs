@@ -115,6 +115,32 @@ impl LineRule {
             && (group.elongation >= self.min_elongation || group.density <= self.max_density)
     }
 
+    /// Decides whether `grid` shows a line, and returns the grid with only its line-shaped
+    /// groups: blobs beside the line (a lens corner, an object of the tape's hue) are cleared,
+    /// so the network steers by the line alone. Unless the line is seen, the grid is returned
+    /// as it was.
+    pub fn filter(&self, grid: &Grid) -> (Sight, Grid) {
+        let sight = self.judge(grid);
+        if !sight.is_seen() {
+            return (sight, *grid);
+        }
+        let mut kept = Grid::new(grid.width(), grid.height());
+        let w = grid.width();
+        for_each_group(grid, |g, rows| {
+            if self.is_line(g) {
+                for (y, &row) in rows.iter().enumerate() {
+                    let mut bits = row;
+                    while bits != 0 {
+                        kept.set_bit(y * w + bits.trailing_zeros() as usize, true);
+                        bits &= bits - 1;
+                    }
+                }
+            }
+            false
+        });
+        (sight, kept)
+    }
+
     /// Decides whether `grid` shows a line.
     pub fn judge(&self, grid: &Grid) -> Sight {
         let ones = grid.count_ones() as usize;
@@ -128,7 +154,7 @@ impl LineRule {
             };
         }
         let (mut largest, mut groups) = (0u16, 0u16);
-        let seen = for_each_group(grid, |g| {
+        let seen = for_each_group(grid, |g, _| {
             largest = largest.max(g.cells);
             groups = groups.saturating_add(1);
             self.is_line(g)
@@ -141,9 +167,10 @@ impl LineRule {
     }
 }
 
-/// Calls `f` with each 8-connected group of set cells, top row first, until it returns true;
-/// returns whether it did. Needs no allocation: groups grow by row-wise bit dilation.
-pub fn for_each_group(grid: &Grid, mut f: impl FnMut(&Group) -> bool) -> bool {
+/// Calls `f` with each 8-connected group of set cells (its shape, and its cells as one bit
+/// row per grid row), top row first, until it returns true; returns whether it did. Needs no
+/// allocation: groups grow by row-wise bit dilation.
+pub fn for_each_group(grid: &Grid, mut f: impl FnMut(&Group, &[u64]) -> bool) -> bool {
     let (w, h) = (grid.width(), grid.height());
     let row_mask = if w == 64 { u64::MAX } else { (1u64 << w) - 1 };
     let mut rest = [0u64; MAX_GRID_SIDE];
@@ -153,8 +180,9 @@ pub fn for_each_group(grid: &Grid, mut f: impl FnMut(&Group) -> bool) -> bool {
         }
     }
     while let Some(y0) = rest[..h].iter().position(|&r| r != 0) {
-        let mut group = [0u64; MAX_GRID_SIDE];
-        group[y0] = rest[y0] & rest[y0].wrapping_neg();
+        let mut rows = [0u64; MAX_GRID_SIDE];
+        rows[y0] = rest[y0] & rest[y0].wrapping_neg();
+        let group = &mut rows;
         // Grow until nothing changes; each sweep reaches at least one more row or cell.
         loop {
             let mut changed = false;
@@ -215,7 +243,7 @@ pub fn for_each_group(grid: &Grid, mut f: impl FnMut(&Group) -> bool) -> bool {
             elongation,
             density: n / (bw * bw + bh * bh),
         };
-        if f(&group) {
+        if f(&group, &rows[..h]) {
             return true;
         }
     }
@@ -238,7 +266,7 @@ mod tests {
 
     fn groups(g: &Grid) -> heapless::Vec<Group, 16> {
         let mut v = heapless::Vec::new();
-        for_each_group(g, |grp| {
+        for_each_group(g, |grp, _| {
             let _ = v.push(*grp);
             false
         });
@@ -297,6 +325,9 @@ mod tests {
             }
         }
         assert_eq!(rule.judge(&both), Sight::Seen);
+        // Filtering keeps the line and clears the blob.
+        assert_eq!(rule.filter(&both), (Sight::Seen, line));
+        assert_eq!(rule.filter(&blob).1, blob);
     }
 
     #[test]

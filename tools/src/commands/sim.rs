@@ -54,7 +54,8 @@ pub struct SimOptions {
     pub track: String,
     /// `baseline`, `expert` or a `.tgm` model.
     pub controller: String,
-    /// Tree file; default the built-in hand-made tree for the tape colour.
+    /// Tree file: its tree named like the colour, or its only tree; default the shipped yellow
+    /// tree or the built-in hand-made tree of the colour.
     pub tree: Option<PathBuf>,
     /// `full` or `low`.
     pub light: String,
@@ -86,6 +87,8 @@ pub struct SimOptions {
     pub color: String,
     /// The robot's preprocessing.
     pub preprocess: PreprocessArgs,
+    /// robot.json, as on the robot (its `motor` part is not used); `speed` overrides `v_max`.
+    pub config: Option<PathBuf>,
 }
 
 /// Parses a track name.
@@ -113,10 +116,7 @@ pub fn run(o: &SimOptions) -> Result<String> {
             o.color
         );
     };
-    let trees = match &o.tree {
-        Some(p) => read_tree(p)?,
-        None => default_tree(&o.color)?,
-    };
+    let trees = super::suite::tree_for(&o.color, o.tree.as_deref())?;
     let light = match o.light.as_str() {
         "full" => 1.0,
         "low" => 0.45,
@@ -139,7 +139,7 @@ pub fn run(o: &SimOptions) -> Result<String> {
         ..SimConfig::default()
     };
     sim.check().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut robot = RobotConfig::default();
+    let (mut robot, _) = crate::robot::settings::read(o.config.as_deref())?;
     robot.v_max = o.speed;
     let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
     let controller = Controller::parse(&o.controller)?;

@@ -11,7 +11,6 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, bail};
 use trajguide_core::TreeSet;
-use trajguide_core::control::RobotConfig;
 use trajguide_hal_mock::sim::{SimConfig, World, tape_colour};
 
 use super::sim::{Controller, default_tree, read_tree, track};
@@ -114,6 +113,8 @@ pub struct SuiteOptions {
     pub tree: Option<PathBuf>,
     /// The robot's preprocessing.
     pub preprocess: PreprocessArgs,
+    /// robot.json, as on the robot (its `motor` part is not used).
+    pub config: Option<PathBuf>,
 }
 
 impl Default for SuiteOptions {
@@ -129,17 +130,19 @@ impl Default for SuiteOptions {
             colors: vec!["yellow".into()],
             tree: None,
             preprocess: PreprocessArgs::default(),
+            config: None,
         }
     }
 }
 
-/// The one-tree set that follows tape of `color` (see [`SuiteOptions::tree`]).
+/// The one-tree set that follows tape of `color`: from `file`, the tree named `color` (or
+/// `sim_<color>`, as in the built-in set), or its only tree; without a file, [`default_tree`].
 pub fn tree_for(color: &str, file: Option<&std::path::Path>) -> Result<TreeSet> {
     let Some(path) = file else {
         return default_tree(color);
     };
     let all = read_tree(path)?;
-    let tree = match all.get(color) {
+    let tree = match all.get(color).or_else(|| all.get(&format!("sim_{color}"))) {
         Some((_, t)) => t.clone(),
         None if all.trees().len() == 1 => all.trees()[0].clone(),
         None => bail!(
@@ -217,7 +220,7 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
     world_config(&conditions[0], o.first_seed)
         .check()
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let robot = RobotConfig::default();
+    let (robot, _) = crate::robot::settings::read(o.config.as_deref())?;
     let mut jobs = Vec::new();
     for (ci, _) in controllers.iter().enumerate() {
         for k in 0..colors.len() {

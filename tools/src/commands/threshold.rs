@@ -112,6 +112,11 @@ pub struct TrainOptions {
     pub append: Option<PathBuf>,
     /// Output JSON.
     pub output: PathBuf,
+    /// Non-line training samples kept per line sample (1 = balanced classes). More favours
+    /// precision over recall: a balanced tree calls "line" whatever is at least as likely line
+    /// as not under equal priors, which on a floor where the tape is 5 % of the pixels turns
+    /// similar hues into line.
+    pub negatives_per_line: usize,
 }
 
 impl TrainOptions {
@@ -132,6 +137,7 @@ impl TrainOptions {
             roi: None,
             append: None,
             output,
+            negatives_per_line: DEFAULT_NEGATIVES_PER_LINE,
         }
     }
 
@@ -431,10 +437,14 @@ fn scores(tree: &Tree, set: &[Labelled], config: &Config) -> Result<Scores> {
     Ok(s)
 }
 
-/// Balanced training samples: every [`SAMPLE_STEP`]-th pixel each way of every image, then all
+/// Default of [`TrainOptions::negatives_per_line`], chosen on varied simulator surveys of all
+/// five tape colours (`docs/colour-trees.md`).
+pub const DEFAULT_NEGATIVES_PER_LINE: usize = 4;
+
+/// Class-weighted training samples: every [`SAMPLE_STEP`]-th pixel each way of every image, then all
 /// line samples and an evenly spaced subset of the others of the same size (linfa-trees 0.8
 /// panics on some weighted fits, so the classes are balanced by sampling instead).
-fn training_samples(set: &[Labelled]) -> Result<(Vec<[u8; 3]>, Vec<bool>)> {
+fn training_samples(set: &[Labelled], ratio: usize) -> Result<(Vec<[u8; 3]>, Vec<bool>)> {
     let (all_line, all_pixels) = set.iter().fold((0, 0), |(l, n), img| {
         (
             l + img.truth.iter().filter(|&&t| t).count(),
@@ -468,7 +478,7 @@ fn training_samples(set: &[Labelled]) -> Result<(Vec<[u8; 3]>, Vec<bool>)> {
         positives = y.iter().filter(|&&l| l).count();
     }
     let negatives = y.len() - positives;
-    let keep_every = (negatives / positives).max(1);
+    let keep_every = (negatives / (positives * ratio.max(1))).max(1);
     let mut seen_negative = 0usize;
     let (mut bx, mut by) = (Vec::new(), Vec::new());
     for (p, &l) in x.iter().zip(&y) {
@@ -781,7 +791,7 @@ pub fn learn(o: &TrainOptions) -> Result<Learned> {
     check_output(&o.output, &inputs)?;
     let train_set = load(&train_paths, &o.masks)?;
     let held_set = load(&held_paths, &held_masks)?;
-    let (x, y) = training_samples(&train_set)?;
+    let (x, y) = training_samples(&train_set, o.negatives_per_line)?;
 
     let (chosen, trials, asked) = match o.max_depth {
         Depth::Fixed(d) => (fit(&o.name, &x, &y, d)?, Vec::new(), d),
