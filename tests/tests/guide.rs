@@ -223,3 +223,55 @@ fn lost_line_holds_then_slows_to_a_stop() {
     assert_eq!(last.left_rpm, 0.0);
     assert_eq!(r.step(Some(28)).action, Action::Follow);
 }
+
+/// With a search configured, a robot that loses the line turns in place towards the side it
+/// last steered to, for no longer than the search allows (in time and in angle), then slows
+/// to a stop; the line coming back resumes following at any point.
+#[test]
+fn lost_line_search_turns_towards_the_last_side_and_is_bounded() {
+    for (stripe, side) in [(4usize, 1.0f32), (52, -1.0)] {
+        let mut robot = RobotConfig::default();
+        robot.search_s = 2.0;
+        robot.search_deg = 60.0;
+        robot.search_w = 0.8;
+        // 60 degrees at 0.8 rad/s: the angle bounds the search before the time does.
+        let search = robot.search_duration_s();
+        assert!((search - 60f32.to_radians() / 0.8).abs() < 1e-6);
+        let tree = std::fs::read(fixtures().join("trees/rr_line.json")).unwrap();
+        let mut r = Rig::new();
+        r.guide = Guide::new(
+            Config::new(),
+            TreeSet::from_json(&tree).unwrap(),
+            Follow::Index(0),
+            Baseline::default(),
+            robot,
+        );
+        for _ in 0..20 {
+            r.step(Some(stripe));
+        }
+        let mut searching = 0;
+        let mut last = None;
+        for _ in 0..40 {
+            let s = r.step(Some(W));
+            if s.action == Action::Search {
+                searching += 1;
+                // Turning in place towards the side of the line: the wheels run opposite ways.
+                let (l, rr) = (s.command.left_rpm, s.command.right_rpm);
+                assert!(l * rr <= 0.0, "{l} {rr}");
+                assert!((rr - l) * side >= 0.0, "stripe {stripe}: {l} {rr}");
+            }
+            last = Some(s);
+        }
+        // 100 ms steps: the search lasts its duration, give or take a step.
+        let steps = (search * 10.0).round() as i32;
+        assert!(
+            (searching - steps).abs() <= 1,
+            "{searching} search steps, want {steps}"
+        );
+        assert_eq!(r.guide.state(), State::Stopped(Reason::LineLostTimeout));
+        assert_eq!(last.unwrap().command.left_rpm, 0.0);
+        assert_eq!(r.step(Some(stripe)).action, Action::Follow);
+    }
+    // Off by default: the robot holds, then slows down, and never turns on its own.
+    assert_eq!(RobotConfig::default().search_duration_s(), 0.0);
+}

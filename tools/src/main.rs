@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use trajguide_hal_linux::files::RawSpec;
 use trajguide_tools::commands::{
-    capture, dataset, drive, eval, nn, preprocess, record, sim, suite, threshold,
+    capture, dataset, drive, eval, nn, preprocess, record, sim, suite, threshold, transfer,
 };
 use trajguide_tools::pipeline::PreprocessArgs;
 use trajguide_tools::robot::RobotArgs;
@@ -247,6 +247,45 @@ enum Command {
         /// search).
         #[arg(long)]
         config: Option<PathBuf>,
+    },
+    /// The paper's colour-transfer test: per tape colour a varied survey, `threshold train`
+    /// (depth auto, scored on a second survey), then the suite drives the models with the
+    /// learned trees on unseen tracks; prints the trees' scores and the suite table.
+    Transfer {
+        /// Tape colours (the shipped models were trained on yellow).
+        #[arg(long, value_delimiter = ',', default_value = "blue,red,green,black")]
+        colors: Vec<String>,
+        /// Survey images per colour for training.
+        #[arg(long, default_value_t = 60)]
+        survey: usize,
+        /// Held-out survey images per colour.
+        #[arg(long, default_value_t = 40)]
+        holdout: usize,
+        /// Seed of the surveys.
+        #[arg(long, default_value_t = 21)]
+        seed: u64,
+        /// Tracks per condition and colour.
+        #[arg(long, default_value_t = 20)]
+        tracks: usize,
+        /// Seed of the first track (training used 1000..1059).
+        #[arg(long, default_value_t = 7000)]
+        first_seed: u64,
+        /// Controllers: mlp, mlp-f32, cnn, cnn-f32, baseline, expert or .tgm files.
+        #[arg(long, value_delimiter = ',', default_value = "mlp,cnn,baseline")]
+        controllers: Vec<String>,
+        /// Conditions.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "full,low,clutter,occlusion"
+        )]
+        conditions: Vec<String>,
+        /// robot.json.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Output directory (surveys, trees.json, report.json).
+        #[arg(long, default_value = "trajguide-transfer")]
+        output: PathBuf,
     },
     /// Colour trees.
     #[command(subcommand)]
@@ -623,6 +662,32 @@ fn run(cli: Cli) -> Result<String> {
             split: train::parse_split(&split)?,
             patience,
             max_rows,
+            output,
+        }),
+        Command::Transfer {
+            colors,
+            survey,
+            holdout,
+            seed,
+            tracks,
+            first_seed,
+            controllers,
+            conditions,
+            config,
+            output,
+        } => transfer::run(&transfer::TransferOptions {
+            colors,
+            survey,
+            holdout,
+            seed,
+            suite: suite::SuiteOptions {
+                tracks,
+                first_seed,
+                controllers,
+                conditions,
+                config,
+                ..suite::SuiteOptions::default()
+            },
             output,
         }),
         Command::Threshold(ThresholdCommand::Train {

@@ -659,3 +659,52 @@ fn the_frame_column_goes_from_preprocess_through_infer() {
     );
     assert!(!d.join("new.csv").exists());
 }
+
+/// The colour-transfer test in small: survey, learn and drive blue tape with the yellow MLP.
+#[test]
+fn transfer_learns_a_tree_and_drives_another_colour() {
+    let d = scratch("transfer");
+    let o = trajguide(
+        &[
+            "transfer",
+            "--colors",
+            "blue",
+            "--survey",
+            "8",
+            "--holdout",
+            "4",
+            "--tracks",
+            "1",
+            "--controllers",
+            "mlp",
+            "--conditions",
+            "full",
+            "--output",
+            "t",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("mlp          blue    full              1/1 (100 %)"),
+        "{text}"
+    );
+    let trees = std::fs::read_to_string(d.join("t/trees.json")).unwrap();
+    let set = trajguide_core::TreeSet::from_json(trees.as_bytes()).unwrap();
+    assert_eq!(set.trees()[0].name(), "blue");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("t/report.json")).unwrap()).unwrap();
+    assert_eq!(report[0]["color"], "blue");
+    assert!(report[0]["mean_cte_m"].as_f64().unwrap() < 0.03, "{report}");
+    assert_one_error_line(
+        &[
+            (
+                &["transfer", "--colors", "purple", "--output", "u"],
+                "purple",
+            ),
+            (&["transfer", "--survey", "1", "--output", "u"], "--survey"),
+        ],
+        &d,
+    );
+}

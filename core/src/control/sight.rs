@@ -30,10 +30,10 @@ pub struct LineRule {
 impl Default for LineRule {
     fn default() -> LineRule {
         LineRule {
-            max_fill: 0.3,
-            min_cells: 4,
-            min_elongation: 2.0,
-            max_density: 0.2,
+            max_fill: 0.45,
+            min_cells: 8,
+            min_elongation: 1.3,
+            max_density: 0.3,
         }
     }
 }
@@ -346,7 +346,7 @@ mod tests {
         }
         let v = groups(&g);
         assert_eq!(v.len(), 1);
-        assert!(v[0].elongation < 2.0 && v[0].density < 0.2, "{:?}", v[0]);
+        assert!(v[0].elongation < 1.3 && v[0].density < 0.3, "{:?}", v[0]);
         assert_eq!(LineRule::default().judge(&g), Sight::Seen);
     }
 

@@ -289,6 +289,9 @@ pub struct Report {
     pub mean_speed_mps: f32,
     /// Times the guide entered `LineLost`.
     pub line_lost_events: u32,
+    /// Each of those times, with why the line counted as lost (e.g. "grid implausible as a
+    /// line: 41 % set").
+    pub line_lost: Vec<String>,
     /// Every stop, with its reason.
     pub stops: Vec<String>,
     /// Camera frames rendered.
@@ -442,7 +445,14 @@ impl World {
             let r = guide.step(now, &mut camera, &mut drive, &mut estop);
             if let Some(t) = r.transition {
                 match t.to {
-                    State::LineLost { .. } => report.line_lost_events += 1,
+                    State::LineLost { .. } => {
+                        report.line_lost_events += 1;
+                        report.line_lost.push(format!(
+                            "{:.1} s: {}",
+                            now.seconds_since(Instant(0)),
+                            r.sight.map_or("no frame".into(), |s| s.to_string())
+                        ));
+                    }
                     State::Stopped(reason) if step > 0 => report.stops.push(format!(
                         "{:.1} s: {}",
                         now.seconds_since(Instant(0)),

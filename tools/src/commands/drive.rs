@@ -255,7 +255,11 @@ impl Run<'_> {
                 writeln!(lines, "{} frame skipped: {e}", secs(now))?;
             }
             if let Some(t) = r.transition {
-                let text = self.describe(t.to);
+                let mut text = self.describe(t.to);
+                // Why the line counts as lost: an empty grid, or one that is no line.
+                if let (State::LineLost { .. }, Some(sight)) = (t.to, r.sight) {
+                    text = format!("{text} ({sight})");
+                }
                 writeln!(lines, "{} {text}", secs(now))?;
                 self.last_state_line = Some(text);
             }
@@ -412,6 +416,7 @@ impl Run<'_> {
             "rpm_right": r.command.right_rpm,
             "latency_ms": latency_ms,
             "new_frame": r.new_frame,
+            "sight": r.sight.map(|s| s.to_string()),
             "enc_left": t.speeds.map(|s| s.left_rpm),
             "enc_right": t.speeds.map(|s| s.right_rpm),
             "battery_v": t.volts.map(|v| v.battery),

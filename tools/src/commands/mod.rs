@@ -10,3 +10,4 @@ pub mod record;
 pub mod sim;
 pub mod suite;
 pub mod threshold;
+pub mod transfer;

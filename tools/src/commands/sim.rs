@@ -407,6 +407,7 @@ pub fn report_json(r: &Report, o: &SimOptions) -> String {
         "max_cte_m": r.max_cte_m,
         "mean_speed_mps": r.mean_speed_mps,
         "line_lost_events": r.line_lost_events,
+        "line_lost": r.line_lost,
         "stops": r.stops,
         "frames": r.frames,
         "seconds": r.seconds,

@@ -836,6 +836,11 @@ fn percent(x: Option<f64>) -> String {
 /// Runs the command: learns, writes the tree JSON (with a `training` record of the settings and
 /// scores, which the core's parser skips) and returns the report.
 pub fn train(o: &TrainOptions) -> Result<String> {
+    Ok(train_scored(o)?.1)
+}
+
+/// [`train`], also returning what was learned and its scores.
+pub fn train_scored(o: &TrainOptions) -> Result<(Learned, String)> {
     let l = learn(o)?;
     let config = o.config();
     let mut training = json!({
@@ -967,5 +972,5 @@ pub fn train(o: &TrainOptions) -> Result<String> {
         )?;
     }
     writeln!(s, "wrote {}", o.output.display())?;
-    Ok(s)
+    Ok((l, s))
 }
