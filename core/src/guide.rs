@@ -190,7 +190,8 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
                             self.selector.select(&counts[..count])
                         };
                         if let Some(grid) = out.grid(pick) {
-                            let (seen, grid) = self.robot.line.filter(grid);
+                            let following = self.safety.state() == State::Following;
+                            let (seen, grid) = self.robot.line.track(grid, following);
                             sight = Some(seen);
                             if seen.is_seen() {
                                 direction = self.steer.steer(&grid, captured.timestamp);

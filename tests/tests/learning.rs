@@ -80,22 +80,25 @@ fn tree_agreement(tree: &Path) -> f64 {
 fn survey_tree_rows_training_conversion_inference_and_a_drive() {
     let dir = tmp("e2e");
     // 1. Survey -> tree.
-    // The survey the shipped tree was learned from (assets/README.md): the same commands
-    // must give the same tree.
+    // The plain survey the first shipped tree was learned from (balanced classes, depth 2):
+    // the same commands must give the same tree (kept as fixtures/trees/yellow_plain.json;
+    // the shipped models were trained on grids made with it).
     survey(&dir.join("survey"), 40, 11);
     let tree = dir.join("yellow.json");
-    threshold::train(&threshold::TrainOptions::new(
+    let mut o = threshold::TrainOptions::new(
         dir.join("survey"),
         dir.join("survey"),
         "yellow",
         tree.clone(),
-    ))
-    .unwrap();
-    let shipped = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/trees/yellow.json");
+    );
+    o.negatives_per_line = 1;
+    threshold::train(&o).unwrap();
+    let shipped =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/trees/yellow_plain.json");
     assert_eq!(
         sim::read_tree(&tree).unwrap(),
         sim::read_tree(&shipped).unwrap(),
-        "the survey no longer reproduces assets/trees/yellow.json"
+        "the plain survey no longer reproduces fixtures/trees/yellow_plain.json"
     );
     let agreement = tree_agreement(&tree);
     assert!(

@@ -9,13 +9,24 @@ mkdir -p "$W" assets/models assets/trees
 cargo build --release -p trajguide-tools
 T=./target/release/trajguide
 step() { echo "== $*" >&2; "$@"; }
-# 1. Colour tree for the simulator's default (yellow) tape, from survey images and masks.
+# 1a. The tree the shipped models' training grids were made with: plain survey, depth 2,
+#     balanced classes (tests/fixtures/trees/yellow_plain.json).
 step $T dataset survey --plain --color yellow --count 40 --seed 11 --output "$W/survey"
 step $T threshold train --images "$W/survey" --masks "$W/survey" --name yellow \
-    --output assets/trees/yellow.json
+    --negatives-per-line 1 --output "$W/yellow_plain.json"
+# 1b. The shipped trees: varied surveys (60 to learn, 40 held out), depth auto.
+rm -f assets/trees/learned.json
+for c in yellow blue red green black; do
+  step $T dataset survey --color $c --count 60 --seed 21 --output "$W/s_$c"
+  step $T dataset survey --color $c --count 40 --seed 901 --output "$W/h_$c"
+  step $T threshold train --images "$W/s_$c" --masks "$W/s_$c" --holdout "$W/h_$c" \
+      --max-depth auto --name $c --append assets/trees/learned.json --output assets/trees/learned.json
+done
+step $T threshold train --images "$W/s_yellow" --masks "$W/s_yellow" --holdout "$W/h_yellow" \
+    --max-depth auto --name yellow --output assets/trees/yellow.json
 # 2. Demonstrations: a late, noisy expert drives 60 generated tracks (random:1000..1059) in
 #    mixed conditions; rows are labelled by an ideal expert, preprocessed with the learned tree.
-step $T dataset synth --tracks 60 --frames 40000 --tree assets/trees/yellow.json --seed 1000 \
+step $T dataset synth --tracks 60 --frames 40000 --tree "$W/yellow_plain.json" --seed 1000 \
     --output "$W/train.csv"
 # 3. Networks (candle, CPU), with the paper's settings and mirroring.
 step $T train --arch mlp --data "$W/train.csv" --mirror --lr 3e-4 --epochs 20 --patience 4 \
@@ -24,9 +35,9 @@ step $T train --arch cnn --data "$W/train.csv" --mirror --lr 3e-4 --epochs 3 --p
     --output "$W/cnn.safetensors"
 # 4. Conversion: f32 and int8 (calibrated on the training data).
 for a in mlp cnn; do
-    step $T convert --input "$W/$a.safetensors" --tree assets/trees/yellow.json \
+    step $T convert --input "$W/$a.safetensors" --tree "$W/yellow_plain.json" \
         --output "assets/models/${a}_f32.tgm"
-    step $T convert --input "$W/$a.safetensors" --tree assets/trees/yellow.json \
+    step $T convert --input "$W/$a.safetensors" --tree "$W/yellow_plain.json" \
         --precision i8 --calibration "$W/train.csv" --output "assets/models/${a}_i8.tgm"
     cp "$W/$a.loss.png" "assets/models/${a}_loss.png"
     cp "$W/$a.loss.csv" "assets/models/${a}_loss.csv"

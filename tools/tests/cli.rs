@@ -59,20 +59,7 @@ fn csv_of_a_directory_matches_the_opencv_golden_grids() {
     }
     assert!(want.len() >= 10);
     want.sort();
-    let tree = fixtures().join("trees/r2d2_dark.json");
-    let o = trajguide(
-        &[
-            "preprocess",
-            "--tree",
-            tree.to_str().unwrap(),
-            "--input",
-            "frames",
-            "--output",
-            "grids.csv",
-        ],
-        &d,
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
+    preprocess_r2d2_frames(&d);
     let csv = std::fs::read_to_string(d.join("grids.csv")).unwrap();
     let mut lines = csv.lines();
     let header = lines.next().unwrap();
@@ -88,6 +75,24 @@ fn csv_of_a_directory_matches_the_opencv_golden_grids() {
     for (file, bits) in &want {
         assert_eq!(rows.get(file.to_str().unwrap()), Some(bits), "{file:?}");
     }
+}
+
+/// `preprocess` of `dir/frames` with the R2D2 tree into `dir/grids.csv`.
+fn preprocess_r2d2_frames(dir: &Path) {
+    let tree = fixtures().join("trees/r2d2_dark.json");
+    let o = trajguide(
+        &[
+            "preprocess",
+            "--tree",
+            tree.to_str().unwrap(),
+            "--input",
+            "frames",
+            "--output",
+            "grids.csv",
+        ],
+        dir,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
 }
 
 #[test]
@@ -556,6 +561,12 @@ fn another_tree_is_a_note_and_a_preprocessing_mismatch_names_the_fix() {
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.join("r.json")).unwrap()).unwrap();
     assert!(report["progress_m"].as_f64().unwrap() > 0.3, "{report}");
+    std::fs::write(d.join("bad_line.json"), br#"{"line": {"max_fill": 0}}"#).unwrap();
+    std::fs::write(
+        d.join("one_of_two.json"),
+        br#"{"colors": [{"name": "a", "nodes": [{"line": true}]}, {"name": "b", "nodes": [{"line": false}]}]}"#,
+    )
+    .unwrap();
     let mlp = ["sim", "--controller", "mlp", "--seconds", "1"];
     let with = |extra: &[&'static str]| -> Vec<&'static str> { [&mlp[..], extra].concat() };
     let (blur, binarize, grid, roi) = (
@@ -584,9 +595,46 @@ fn another_tree_is_a_note_and_a_preprocessing_mismatch_names_the_fix() {
             ),
             (&with(&["--roi", "0,0,0,5"]), "region `0,0,0,5` is empty"),
             (&with(&["--grid", "65x65"]), "between 1x1 and 64x64"),
+            (&with(&["--config", "missing.json"]), "missing.json"),
+            (
+                &with(&["--config", "bad_line.json"]),
+                "`line.max_fill` is out of range",
+            ),
+            (
+                &["suite", "--tracks", "1", "--colors", "purple"],
+                "colour `purple` is not one of",
+            ),
+            (
+                &[
+                    "suite",
+                    "--tracks",
+                    "1",
+                    "--colors",
+                    "blue",
+                    "--tree",
+                    "one_of_two.json",
+                ],
+                "no tree named `blue`",
+            ),
+            (
+                &[
+                    "threshold",
+                    "train",
+                    "--images",
+                    ".",
+                    "--masks",
+                    ".",
+                    "--output",
+                    "t.json",
+                    "--negatives-per-line",
+                    "0",
+                ],
+                "--negatives-per-line 0 is not in 1..=100",
+            ),
         ],
         &d,
     );
+    assert!(!d.join("t.json").exists());
 }
 
 /// `preprocess` names each row's frame; `infer` carries the name to its predictions.
@@ -602,19 +650,7 @@ fn the_frame_column_goes_from_preprocess_through_infer() {
         .unwrap();
     }
     let tree = fixtures().join("trees/r2d2_dark.json");
-    let o = trajguide(
-        &[
-            "preprocess",
-            "--tree",
-            tree.to_str().unwrap(),
-            "--input",
-            "frames",
-            "--output",
-            "grids.csv",
-        ],
-        &d,
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
+    preprocess_r2d2_frames(&d);
     let o = trajguide(
         &[
             "infer",

@@ -9,6 +9,8 @@
 //! patch, a box — are compact on both counts. The defaults come from simulated and real frames
 //! with and without tape (`docs/line-rule.md`).
 
+use micromath::F32Ext;
+
 use crate::preprocess::{Grid, MAX_GRID_SIDE};
 
 /// The thresholds of the "line seen" decision; in `robot.json` as `"line": {...}`.
@@ -25,6 +27,12 @@ pub struct LineRule {
     pub min_elongation: f32,
     /// ... or whose cells fill at most this fraction of `w² + h²` of its bounding box.
     pub max_density: f32,
+    /// [`LineRule::filter`] keeps the groups of at least half `min_cells` that are clearly
+    /// pieces of line (or, when there is none, the largest line-shaped group): this
+    /// elongated ...
+    pub keep_elongation: f32,
+    /// ... or this sparse.
+    pub keep_density: f32,
 }
 
 impl Default for LineRule {
@@ -34,6 +42,8 @@ impl Default for LineRule {
             min_cells: 8,
             min_elongation: 1.3,
             max_density: 0.3,
+            keep_elongation: 2.0,
+            keep_density: 0.2,
         }
     }
 }
@@ -92,6 +102,8 @@ pub struct Group {
     pub elongation: f32,
     /// `cells / (w² + h²)` of its bounding box.
     pub density: f32,
+    /// Whether it reaches the bottom row (the floor just ahead of the robot).
+    pub bottom: bool,
 }
 
 impl LineRule {
@@ -106,35 +118,98 @@ impl LineRule {
         if !(self.max_density.is_finite() && self.max_density >= 0.0) {
             return Err("line.max_density");
         }
+        if !(self.keep_elongation.is_finite() && self.keep_elongation >= 1.0) {
+            return Err("line.keep_elongation");
+        }
+        if !(self.keep_density.is_finite() && self.keep_density >= 0.0) {
+            return Err("line.keep_density");
+        }
         Ok(())
     }
 
-    /// Whether `group` can be a piece of line.
+    /// Whether `group` can be the line: clearly a piece of line, or a fatter group that
+    /// reaches the bottom row (a wide tape close to the camera).
     pub fn is_line(&self, group: &Group) -> bool {
-        group.cells >= self.min_cells
+        self.is_line_piece(group, self.min_cells) || self.is_near_line(group)
+    }
+
+    /// A fat group of at least four times `min_cells` reaching the bottom row, elongated or
+    /// sparse enough to be a wide line.
+    fn is_near_line(&self, group: &Group) -> bool {
+        group.bottom
+            && group.cells >= 4 * self.min_cells
             && (group.elongation >= self.min_elongation || group.density <= self.max_density)
     }
 
-    /// Decides whether `grid` shows a line, and returns the grid with only its line-shaped
-    /// groups: blobs beside the line (a lens corner, an object of the tape's hue) are cleared,
-    /// so the network steers by the line alone. Unless the line is seen, the grid is returned
-    /// as it was.
+    /// A group of at least `min` cells that is clearly a piece of line.
+    fn is_line_piece(&self, group: &Group, min: u16) -> bool {
+        group.cells >= min
+            && (group.elongation >= self.keep_elongation || group.density <= self.keep_density)
+    }
+
+    /// [`LineRule::filter`] while the line is being followed: a line slipping towards the edge
+    /// of the view shrinks to a short stub, which must not count as lost. So when `following`
+    /// and the grid is not too full, a group of at least half `min_cells` also counts as seen,
+    /// and when no group is a clear piece of line the largest such group is kept. When not
+    /// following (starting, or after a loss), this is [`LineRule::filter`]: a new line must
+    /// look like one.
+    pub fn track(&self, grid: &Grid, following: bool) -> (Sight, Grid) {
+        let (sight, kept) = self.filter(grid);
+        if sight.is_seen() || !following || !matches!(sight, Sight::NoLineShape { .. }) {
+            return (sight, kept);
+        }
+        let min = self.min_cells.div_ceil(2);
+        let mut largest = 0;
+        for_each_group(grid, |g, _| {
+            largest = largest.max(g.cells);
+            false
+        });
+        if largest < min {
+            return (sight, kept);
+        }
+        let mut stub = Grid::new(grid.width(), grid.height());
+        let mut done = false;
+        for_each_group(grid, |g, rows| {
+            if !done && g.cells == largest {
+                done = true;
+                set_rows(&mut stub, rows);
+            }
+            false
+        });
+        (Sight::Seen, stub)
+    }
+
+    /// Decides whether `grid` shows a line, and returns the grid with only the line: the
+    /// groups that are clearly pieces of line (elongated or sparse, [`LineRule::keep_elongation`],
+    /// including the tape beyond an occluder or a gap), or when none is, the largest
+    /// line-shaped group (a wide tape near the camera can be fat). Blobs beside the line (a
+    /// lens corner, an object of the tape's hue) are cleared, so the network steers by the
+    /// line alone. Unless the line is seen, the grid is returned as it was.
     pub fn filter(&self, grid: &Grid) -> (Sight, Grid) {
         let sight = self.judge(grid);
         if !sight.is_seen() {
             return (sight, *grid);
         }
+        let (mut largest, mut pieces) = (0, false);
+        for_each_group(grid, |g, _| {
+            if self.is_near_line(g) {
+                largest = largest.max(g.cells);
+            }
+            pieces |= self.is_line_piece(g, self.min_cells);
+            false
+        });
         let mut kept = Grid::new(grid.width(), grid.height());
-        let w = grid.width();
+        let mut main_kept = false;
         for_each_group(grid, |g, rows| {
-            if self.is_line(g) {
-                for (y, &row) in rows.iter().enumerate() {
-                    let mut bits = row;
-                    while bits != 0 {
-                        kept.set_bit(y * w + bits.trailing_zeros() as usize, true);
-                        bits &= bits - 1;
-                    }
-                }
+            let keep = if pieces {
+                self.is_line_piece(g, self.min_cells)
+            } else {
+                let main = !main_kept && g.cells == largest && self.is_near_line(g);
+                main_kept |= main;
+                main
+            };
+            if keep {
+                set_rows(&mut kept, rows);
             }
             false
         });
@@ -150,7 +225,7 @@ impl LineRule {
         let fill = ones as f32 / grid.len() as f32;
         if fill > self.max_fill {
             return Sight::TooFull {
-                percent: (100.0 * fill).round() as u8,
+                percent: F32Ext::round(100.0 * fill) as u8,
             };
         }
         let (mut largest, mut groups) = (0u16, 0u16);
@@ -163,6 +238,18 @@ impl LineRule {
             Sight::Seen
         } else {
             Sight::NoLineShape { largest, groups }
+        }
+    }
+}
+
+/// Sets the cells of `rows` (one bit row per grid row) in `grid`.
+fn set_rows(grid: &mut Grid, rows: &[u64]) {
+    let w = grid.width();
+    for (y, &row) in rows.iter().enumerate() {
+        let mut bits = row;
+        while bits != 0 {
+            grid.set_bit(y * w + bits.trailing_zeros() as usize, true);
+            bits &= bits - 1;
         }
     }
 }
@@ -235,13 +322,14 @@ pub fn for_each_group(grid: &Grid, mut f: impl FnMut(&Group, &[u64]) -> bool) ->
         let c = syy / n - my * my + 1.0 / 12.0;
         let b = sxy / n - mx * my;
         let half = 0.5 * (a + c);
-        let d = (0.25 * (a - c) * (a - c) + b * b).sqrt();
-        let elongation = ((half + d) / (half - d).max(1e-6)).sqrt();
+        let d = F32Ext::sqrt(0.25 * (a - c) * (a - c) + b * b);
+        let elongation = F32Ext::sqrt((half + d) / (half - d).max(1e-6));
         let (bw, bh) = ((x_hi + 1 - x_lo) as f32, (y_hi + 1 - y_lo) as f32);
         let group = Group {
             cells: n as u16,
             elongation,
             density: n / (bw * bw + bh * bh),
+            bottom: y_hi + 1 == h,
         };
         if f(&group, &rows[..h]) {
             return true;
@@ -346,8 +434,34 @@ mod tests {
         }
         let v = groups(&g);
         assert_eq!(v.len(), 1);
-        assert!(v[0].elongation < 1.3 && v[0].density < 0.3, "{:?}", v[0]);
+        assert!(v[0].elongation < 2.0 && v[0].density < 0.3, "{:?}", v[0]);
         assert_eq!(LineRule::default().judge(&g), Sight::Seen);
+    }
+
+    #[test]
+    fn a_stub_keeps_a_followed_line_but_does_not_start_one() {
+        // A 3x2 stub at the edge of the view beside a lone cell.
+        let g = grid(&[
+            "........", //
+            "#.......", //
+            "......##", //
+            "......##", //
+            "......##",
+        ]);
+        let rule = LineRule::default();
+        assert!(matches!(
+            rule.filter(&g).0,
+            Sight::NoLineShape { largest: 6, .. }
+        ));
+        assert_eq!(rule.track(&g, false).0, rule.filter(&g).0);
+        let (sight, kept) = rule.track(&g, true);
+        assert_eq!(sight, Sight::Seen);
+        // Only the stub is kept.
+        assert_eq!(kept.count_ones(), 6);
+        assert!(!kept.get(0, 1) && kept.get(7, 4));
+        // Too small even for a stub: lost.
+        let dot = grid(&["#...", "...."]);
+        assert!(!rule.track(&dot, true).0.is_seen());
     }
 
     #[test]
