@@ -69,6 +69,22 @@ impl PreprocessArgs {
     }
 }
 
+/// Refuses a region of interest that does not fit a `width` x `height` frame.
+pub fn check_roi_fits(config: &Config, width: usize, height: usize) -> Result<()> {
+    if let Some(r) = config.roi
+        && (r.x + r.width > width || r.y + r.height > height)
+    {
+        bail!(
+            "region {},{},{},{} does not fit the {width}x{height} camera frame",
+            r.x,
+            r.y,
+            r.width,
+            r.height
+        );
+    }
+    Ok(())
+}
+
 /// Parses `x,y,w,h` (pixels, width and height at least 1).
 pub fn parse_roi(s: &str) -> Result<Roi> {
     let bad = || format!("region `{s}` is not x,y,w,h in pixels");

@@ -595,6 +595,10 @@ fn another_tree_is_a_note_and_a_preprocessing_mismatch_names_the_fix() {
             ),
             (&with(&["--roi", "0,0,0,5"]), "region `0,0,0,5` is empty"),
             (&with(&["--grid", "65x65"]), "between 1x1 and 64x64"),
+            (
+                &["sim", "--controller", "baseline", "--roi", "0,0,10000,10"],
+                "region 0,0,10000,10 does not fit the 640x480 camera frame",
+            ),
             (&with(&["--config", "missing.json"]), "missing.json"),
             (
                 &with(&["--config", "bad_line.json"]),

@@ -144,6 +144,7 @@ pub fn run(o: &SimOptions) -> Result<String> {
     let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
     let controller = Controller::parse(&o.controller)?;
     let config = o.preprocess.config()?;
+    pipeline::check_roi_fits(&config, sim.image.0, sim.image.1)?;
     if let Some(note) = controller.check(&config, &trees)? {
         eprintln!("{note}");
     }

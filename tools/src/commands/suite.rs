@@ -199,6 +199,8 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
         bail!("nothing to run: give --tracks, --controllers, --conditions and --colors");
     }
     let config = o.preprocess.config()?;
+    let (w, h) = SimConfig::default().image;
+    crate::pipeline::check_roi_fits(&config, w, h)?;
     let mut colors = Vec::new();
     for name in &o.colors {
         let tape = tape_colour(name).with_context(|| {
