@@ -1,4 +1,4 @@
-//! A Roboteq controller emulator speaking the ASCII protocol of SPEC.md section 6.
+//! A Roboteq controller emulator speaking the ASCII protocol of `docs/roboteq.md`.
 //!
 //! [`Emulator`] is pure: [`Emulator::feed`] takes the bytes the driver sent and returns the
 //! bytes the controller would answer; [`Emulator::tick`] moves its clock (time is passed in,
@@ -31,7 +31,7 @@ use trajguide_core::hal::Instant;
 /// Longest command line accepted; longer lines are garbage.
 pub const MAX_LINE: usize = 64;
 
-/// Fault flag bit for an emergency stop (SPEC.md: 16 e-stop).
+/// Fault flag bit for an emergency stop (`docs/roboteq.md`: 16 e-stop).
 pub const FAULT_ESTOP: u16 = 16;
 
 /// The emulated controller.

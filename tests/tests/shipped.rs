@@ -1,5 +1,5 @@
 //! The shipped models and tree (`assets/`, built into `trajguide`): on demonstrations from
-//! tracks none of them was trained on, int8 stays within the SPEC's 0.01 of f32 and both beat
+//! tracks none of them was trained on, int8 stays within 0.01 of f32 (the target in `BENCHMARKS.md`) and both beat
 //! the best constant; the int8 MLP drives the demo's lap (low light, occlusions) and the int8
 //! CNN a lap in full light.
 

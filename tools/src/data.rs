@@ -1,4 +1,4 @@
-//! Labelled datasets (SPEC section 5): `p0..pN-1,linear,angular[,extra...]`, one row per frame.
+//! Labelled datasets (`docs/dataset.md`): `p0..pN-1,linear,angular[,extra...]`, one row per frame.
 //!
 //! An extra column named `bad` marks rows as soft-deleted (`trajguide record` sets it to 1
 //! for the seconds before its "bad" key): such rows are skipped and counted in

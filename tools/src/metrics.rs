@@ -1,4 +1,4 @@
-//! The paper's metrics (SPEC section 5): MAE and RMSE per output, MSE, and Keras's "accuracy" on
+//! The paper's metrics (`docs/networks.md`): MAE and RMSE per output, MSE, and Keras's "accuracy" on
 //! a two-output regression model, which is categorical accuracy — reported here as "argmax
 //! agreement" — beside the paper's own numbers.
 

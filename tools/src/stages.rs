@@ -1,7 +1,7 @@
 //! Stage-by-stage preprocessing on whole images, written as plainly as possible.
 //!
 //! This is the *reference*: every stage materialises a full image, exactly as the OpenCV calls of
-//! `SPEC.md` section 2 would. The blur is the direct 2-D weighted sum (not separable passes), and
+//! `docs/preprocessing.md` would. The blur is the direct 2-D weighted sum (not separable passes), and
 //! the area downsample follows OpenCV's `computeResizeAreaTab` / `ResizeArea_Invoker` literally,
 //! table entries and all. Tests compare the fused pass of `trajguide-core` with it, and it with
 //! OpenCV's own outputs; the CLI uses it for `--stages` pictures. It is not meant to be fast.

@@ -1,4 +1,4 @@
-//! Roboteq motor controller over its ASCII serial protocol (SPEC.md section 6).
+//! Roboteq motor controller over its ASCII serial protocol (`docs/roboteq.md`).
 //!
 //! [`Roboteq`] drives any `embedded_hal_nb::serial::{Read<u8>, Write<u8>}` — a microcontroller
 //! UART or a Linux serial port — without allocating and without reading a clock.

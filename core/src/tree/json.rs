@@ -1,4 +1,4 @@
-//! The JSON form of colour trees (`SPEC.md` section 3), read with `serde-json-core`.
+//! The JSON form of colour trees (`docs/preprocessing.md`), read with `serde-json-core`.
 
 use core::fmt;
 

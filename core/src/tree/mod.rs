@@ -2,7 +2,7 @@
 //! line or not line, one tree per tape colour.
 //!
 //! - [`Tree`] — a validated tree (at most [`MAX_NODES`] nodes), evaluated per pixel.
-//! - [`TreeSet`] — up to [`MAX_TREES`] colours, parsed from the JSON of `SPEC.md` section 3
+//! - [`TreeSet`] — up to [`MAX_TREES`] colours, parsed from the JSON of `docs/preprocessing.md`
 //!   (`{"name": ..., "nodes": [...]}` or `{"colors": [...]}`) with `serde-json-core`.
 //! - [`ColorSelector`] — which colour to follow: one by name, or `auto` with hysteresis.
 
@@ -233,7 +233,7 @@ impl TreeSet {
         }
     }
 
-    /// Parses the JSON of `SPEC.md` section 3: one tree, or `{"colors": [tree, ...]}`.
+    /// Parses the JSON of `docs/preprocessing.md`: one tree, or `{"colors": [tree, ...]}`.
     pub fn from_json(json: &[u8]) -> Result<TreeSet, TreeError> {
         json::parse(json)
     }

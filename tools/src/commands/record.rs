@@ -1,4 +1,4 @@
-//! `trajguide record`: drive the robot by hand and record a dataset (SPEC section 5).
+//! `trajguide record`: drive the robot by hand and record a dataset (`docs/dataset.md`).
 //!
 //! Each camera frame goes through the same preprocessing as `drive` (blur, HSV, the colour
 //! tree, the 32x32 grid); the row written is the grid, the teleoperated command at that

@@ -1,6 +1,6 @@
-//! The paper's two networks (SPEC section 4) in candle, for training on the CPU.
+//! The paper's two networks (`docs/networks.md`) in candle, for training on the CPU.
 //!
-//! Layer for layer what the SPEC tables say, with Keras's conventions so that a model trained
+//! Layer for layer what `docs/networks.md` says, with Keras's conventions so that a model trained
 //! here is the model the converter and the engines already know:
 //! - Dense and Conv1D kernels start Glorot-uniform, biases at zero; BatchNorm starts at
 //!   gamma 1, beta 0, moving mean 0, moving variance 1, with momentum 0.99 and epsilon 1e-3,
