@@ -8,6 +8,14 @@ use trajguide_hal_mock::sim::{ConfigError, SimConfig, World};
 
 const YELLOW: [u8; 3] = [215, 225, 45];
 
+/// The plain survey of `seed`.
+fn plain(seed: u64) -> survey::Survey {
+    survey::Survey {
+        plain: true,
+        ..survey::Survey::new(YELLOW, seed)
+    }
+}
+
 fn small(config: SimConfig) -> SimConfig {
     SimConfig {
         image: (64, 48),
@@ -270,11 +278,11 @@ fn plain_survey_scenes_are_the_old_ones() {
         (0x1824_2197_73f8_0280, 0xca28_06ee_e858_ecd9),
     ];
     for (i, (rgb_hash, mask_hash)) in old.into_iter().enumerate() {
-        let (world, v) = survey::scene(YELLOW, 1, i, true);
+        let (world, v) = plain(1).scene(i);
         assert!(v.is_none());
         let (w, h) = world.config.image;
         let (mut rgb, mut m) = (vec![0; w * h * 3], vec![0; w * h]);
-        world.render(&mut rgb, survey::frame_seed(1, i));
+        world.render(&mut rgb, plain(1).frame_seed(i));
         world.render_mask(&mut m);
         assert_eq!(fnv(&rgb), rgb_hash, "scene {i} image");
         assert_eq!(fnv(&m), mask_hash, "scene {i} mask");
@@ -284,7 +292,7 @@ fn plain_survey_scenes_are_the_old_ones() {
 #[test]
 fn varied_survey_scenes_span_floors_mounts_light_and_tapeless_views() {
     let scenes: Vec<_> = (0..20)
-        .map(|i| survey::scene(YELLOW, 3, i, false))
+        .map(|i| survey::Survey::new(YELLOW, 3).scene(i))
         .collect();
     let vs: Vec<survey::Variation> = scenes.iter().map(|(_, v)| v.unwrap()).collect();
     let materials: Vec<Material> = vs.iter().map(|v| v.material).collect();
@@ -333,9 +341,47 @@ fn varied_survey_scenes_span_floors_mounts_light_and_tapeless_views() {
     assert!(seeing >= 15, "{seeing} of 18 taped scenes see tape");
     // The plain survey of the same seed keeps one floor and the old mount range.
     for i in 0..6 {
-        let (world, _) = survey::scene(YELLOW, 3, i, true);
+        let (world, _) = plain(3).scene(i);
         assert_eq!(world.config.look.material, Material::Concrete);
         assert_eq!(world.config.vignette, 0.0);
         assert!(!world.config.no_tape);
     }
+}
+
+#[test]
+fn fixed_light_and_no_decoys_change_only_what_they_say() {
+    let base = survey::Survey::new(YELLOW, 3);
+    let full = survey::Survey {
+        light: Some(1.0),
+        ..base
+    };
+    let clean = survey::Survey {
+        decoys: false,
+        ..base
+    };
+    let mut differ = 0;
+    for i in 0..20 {
+        let (a, _) = base.scene(i);
+        let (f, _) = full.scene(i);
+        let (c, _) = clean.scene(i);
+        assert_eq!(f.config.light, 1.0);
+        assert!((0.45..=1.0).contains(&a.config.light));
+        assert_eq!(
+            (a.pose.get(), a.config.mount),
+            (f.pose.get(), f.config.mount)
+        );
+        assert_eq!(a.pose.get(), c.pose.get());
+        let (ma, mc) = (mask(&a), mask(&c));
+        assert_eq!(ma, mc, "scene {i}: the decoys moved the tape");
+        // Without decoys only the clutter's colours change: never a pixel of the tape.
+        let (fa, fc) = (frame(&a), frame(&c));
+        for (p, &m) in ma.iter().enumerate() {
+            let same = fa[3 * p..3 * p + 3] == fc[3 * p..3 * p + 3];
+            if m == 255 {
+                assert!(same, "scene {i}: tape pixel {p} changed");
+            }
+            differ += usize::from(!same);
+        }
+    }
+    assert!(differ > 1000, "only {differ} pixels changed without decoys");
 }

@@ -130,6 +130,7 @@ fn baseline_laps_with_yuyv_latency_wood_and_shadows() {
             material: Material::Wood,
             gradient: 0.4,
             shadows: 6,
+            no_decoys: false,
         },
         ..sim()
     };

@@ -26,6 +26,8 @@ fn survey(dir: &Path, count: usize, seed: u64) {
         count,
         seed,
         plain: true,
+        light: "mixed".into(),
+        no_decoys: false,
         output: dir.to_path_buf(),
     })
     .unwrap();
@@ -36,6 +38,7 @@ fn synth(out: &Path, tree: &Path, tracks: usize, frames: usize, seed: u64) {
         tracks,
         frames,
         light: "mixed".into(),
+        no_decoys: false,
         seed,
         mirror: false,
         colors: vec!["yellow".into()],
@@ -91,7 +94,7 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
         "yellow",
         tree.clone(),
     );
-    o.negatives_per_line = 1;
+    o.negatives_per_line = threshold::Negatives::Fixed(1);
     threshold::train(&o).unwrap();
     let shipped =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/trees/yellow_plain.json");

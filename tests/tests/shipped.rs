@@ -1,13 +1,14 @@
 //! The shipped models and tree (`assets/`, built into `trajguide`): on demonstrations from
 //! tracks none of them was trained on, int8 stays within 0.01 of f32 (the target in `BENCHMARKS.md`) and both beat
 //! the best constant; the int8 MLP drives the demo's lap (low light, occlusions) and the int8
-//! CNN a lap in full light.
+//! CNN a lap in full light. The shipped yellow tree finds the tape on unseen surveys in full
+//! and in low light.
 
 use trajguide_core::control::RobotConfig;
 use trajguide_core::nn::Model;
 use trajguide_hal_mock::sim::World;
 use trajguide_hal_mock::sim::track::Track;
-use trajguide_tools::commands::{dataset, eval, sim, suite};
+use trajguide_tools::commands::{dataset, eval, sim, suite, threshold};
 use trajguide_tools::{data, metrics};
 
 fn shipped(name: &str) -> &'static [u8] {
@@ -104,4 +105,53 @@ fn shipped_int8_models_drive_unseen_laps() {
             report.stops
         );
     }
+}
+
+/// The shipped yellow tree (`assets/trees/yellow.json`) on surveys of seeds it never saw, in
+/// full and in low light: at least 95 % of the tape pixels found and at least 95 % of the
+/// pixels it calls line are tape, when no clutter takes the tape's own hue. With such decoys
+/// (a third of the clutter, by default) precision falls to about 90 %: a colour tree cannot
+/// tell two objects of one colour apart, which is why the line rule judges shape
+/// (`docs/line-rule.md`). Recall does not depend on decoys.
+#[test]
+fn shipped_yellow_tree_finds_the_tape_in_full_and_low_light() {
+    let dir = std::env::temp_dir().join(format!("tg-tree-{}", std::process::id()));
+    let tree = dir.join("yellow.json");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(&tree, sim::SHIPPED_TREE).unwrap();
+    for (light, no_decoys) in [("full", true), ("low", true), ("low", false)] {
+        let images = dir.join(format!("{light}_{no_decoys}"));
+        dataset::survey(&dataset::SurveyOptions {
+            color: "yellow".into(),
+            count: 12,
+            seed: 7001,
+            plain: false,
+            light: light.into(),
+            no_decoys,
+            output: images.clone(),
+        })
+        .unwrap();
+        let (sc, text) = threshold::score(&threshold::ScoreOptions {
+            tree: tree.clone(),
+            name: None,
+            masks: images.clone(),
+            images,
+            blur: trajguide_core::preprocess::Blur::K5,
+            binarize: 127,
+            roi: None,
+        })
+        .unwrap();
+        eprint!("{light}, decoys {}: {text}", !no_decoys);
+        let (precision, recall) = (sc.precision().unwrap(), sc.recall().unwrap());
+        assert!(recall >= 0.95, "{light}: recall {recall}");
+        if no_decoys {
+            assert!(precision >= 0.95, "{light}: precision {precision}");
+        } else {
+            assert!(
+                precision >= 0.8,
+                "{light} with decoys: precision {precision}"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -41,20 +41,15 @@ fn judge_with(
 
 /// Real frames of both public robots, every one showing its line. Their lines are wide in the
 /// grid (the RacingRobot's painted line close to the camera, the R2D2's thick dark line in a
-/// 160x120 frame) and make fat groups, which the defaults — tuned on the simulator, where
-/// keeping only clearly line-shaped groups drove best — miss in 8 and 4 of 21 frames. The
-/// wide-line setting of `docs/line-rule.md` sees all of them.
+/// 160x120 frame) and make fat groups (elongation down to 1.55 with density 0.32, or density
+/// 0.22 at elongation 1.13), which the line-shaped fallback of the defaults accepts: every
+/// frame is seen.
 #[test]
 fn real_frames_with_tape_are_seen() {
     let mut pre: Box<Preprocessor<640, 1, 5>> = Box::default();
-    let mut wide = LineRule::default();
-    wide.keep_elongation = 1.3;
-    wide.keep_density = 0.3;
     for (dir, tree, rule, want) in [
-        ("racingrobot", "rr_line.json", LineRule::default(), 13),
-        ("racingrobot", "rr_line.json", wide, 21),
-        ("r2d2", "r2d2_dark.json", LineRule::default(), 17),
-        ("r2d2", "r2d2_dark.json", wide, 21),
+        ("racingrobot", "rr_line.json", LineRule::default(), 21),
+        ("r2d2", "r2d2_dark.json", LineRule::default(), 21),
     ] {
         let trees = trees(root().join("fixtures/trees").join(tree));
         let (mut seen, mut total) = (0, 0);
@@ -86,7 +81,7 @@ fn rates(tree: impl Fn(&str) -> TreeSet, colors: &[&str]) -> (usize, usize, usiz
         let tape = tape_colour(color).unwrap();
         // Scene i has no tape when i % 10 == 5: 24 scenes with tape and 16 without.
         for i in (0..160).filter(|i| i % 10 < 3 || i % 10 == 5) {
-            let (world, variation) = survey::scene(tape, 31_337, i, false);
+            let (world, variation) = survey::Survey::new(tape, 31_337).scene(i);
             let laid = variation.unwrap().tape;
             let (w, h) = world.config.image;
             let mut mask = vec![0u8; w * h];
@@ -97,7 +92,7 @@ fn rates(tree: impl Fn(&str) -> TreeSet, colors: &[&str]) -> (usize, usize, usiz
                 continue;
             }
             let mut rgb = vec![0u8; w * h * 3];
-            world.render(&mut rgb, survey::frame_seed(31_337, i));
+            world.render(&mut rgb, survey::Survey::new(tape, 31_337).frame_seed(i));
             let frame = Frame::new(&rgb, w, h, PixelFormat::Rgb888).unwrap();
             let (s, ones) = judge(&mut pre, &frame, &one);
             if laid {
@@ -147,7 +142,7 @@ fn true_cells(mask: &[u8], w: usize, h: usize) -> usize {
 const COLORS: [&str; 5] = ["yellow", "blue", "red", "green", "black"];
 
 /// With the learned trees (`assets/trees/learned.json`) the line is seen on at least 99 % of
-/// frames with tape and on at most 5 % of frames without (measured: 215 of 215, 0 of 80).
+/// frames with tape and on at most 5 % of frames without (measured: 215 of 215, 1 of 80).
 /// The coarser hand-made trees miss more tape and pass more phantoms (measured: 209 of 215,
 /// 2 of 80): at least 95 % and at most 10 %.
 #[test]

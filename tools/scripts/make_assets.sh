@@ -14,16 +14,18 @@ step() { echo "== $*" >&2; "$@"; }
 step $T dataset survey --plain --color yellow --count 40 --seed 11 --output "$W/survey"
 step $T threshold train --images "$W/survey" --masks "$W/survey" --name yellow \
     --negatives-per-line 1 --output "$W/yellow_plain.json"
-# 1b. The shipped trees: varied surveys (60 to learn, 40 held out), depth auto.
+# 1b. The shipped trees: varied surveys without decoys of the tape's hue (200 to learn, 40
+#     held out), depth and class ratio auto.
 rm -f assets/trees/learned.json
 for c in yellow blue red green black; do
-  step $T dataset survey --color $c --count 60 --seed 21 --output "$W/s_$c"
-  step $T dataset survey --color $c --count 40 --seed 901 --output "$W/h_$c"
+  step $T dataset survey --color $c --count 200 --seed 21 --no-decoys --output "$W/s_$c"
+  step $T dataset survey --color $c --count 40 --seed 901 --no-decoys --output "$W/h_$c"
   step $T threshold train --images "$W/s_$c" --masks "$W/s_$c" --holdout "$W/h_$c" \
-      --max-depth auto --name $c --append assets/trees/learned.json --output assets/trees/learned.json
+      --max-depth auto --negatives-per-line auto --name $c \
+      --append assets/trees/learned.json --output assets/trees/learned.json
 done
 step $T threshold train --images "$W/s_yellow" --masks "$W/s_yellow" --holdout "$W/h_yellow" \
-    --max-depth auto --name yellow --output assets/trees/yellow.json
+    --max-depth auto --negatives-per-line auto --name yellow --output assets/trees/yellow.json
 # 2. Demonstrations: a late, noisy expert drives 60 generated tracks (random:1000..1059) in
 #    mixed conditions; rows are labelled by an ideal expert, preprocessed with the learned tree.
 step $T dataset synth --tracks 60 --frames 40000 --tree "$W/yellow_plain.json" --seed 1000 \

@@ -256,14 +256,17 @@ enum Command {
         #[arg(long, value_delimiter = ',', default_value = "blue,red,green,black")]
         colors: Vec<String>,
         /// Survey images per colour for training.
-        #[arg(long, default_value_t = 60)]
+        #[arg(long, default_value_t = 200)]
         survey: usize,
         /// Held-out survey images per colour.
         #[arg(long, default_value_t = 40)]
         holdout: usize,
-        /// Seed of the surveys.
+        /// Seed of the training surveys.
         #[arg(long, default_value_t = 21)]
         seed: u64,
+        /// Seed of the held-out surveys.
+        #[arg(long, default_value_t = 901)]
+        holdout_seed: u64,
         /// Tracks per condition and colour.
         #[arg(long, default_value_t = 20)]
         tracks: usize,
@@ -426,16 +429,43 @@ enum ThresholdCommand {
         /// Binarisation threshold the robot uses (for the grid agreement).
         #[arg(long, default_value_t = 127)]
         binarize: u8,
-        /// Non-line training samples per line sample: 1 balances the classes (more recall),
-        /// more favours precision.
-        #[arg(long, default_value_t = threshold::DEFAULT_NEGATIVES_PER_LINE)]
-        negatives_per_line: usize,
+        /// Non-line training samples per line sample, 1 to 100: 1 balances the classes (more
+        /// recall), more favours precision; `auto` tries 1, 2, 4 and 8 and keeps the best
+        /// held-out IoU.
+        #[arg(long, default_value_t = threshold::DEFAULT_NEGATIVES_PER_LINE.to_string())]
+        negatives_per_line: String,
         /// Add the tree to this set file (replacing a tree of the same name).
         #[arg(long)]
         append: Option<PathBuf>,
         /// Output JSON.
         #[arg(long)]
         output: PathBuf,
+    },
+    /// Scores an existing tree on a survey (images and masks, white = line): pixel accuracy,
+    /// precision, recall and IoU of line pixels, and the 32x32 grid agreement, after the
+    /// robot's region of interest, blur and threshold. Writes nothing.
+    Score {
+        /// Tree file (one tree, or a set with --name).
+        #[arg(long)]
+        tree: PathBuf,
+        /// The tree's name in a set (`blue` also finds `sim_blue`).
+        #[arg(long)]
+        name: Option<String>,
+        /// Directory of survey images.
+        #[arg(long)]
+        images: PathBuf,
+        /// Directory of masks; the images directory when not given.
+        #[arg(long)]
+        masks: Option<PathBuf>,
+        /// Region of interest, x,y,w,h in pixels (as `preprocess --roi`).
+        #[arg(long)]
+        roi: Option<String>,
+        /// Blur kernel size the robot uses.
+        #[arg(long, default_value_t = 5)]
+        blur: usize,
+        /// Binarisation threshold the robot uses.
+        #[arg(long, default_value_t = 127)]
+        binarize: u8,
     },
 }
 
@@ -493,6 +523,13 @@ enum DatasetCommand {
         /// tape in every view.
         #[arg(long)]
         plain: bool,
+        /// Light: mixed (gain 0.45-1), full (1) or low (0.45), as in `sim --light`.
+        #[arg(long, default_value = "mixed")]
+        light: String,
+        /// No decoys: the clutter that would take the tape's hue gets random colours (for
+        /// scoring a tree on colours other than the tape's own).
+        #[arg(long)]
+        no_decoys: bool,
         /// Output directory.
         #[arg(long)]
         output: PathBuf,
@@ -669,6 +706,7 @@ fn run(cli: Cli) -> Result<String> {
             survey,
             holdout,
             seed,
+            holdout_seed,
             tracks,
             first_seed,
             controllers,
@@ -680,6 +718,7 @@ fn run(cli: Cli) -> Result<String> {
             survey,
             holdout,
             seed,
+            holdout_seed,
             suite: suite::SuiteOptions {
                 tracks,
                 first_seed,
@@ -721,22 +760,41 @@ fn run(cli: Cli) -> Result<String> {
             roi: roi.as_deref().map(preprocess::parse_roi).transpose()?,
             append,
             output,
-            negatives_per_line: match negatives_per_line {
-                1..=100 => negatives_per_line,
-                n => anyhow::bail!("--negatives-per-line {n} is not in 1..=100"),
-            },
+            negatives_per_line: threshold::parse_negatives(&negatives_per_line)?,
         }),
+        Command::Threshold(ThresholdCommand::Score {
+            tree,
+            name,
+            images,
+            masks,
+            roi,
+            blur,
+            binarize,
+        }) => threshold::score(&threshold::ScoreOptions {
+            tree,
+            name,
+            masks: masks.unwrap_or_else(|| images.clone()),
+            images,
+            blur: preprocess::parse_blur(blur)?,
+            binarize,
+            roi: roi.as_deref().map(preprocess::parse_roi).transpose()?,
+        })
+        .map(|(_, text)| text),
         Command::Dataset(DatasetCommand::Survey {
             color,
             count,
             seed,
             plain,
+            light,
+            no_decoys,
             output,
         }) => dataset::survey(&dataset::SurveyOptions {
             color,
             count,
             seed,
             plain,
+            light,
+            no_decoys,
             output,
         }),
         Command::Dataset(DatasetCommand::Synth {

@@ -460,6 +460,10 @@ fn learning_commands_give_one_error_line_for_bad_input() {
     let small = small.to_str().unwrap();
     let cases: &[(&[&str], &str)] = &[
         (
+            &["dataset", "survey", "--light", "dim", "--output", "s"],
+            "--light `dim` is not one of mixed, full, low",
+        ),
+        (
             &[
                 "train",
                 "--arch",

@@ -193,6 +193,73 @@ fn max_depth_auto_takes_the_shallowest_depth_near_the_best_held_out_iou() {
     assert!((t["held_out"]["iou"].as_f64().unwrap() - ious[want - 1]).abs() < 1e-3);
 }
 
+/// `--negatives-per-line auto` keeps the ratio whose tree has the best held-out IoU, and
+/// `threshold score` on the held-out survey gives exactly the held-out scores of training.
+#[test]
+fn auto_ratio_keeps_the_best_held_out_iou_and_score_agrees() {
+    let d = scratch("thr-ratio");
+    r2d2(&d, "s", 8);
+    let held = r2d2(&d, "h", 12);
+    for i in 1..8 {
+        // The held-out survey is the frames training did not see.
+        std::fs::remove_file(held.join(format!("img{i}.png"))).unwrap();
+        std::fs::remove_file(held.join(format!("img{i}_mask.png"))).unwrap();
+    }
+    let (text, v) = train(
+        &d,
+        &[
+            "--images",
+            "s",
+            "--masks",
+            "s",
+            "--holdout",
+            "h",
+            "--negatives-per-line",
+            "auto",
+            "--output",
+            "t.json",
+        ],
+    );
+    let t = &v["training"];
+    let trials = t["auto"].as_array().unwrap();
+    assert_eq!(trials.len(), 4, "{t}");
+    // The first ratio of the best IoU (ties keep the fewer negatives).
+    let iou = |x: &Value| x["held_out_iou"].as_f64().unwrap();
+    let top = trials.iter().map(iou).fold(0.0, f64::max);
+    let best = trials.iter().find(|x| iou(x) >= top - 1e-9).unwrap();
+    assert_eq!(t["negatives"], best["negatives"], "{text}");
+    assert!(text.contains("<- chosen"), "{text}");
+    let o = trajguide(
+        &["threshold", "score", "--tree", "t.json", "--images", "h"],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let h = &t["held_out"];
+    for (key, label) in [
+        ("precision", "precision"),
+        ("recall", "recall"),
+        ("iou", "IoU"),
+    ] {
+        let want = format!("{label} {:.2} %", 100.0 * h[key].as_f64().unwrap());
+        assert!(out.contains(&want), "{want} not in {out}");
+    }
+    // A missing tree file or survey is one error line.
+    assert_one_error_line(
+        &[
+            (
+                &["threshold", "score", "--tree", "nope.json", "--images", "h"],
+                "nope.json",
+            ),
+            (
+                &["threshold", "score", "--tree", "t.json", "--images", "nope"],
+                "nope: not a directory",
+            ),
+        ],
+        &d,
+    );
+}
+
 #[test]
 fn scores_and_depth_are_reported() {
     let d = scratch("thr-report");
@@ -285,6 +352,14 @@ fn inputs_that_cannot_work_give_one_error_line_and_no_output() {
         (with("s", &["--max-depth", "0"]), "is not 1 to 4 or auto"),
         (with("s", &["--max-depth", "5"]), "is not 1 to 4 or auto"),
         (with("s", &["--max-depth", "deep"]), "is not 1 to 4 or auto"),
+        (
+            with("s", &["--negatives-per-line", "0"]),
+            "is not 1 to 100 or auto",
+        ),
+        (
+            with("s", &["--negatives-per-line", "many"]),
+            "is not 1 to 100 or auto",
+        ),
         (
             with("s", &["--holdout-fraction", "0"]),
             "not between 0 and 1",

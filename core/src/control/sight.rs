@@ -2,11 +2,11 @@
 //! patch or an object of the tape's hue also set cells, and a guide that took them for a line
 //! would steer at it instead of entering "line lost".
 //!
-//! [`LineRule::judge`] calls the line seen when the grid is not too full and at least one
+//! [`LineRule::track`] calls the line seen when the grid is not too full and at least one
 //! 8-connected group of set cells looks like a piece of tape: large enough, and either
 //! elongated (the ratio of the axes of its second moments) or sparse in its bounding box (a
 //! curve or a crossing, whose cells spread over a large box). Blobs — a lens corner, a floor
-//! patch, a box — are compact on both counts. The defaults come from simulated and real frames
+//! patch, a box — are compact on both counts. It keeps only the line for the network. The defaults come from simulated and real frames
 //! with and without tape (`docs/line-rule.md`).
 
 use micromath::F32Ext;
@@ -23,13 +23,12 @@ pub struct LineRule {
     pub max_fill: f32,
     /// Fewest cells in a group that can be a line.
     pub min_cells: u16,
-    /// A group whose long axis is at least this many times its short axis is a line.
+    /// A group whose long axis is at least this many times its short axis is line-shaped
+    /// (when no group is a clear piece of line, the largest such group is the line) ...
     pub min_elongation: f32,
     /// ... or whose cells fill at most this fraction of `w² + h²` of its bounding box.
     pub max_density: f32,
-    /// [`LineRule::filter`] keeps the groups of at least half `min_cells` that are clearly
-    /// pieces of line (or, when there is none, the largest line-shaped group): this
-    /// elongated ...
+    /// A group this elongated is clearly a piece of line; all such groups are kept ...
     pub keep_elongation: f32,
     /// ... or this sparse.
     pub keep_density: f32,
@@ -40,7 +39,7 @@ impl Default for LineRule {
         LineRule {
             max_fill: 0.45,
             min_cells: 8,
-            min_elongation: 1.3,
+            min_elongation: 1.5,
             max_density: 0.3,
             keep_elongation: 2.0,
             keep_density: 0.2,
@@ -102,8 +101,6 @@ pub struct Group {
     pub elongation: f32,
     /// `cells / (w² + h²)` of its bounding box.
     pub density: f32,
-    /// Whether it reaches the bottom row (the floor just ahead of the robot).
-    pub bottom: bool,
 }
 
 impl LineRule {
@@ -127,117 +124,82 @@ impl LineRule {
         Ok(())
     }
 
-    /// Whether `group` can be the line: clearly a piece of line, or a fatter group that
-    /// reaches the bottom row (a wide tape close to the camera).
-    pub fn is_line(&self, group: &Group) -> bool {
-        self.is_line_piece(group, self.min_cells) || self.is_near_line(group)
-    }
-
-    /// A fat group of at least four times `min_cells` reaching the bottom row, elongated or
-    /// sparse enough to be a wide line.
-    fn is_near_line(&self, group: &Group) -> bool {
-        group.bottom
-            && group.cells >= 4 * self.min_cells
-            && (group.elongation >= self.min_elongation || group.density <= self.max_density)
-    }
-
-    /// A group of at least `min` cells that is clearly a piece of line.
-    fn is_line_piece(&self, group: &Group, min: u16) -> bool {
-        group.cells >= min
+    /// A group of at least `min_cells` that is clearly a piece of line: elongated or sparse
+    /// enough to be kept beside others.
+    fn is_piece(&self, group: &Group) -> bool {
+        group.cells >= self.min_cells
             && (group.elongation >= self.keep_elongation || group.density <= self.keep_density)
     }
 
-    /// [`LineRule::filter`] while the line is being followed: a line slipping towards the edge
-    /// of the view shrinks to a short stub, which must not count as lost. So when `following`
-    /// and the grid is not too full, a group of at least half `min_cells` also counts as seen,
-    /// and when no group is a clear piece of line the largest such group is kept. When not
-    /// following (starting, or after a loss), this is [`LineRule::filter`]: a new line must
-    /// look like one.
-    pub fn track(&self, grid: &Grid, following: bool) -> (Sight, Grid) {
-        let (sight, kept) = self.filter(grid);
-        if sight.is_seen() || !following || !matches!(sight, Sight::NoLineShape { .. }) {
-            return (sight, kept);
-        }
-        let min = self.min_cells.div_ceil(2);
-        let mut largest = 0;
-        for_each_group(grid, |g, _| {
-            largest = largest.max(g.cells);
-            false
-        });
-        if largest < min {
-            return (sight, kept);
-        }
-        let mut stub = Grid::new(grid.width(), grid.height());
-        let mut done = false;
-        for_each_group(grid, |g, rows| {
-            if !done && g.cells == largest {
-                done = true;
-                set_rows(&mut stub, rows);
-            }
-            false
-        });
-        (Sight::Seen, stub)
+    /// A group of at least `min_cells` shaped like a line, if a fat one: a wide tape, or one
+    /// close to the camera.
+    fn is_line_shaped(&self, group: &Group) -> bool {
+        group.cells >= self.min_cells
+            && (group.elongation >= self.min_elongation || group.density <= self.max_density)
     }
 
-    /// Decides whether `grid` shows a line, and returns the grid with only the line: the
-    /// groups that are clearly pieces of line (elongated or sparse, [`LineRule::keep_elongation`],
-    /// including the tape beyond an occluder or a gap), or when none is, the largest
-    /// line-shaped group (a wide tape near the camera can be fat). Blobs beside the line (a
-    /// lens corner, an object of the tape's hue) are cleared, so the network steers by the
-    /// line alone. Unless the line is seen, the grid is returned as it was.
-    pub fn filter(&self, grid: &Grid) -> (Sight, Grid) {
-        let sight = self.judge(grid);
-        if !sight.is_seen() {
-            return (sight, *grid);
-        }
-        let (mut largest, mut pieces) = (0, false);
-        for_each_group(grid, |g, _| {
-            if self.is_near_line(g) {
-                largest = largest.max(g.cells);
-            }
-            pieces |= self.is_line_piece(g, self.min_cells);
-            false
-        });
-        let mut kept = Grid::new(grid.width(), grid.height());
-        let mut main_kept = false;
-        for_each_group(grid, |g, rows| {
-            let keep = if pieces {
-                self.is_line_piece(g, self.min_cells)
-            } else {
-                let main = !main_kept && g.cells == largest && self.is_near_line(g);
-                main_kept |= main;
-                main
-            };
-            if keep {
-                set_rows(&mut kept, rows);
-            }
-            false
-        });
-        (sight, kept)
-    }
-
-    /// Decides whether `grid` shows a line.
+    /// Whether `grid` shows a line, for a guide that is not following one.
     pub fn judge(&self, grid: &Grid) -> Sight {
+        self.track(grid, false).0
+    }
+
+    /// Decides whether `grid` shows a line and returns the grid with only the line, in one
+    /// pass over its groups:
+    ///
+    /// 1. more than `max_fill` of the cells set: not a line;
+    /// 2. the groups that are clearly pieces of line ([`LineRule::keep_elongation`]), which
+    ///    includes the tape beyond an occluder or a gap, are the line;
+    /// 3. failing that, the largest line-shaped group ([`LineRule::min_elongation`]);
+    /// 4. failing that, and only while `following`: the largest group of at least half
+    ///    `min_cells`. A line slipping towards the edge of the view shrinks to a short stub,
+    ///    which must not count as lost; a new line (starting, or after a loss) must pass 2–3.
+    ///
+    /// Blobs beside the line (a lens corner, an object of the tape's hue) are cleared, so the
+    /// network steers by the line alone. Unless the line is seen, the grid is returned as it
+    /// was.
+    pub fn track(&self, grid: &Grid, following: bool) -> (Sight, Grid) {
         let ones = grid.count_ones() as usize;
         if ones == 0 {
-            return Sight::Empty;
+            return (Sight::Empty, *grid);
         }
         let fill = ones as f32 / grid.len() as f32;
         if fill > self.max_fill {
-            return Sight::TooFull {
-                percent: F32Ext::round(100.0 * fill) as u8,
-            };
+            let percent = F32Ext::round(100.0 * fill) as u8;
+            return (Sight::TooFull { percent }, *grid);
         }
-        let (mut largest, mut groups) = (0u16, 0u16);
-        let seen = for_each_group(grid, |g, _| {
-            largest = largest.max(g.cells);
+        let (w, h) = (grid.width(), grid.height());
+        let mut pieces = Grid::new(w, h);
+        let (mut shaped, mut shaped_cells) = (Grid::new(w, h), 0);
+        let (mut biggest, mut biggest_cells) = (Grid::new(w, h), 0);
+        let mut groups = 0u16;
+        for_each_group(grid, |g, rows| {
             groups = groups.saturating_add(1);
-            self.is_line(g)
+            if self.is_piece(g) {
+                set_rows(&mut pieces, rows);
+            } else if self.is_line_shaped(g) && g.cells > shaped_cells {
+                shaped_cells = g.cells;
+                shaped = Grid::new(w, h);
+                set_rows(&mut shaped, rows);
+            }
+            if following && g.cells > biggest_cells {
+                biggest = Grid::new(w, h);
+                set_rows(&mut biggest, rows);
+            }
+            biggest_cells = biggest_cells.max(g.cells);
+            false
         });
-        if seen {
-            Sight::Seen
+        if pieces.count_ones() > 0 {
+            (Sight::Seen, pieces)
+        } else if shaped_cells > 0 {
+            (Sight::Seen, shaped)
+        } else if following && biggest_cells >= self.min_cells.div_ceil(2) {
+            (Sight::Seen, biggest)
         } else {
-            Sight::NoLineShape { largest, groups }
+            let sight = Sight::NoLineShape {
+                largest: biggest_cells,
+                groups,
+            };
+            (sight, *grid)
         }
     }
 }
@@ -329,7 +291,6 @@ pub fn for_each_group(grid: &Grid, mut f: impl FnMut(&Group, &[u64]) -> bool) ->
             cells: n as u16,
             elongation,
             density: n / (bw * bw + bh * bh),
-            bottom: y_hi + 1 == h,
         };
         if f(&group, &rows[..h]) {
             return true;
@@ -414,8 +375,8 @@ mod tests {
         }
         assert_eq!(rule.judge(&both), Sight::Seen);
         // Filtering keeps the line and clears the blob.
-        assert_eq!(rule.filter(&both), (Sight::Seen, line));
-        assert_eq!(rule.filter(&blob).1, blob);
+        assert_eq!(rule.track(&both, false), (Sight::Seen, line));
+        assert_eq!(rule.track(&blob, false).1, blob);
     }
 
     #[test]
@@ -450,10 +411,10 @@ mod tests {
         ]);
         let rule = LineRule::default();
         assert!(matches!(
-            rule.filter(&g).0,
+            rule.track(&g, false).0,
             Sight::NoLineShape { largest: 6, .. }
         ));
-        assert_eq!(rule.track(&g, false).0, rule.filter(&g).0);
+        assert_eq!(rule.judge(&g), rule.track(&g, false).0);
         let (sight, kept) = rule.track(&g, true);
         assert_eq!(sight, Sight::Seen);
         // Only the stub is kept.

@@ -27,6 +27,9 @@ pub struct Look {
     pub gradient: f32,
     /// Number of shadows.
     pub shadows: usize,
+    /// Paint every clutter object in a random colour: no decoys of the tape's hue (by default
+    /// a third of them are, see [`Floor::new`]). The placement is unchanged.
+    pub no_decoys: bool,
 }
 
 /// How the tape is laid along the track.
@@ -266,8 +269,15 @@ impl Floor {
                 continue;
             }
             let colour = if placed % 3 == 0 {
-                // Similar hue to the tape, a little duller.
-                tape.map(|c| (c as f32 * (0.75 + 0.2 * rnd())) as u8)
+                // Similar hue to the tape, a little duller; or, without decoys, a colour from
+                // its own hash, so the draws (and the placement) stay as they were.
+                let decoy = tape.map(|c| (c as f32 * (0.75 + 0.2 * rnd())) as u8);
+                if look.no_decoys {
+                    let h = hash(seed ^ 0xDEC0 ^ placed as u64).to_le_bytes();
+                    [h[0], h[1], h[2]]
+                } else {
+                    decoy
+                }
             } else {
                 [
                     (rnd() * 255.0) as u8,

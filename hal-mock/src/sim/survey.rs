@@ -1,7 +1,8 @@
 //! Survey scenes: still views of generated tracks with their exact ground-truth tape masks, the
 //! input of the colour-tree trainer (`trajguide dataset survey`).
 //!
-//! Every scene is a random track and a pose near the line, in light gain 0.45–1 with 10–29
+//! Every scene is a random track and a pose near the line, in light gain 0.45–1 (or a fixed
+//! gain) with 10–29
 //! clutter objects (a third of the tape's hue) and up to 3 occluders. A *varied* scene also
 //! draws, from its own stream:
 //!
@@ -43,13 +44,54 @@ pub struct Variation {
     pub clutter: usize,
 }
 
-/// Scene number `i` of the survey seeded by `seed`, with tape of colour `tape`: the world with
-/// its pose set, and what was varied (`None` when `plain`).
-pub fn scene(tape: [u8; 3], seed: u64, i: usize, plain: bool) -> (World, Option<Variation>) {
+/// A survey: which scenes to draw.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Survey {
+    /// Tape colour.
+    pub tape: [u8; 3],
+    /// Seed of every draw.
+    pub seed: u64,
+    /// The unvaried scenes of earlier versions.
+    pub plain: bool,
+    /// A fixed light gain (the simulator's full light is 1, low light 0.45); `None` draws it
+    /// from 0.45–1. Fixing it changes nothing else of a scene.
+    pub light: Option<f32>,
+    /// Whether a third of the clutter takes the tape's hue (decoys, the default); without, the
+    /// same objects in the same places have random colours.
+    pub decoys: bool,
+}
+
+impl Survey {
+    /// The default survey: varied, mixed light, with decoys.
+    pub fn new(tape: [u8; 3], seed: u64) -> Survey {
+        Survey {
+            tape,
+            seed,
+            plain: false,
+            light: None,
+            decoys: true,
+        }
+    }
+
+    /// Scene number `i`: the world with its pose set, and what was varied (`None` when
+    /// `plain`).
+    pub fn scene(&self, i: usize) -> (World, Option<Variation>) {
+        scene(self, i)
+    }
+
+    /// The noise seed of scene `i`'s frame (what [`World::render`] takes).
+    pub fn frame_seed(&self, i: usize) -> u64 {
+        self.seed ^ i as u64
+    }
+}
+
+fn scene(o: &Survey, i: usize) -> (World, Option<Variation>) {
+    let (tape, seed, plain) = (o.tape, o.seed, o.plain);
     let mut r = uniform(seed ^ (i as u64 * 104_729));
+    let drawn = 0.45 + 0.55 * r();
     let mut sim = SimConfig {
         tape,
-        light: 0.45 + 0.55 * r(),
+        light: o.light.unwrap_or(drawn),
         mount: (0.45 + 0.1 * r(), 35.0 + 10.0 * r()),
         clutter: 10 + (r() * 20.0) as usize,
         occlusion: (r() * 4.0) as usize,
@@ -77,6 +119,7 @@ pub fn scene(tape: [u8; 3], seed: u64, i: usize, plain: bool) -> (World, Option<
             material: variation.material,
             gradient: variation.gradient,
             shadows: variation.shadows,
+            no_decoys: !o.decoys,
         };
         sim.vignette = variation.vignette;
         sim.noise = variation.noise;
@@ -85,6 +128,7 @@ pub fn scene(tape: [u8; 3], seed: u64, i: usize, plain: bool) -> (World, Option<
         sim.no_tape = !variation.tape;
         variation
     });
+    sim.look.no_decoys = !o.decoys;
     let world = World::new(Track::random(seed.wrapping_add(i as u64), 1.6 + r()), sim);
     let pts = world.track.points();
     let k = (r() * pts.len() as f32) as usize % pts.len();
@@ -97,9 +141,4 @@ pub fn scene(tape: [u8; 3], seed: u64, i: usize, plain: bool) -> (World, Option<
         heading,
     ));
     (world, variation)
-}
-
-/// The noise seed of scene `i`'s frame (what [`World::render`] takes).
-pub fn frame_seed(seed: u64, i: usize) -> u64 {
-    seed ^ i as u64
 }

@@ -75,6 +75,7 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
                 [(r() * 3.0) as usize % 3],
             gradient: 0.4 * r(),
             shadows: (r() * 5.0) as usize,
+            no_decoys: false,
         },
         yuyv: r() < 0.5,
         vignette: o.vignette,
@@ -205,8 +206,12 @@ pub struct SurveyOptions {
     pub count: usize,
     /// Seed.
     pub seed: u64,
-    /// The unvaried images of earlier versions (see [`survey::scene`]).
+    /// The unvaried images of earlier versions (see [`survey::Survey`]).
     pub plain: bool,
+    /// Light: `mixed` (gain 0.45–1), `full` (1) or `low` (0.45), as in `sim --light`.
+    pub light: String,
+    /// Paint the clutter in random colours only: no decoys of the tape's hue.
+    pub no_decoys: bool,
     /// Output directory.
     pub output: PathBuf,
 }
@@ -214,7 +219,7 @@ pub struct SurveyOptions {
 /// Renders survey images with their ground-truth line masks (white = line): the input of the
 /// threshold trainer. Poses are near the line in varied light, with clutter and occluders;
 /// unless `plain`, each image also varies the floor, vignetting, noise and camera mount, and
-/// every tenth has no tape in view ([`survey::scene`]). The last line says what varied.
+/// every tenth has no tape in view ([`survey::Survey`]). The last line says what varied.
 pub fn survey(o: &SurveyOptions) -> Result<String> {
     let Some(tape) = trajguide_hal_mock::sim::tape_colour(&o.color) else {
         bail!(
@@ -222,15 +227,27 @@ pub fn survey(o: &SurveyOptions) -> Result<String> {
             o.color
         );
     };
+    let light = match o.light.as_str() {
+        "mixed" => None,
+        "full" => Some(1.0),
+        "low" => Some(0.45),
+        l => bail!("--light `{l}` is not one of mixed, full, low"),
+    };
+    let survey = survey::Survey {
+        plain: o.plain,
+        light,
+        decoys: !o.no_decoys,
+        ..survey::Survey::new(tape, o.seed)
+    };
     std::fs::create_dir_all(&o.output)?;
     let bar = crate::progress::bar(o.count as u64, "survey");
     let mut drawn = Vec::new();
     for i in 0..o.count {
-        let (world, variation) = survey::scene(tape, o.seed, i, o.plain);
+        let (world, variation) = survey.scene(i);
         drawn.extend(variation);
         let (w, h) = world.config.image;
         let (mut rgb, mut mask) = (vec![0u8; w * h * 3], vec![0u8; w * h]);
-        world.render(&mut rgb, survey::frame_seed(o.seed, i));
+        world.render(&mut rgb, survey.frame_seed(i));
         world.render_mask(&mut mask);
         let img = image::RgbImage::from_raw(w as u32, h as u32, rgb).expect("sizes agree");
         let m = image::GrayImage::from_raw(w as u32, h as u32, mask).expect("sizes agree");

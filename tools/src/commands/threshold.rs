@@ -75,6 +75,38 @@ pub fn parse_depth(s: &str) -> Result<Depth> {
     }
 }
 
+/// How many non-line training samples to keep per line sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Negatives {
+    /// This many, 1..=100 (1 = balanced classes).
+    Fixed(usize),
+    /// Try each of [`AUTO_NEGATIVES`] and keep the tree with the best held-out IoU.
+    Auto,
+}
+
+/// What `--negatives-per-line auto` tries.
+pub const AUTO_NEGATIVES: [usize; 4] = [1, 2, 4, 8];
+
+impl std::fmt::Display for Negatives {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Negatives::Fixed(n) => write!(f, "{n}"),
+            Negatives::Auto => f.write_str("auto"),
+        }
+    }
+}
+
+/// Parses `--negatives-per-line`: `1` to `100`, or `auto`.
+pub fn parse_negatives(s: &str) -> Result<Negatives> {
+    if s.eq_ignore_ascii_case("auto") {
+        return Ok(Negatives::Auto);
+    }
+    match s.trim().parse::<usize>() {
+        Ok(n) if (1..=100).contains(&n) => Ok(Negatives::Fixed(n)),
+        _ => bail!("--negatives-per-line `{s}` is not 1 to 100 or auto"),
+    }
+}
+
 /// Where the held-out images come from.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Holdout {
@@ -116,7 +148,7 @@ pub struct TrainOptions {
     /// precision over recall: a balanced tree calls "line" whatever is at least as likely line
     /// as not under equal priors, which on a floor where the tape is 5 % of the pixels turns
     /// similar hues into line.
-    pub negatives_per_line: usize,
+    pub negatives_per_line: Negatives,
 }
 
 impl TrainOptions {
@@ -137,7 +169,7 @@ impl TrainOptions {
             roi: None,
             append: None,
             output,
-            negatives_per_line: DEFAULT_NEGATIVES_PER_LINE,
+            negatives_per_line: Negatives::Fixed(DEFAULT_NEGATIVES_PER_LINE),
         }
     }
 
@@ -684,9 +716,11 @@ fn node_json(n: &Node) -> Value {
     }
 }
 
-/// The held-out IoU of one depth tried by `--max-depth auto`.
+/// The held-out IoU of one setting tried by `--max-depth auto` or `--negatives-per-line auto`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DepthTrial {
+    /// Non-line samples per line sample.
+    pub negatives: usize,
     /// Depth asked for.
     pub asked: usize,
     /// Depth the fitted tree reached.
@@ -704,6 +738,8 @@ pub struct Learned {
     pub nodes: Vec<Node>,
     /// Depth asked for (with `auto`, the depth chosen).
     pub asked: usize,
+    /// Non-line samples per line sample (with `auto`, the ratio chosen).
+    pub negatives: usize,
     /// Why the tree is shallower than asked, when it is.
     pub shortfall: Option<String>,
     /// Training images, sorted.
@@ -714,7 +750,7 @@ pub struct Learned {
     pub train: Scores,
     /// Scores on the held-out images.
     pub held_out: Scores,
-    /// With `--max-depth auto`: every depth tried.
+    /// With `auto` depth or ratio: every setting tried.
     pub trials: Vec<DepthTrial>,
 }
 
@@ -791,37 +827,62 @@ pub fn learn(o: &TrainOptions) -> Result<Learned> {
     check_output(&o.output, &inputs)?;
     let train_set = load(&train_paths, &o.masks)?;
     let held_set = load(&held_paths, &held_masks)?;
-    let (x, y) = training_samples(&train_set, o.negatives_per_line)?;
-
-    let (chosen, trials, asked) = match o.max_depth {
-        Depth::Fixed(d) => (fit(&o.name, &x, &y, d)?, Vec::new(), d),
-        Depth::Auto => {
-            let mut fits = Vec::new();
-            let mut trials = Vec::new();
-            for d in 1..=MAX_DEPTH {
-                let f = fit(&o.name, &x, &y, d)?;
-                trials.push(DepthTrial {
-                    asked: d,
-                    reached: f.tree.depth(),
-                    held_out_iou: pixel_scores(&f.tree, &held_set).iou(),
-                });
-                fits.push(f);
-            }
-            let best = trials.iter().map(|t| t.held_out_iou).fold(0.0, f64::max);
-            let pick = trials
-                .iter()
-                .position(|t| t.held_out_iou >= best - AUTO_TOLERANCE)
-                .unwrap_or(0);
-            let asked = trials[pick].asked;
-            (fits.swap_remove(pick), trials, asked)
-        }
+    let ratios = match o.negatives_per_line {
+        Negatives::Fixed(n) => vec![n],
+        Negatives::Auto => AUTO_NEGATIVES.to_vec(),
     };
+    let mut trials = Vec::new();
+    let mut best: Option<(Fitted, usize, usize, f64)> = None;
+    for &n in &ratios {
+        let (x, y) = training_samples(&train_set, n)?;
+        let (fitted, asked) = match o.max_depth {
+            Depth::Fixed(d) => {
+                let f = fit(&o.name, &x, &y, d)?;
+                if ratios.len() > 1 {
+                    trials.push(DepthTrial {
+                        negatives: n,
+                        asked: d,
+                        reached: f.tree.depth(),
+                        held_out_iou: pixel_scores(&f.tree, &held_set).iou(),
+                    });
+                }
+                (f, d)
+            }
+            Depth::Auto => {
+                let mut fits = Vec::new();
+                let first = trials.len();
+                for d in 1..=MAX_DEPTH {
+                    let f = fit(&o.name, &x, &y, d)?;
+                    trials.push(DepthTrial {
+                        negatives: n,
+                        asked: d,
+                        reached: f.tree.depth(),
+                        held_out_iou: pixel_scores(&f.tree, &held_set).iou(),
+                    });
+                    fits.push(f);
+                }
+                let these = &trials[first..];
+                let top = these.iter().map(|t| t.held_out_iou).fold(0.0, f64::max);
+                let pick = these
+                    .iter()
+                    .position(|t| t.held_out_iou >= top - AUTO_TOLERANCE)
+                    .unwrap_or(0);
+                (fits.swap_remove(pick), pick + 1)
+            }
+        };
+        let iou = pixel_scores(&fitted.tree, &held_set).iou();
+        if best.as_ref().is_none_or(|b| iou > b.3) {
+            best = Some((fitted, asked, n, iou));
+        }
+    }
+    let (chosen, asked, negatives, _) = best.context("at least one ratio is tried")?;
     Ok(Learned {
         train: scores(&chosen.tree, &train_set, &config)?,
         held_out: scores(&chosen.tree, &held_set, &config)?,
         tree: chosen.tree,
         nodes: chosen.nodes,
         asked,
+        negatives,
         shortfall: chosen.shortfall,
         train_images: train_paths,
         held_out_images: held_paths,
@@ -846,6 +907,8 @@ pub fn train_scored(o: &TrainOptions) -> Result<(Learned, String)> {
     let mut training = json!({
         "max_depth": o.max_depth.to_string(),
         "depth": l.tree.depth(),
+        "negatives_per_line": o.negatives_per_line.to_string(),
+        "negatives": l.negatives,
         "blur": o.blur.size(),
         "binarize": o.binarize,
         "grid": [GRID, GRID],
@@ -864,7 +927,7 @@ pub fn train_scored(o: &TrainOptions) -> Result<(Learned, String)> {
         training["auto"] = l
             .trials
             .iter()
-            .map(|t| json!({"depth": t.asked, "reached": t.reached, "held_out_iou": round4(t.held_out_iou)}))
+            .map(|t| json!({"negatives": t.negatives, "depth": t.asked, "reached": t.reached, "held_out_iou": round4(t.held_out_iou)}))
             .collect();
     }
     let tree_json = json!({
@@ -897,22 +960,31 @@ pub fn train_scored(o: &TrainOptions) -> Result<(Learned, String)> {
 
     let mut s = String::new();
     if !l.trials.is_empty() {
-        writeln!(
-            s,
-            "--max-depth auto: the shallowest depth within {:.1} IoU points of the best \
-             held-out IoU",
-            100.0 * AUTO_TOLERANCE
-        )?;
-        writeln!(s, "  depth  reached  held-out IoU")?;
+        if o.max_depth == Depth::Auto {
+            writeln!(
+                s,
+                "--max-depth auto: the shallowest depth within {:.1} IoU points of the best \
+                 held-out IoU",
+                100.0 * AUTO_TOLERANCE
+            )?;
+        }
+        if o.negatives_per_line == Negatives::Auto {
+            writeln!(
+                s,
+                "--negatives-per-line auto: the ratio whose tree has the best held-out IoU"
+            )?;
+        }
+        writeln!(s, "  negatives  depth  reached  held-out IoU")?;
         for t in &l.trials {
-            let mark = if t.asked == l.asked {
+            let mark = if (t.asked, t.negatives) == (l.asked, l.negatives) {
                 "  <- chosen"
             } else {
                 ""
             };
             writeln!(
                 s,
-                "  {:>5}  {:>7}  {:>10.2} %{mark}",
+                "  {:>9}  {:>5}  {:>7}  {:>10.2} %{mark}",
+                t.negatives,
                 t.asked,
                 t.reached,
                 100.0 * t.held_out_iou
@@ -921,11 +993,12 @@ pub fn train_scored(o: &TrainOptions) -> Result<(Learned, String)> {
     }
     writeln!(
         s,
-        "tree \"{}\" (depth {} of {}, {} nodes):",
+        "tree \"{}\" (depth {} of {}, {} nodes, {} non-line samples per line sample):",
         o.name,
         l.tree.depth(),
         l.asked,
-        l.nodes.len()
+        l.nodes.len(),
+        l.negatives
     )?;
     for (i, n) in l.nodes.iter().enumerate() {
         writeln!(s, "  {i}: {n:?}")?;
@@ -973,4 +1046,64 @@ pub fn train_scored(o: &TrainOptions) -> Result<(Learned, String)> {
     }
     writeln!(s, "wrote {}", o.output.display())?;
     Ok((l, s))
+}
+
+/// Options of `trajguide threshold score`.
+#[derive(Clone, Debug)]
+pub struct ScoreOptions {
+    /// The tree file (one tree, or a set).
+    pub tree: PathBuf,
+    /// Which tree of a set: its name (or `sim_<name>`); the only tree when `None`.
+    pub name: Option<String>,
+    /// Survey images.
+    pub images: PathBuf,
+    /// Their masks.
+    pub masks: PathBuf,
+    /// Blur used by the robot.
+    pub blur: Blur,
+    /// Binarisation threshold used by the robot.
+    pub binarize: u8,
+    /// Region of interest used by the robot.
+    pub roi: Option<Roi>,
+}
+
+/// Scores an existing tree on a survey it may never have seen: the same pixel and grid scores
+/// as `threshold train` reports per split. Writes nothing.
+pub fn score(o: &ScoreOptions) -> Result<(Scores, String)> {
+    let set = crate::commands::suite::tree_for(o.name.as_deref().unwrap_or(""), Some(&o.tree))
+        .or_else(|e| match &o.name {
+            None => bail!(
+                "{}: has several trees; name one with --name",
+                o.tree.display()
+            ),
+            Some(_) => Err(e),
+        })?;
+    let tree = &set.trees()[0];
+    let config = Config::new()
+        .with_blur(o.blur)
+        .with_threshold(o.binarize)
+        .with_grid(GRID, GRID)
+        .with_roi(o.roi);
+    let images = survey_images(&o.images)?;
+    let bar = crate::progress::bar(images.len() as u64, "score");
+    let mut set = Vec::with_capacity(images.len());
+    for p in &images {
+        set.push(Labelled::load(p, &o.masks, &config)?);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let sc = scores(tree, &set, &config)?;
+    let text = format!(
+        "tree \"{}\" on {} ({} images, {} pixels): accuracy {}, precision {}, recall {}, IoU {}, grid {}\n",
+        tree.name(),
+        o.images.display(),
+        sc.images,
+        sc.pixels(),
+        percent(Some(sc.accuracy())),
+        percent(sc.precision()),
+        percent(sc.recall()),
+        percent(Some(sc.iou())),
+        percent(Some(sc.grid_agreement()))
+    );
+    Ok((sc, text))
 }

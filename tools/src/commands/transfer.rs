@@ -1,6 +1,6 @@
 //! `trajguide transfer`: the paper's colour-transfer experiment, end to end. For each tape
-//! colour: a varied survey, a held-out survey with another seed, `threshold train` on the
-//! first (depth `auto`), then `suite` with the learned tree — models trained on yellow tape
+//! colour: a varied survey without decoys of the tape's hue, a held-out one with another seed,
+//! `threshold train` on the first (depth and class ratio `auto`), then `suite` with the learned tree — models trained on yellow tape
 //! driving tape they never saw, on unseen tracks, in each condition.
 //!
 //! Writes `OUTPUT/trees.json` (every learned tree, with its training record),
@@ -22,8 +22,10 @@ pub struct TransferOptions {
     pub survey: usize,
     /// Held-out survey images per colour.
     pub holdout: usize,
-    /// Seed of the training surveys (held out: `seed + 1000`).
+    /// Seed of the training surveys.
     pub seed: u64,
+    /// Seed of the held-out surveys.
+    pub holdout_seed: u64,
     /// The suite to run with the learned trees (its `colors` and `tree` are set here).
     pub suite: suite::SuiteOptions,
     /// Output directory.
@@ -58,7 +60,7 @@ pub fn run(o: &TransferOptions) -> Result<String> {
         );
         for (dir, count, seed) in [
             (&train_dir, o.survey, o.seed),
-            (&held_dir, o.holdout, o.seed + 1000),
+            (&held_dir, o.holdout, o.holdout_seed),
         ] {
             if dir.exists() {
                 std::fs::remove_dir_all(dir)
@@ -69,6 +71,8 @@ pub fn run(o: &TransferOptions) -> Result<String> {
                 count,
                 seed,
                 plain: false,
+                light: "mixed".into(),
+                no_decoys: true,
                 output: dir.clone(),
             })?;
         }
@@ -76,6 +80,7 @@ pub fn run(o: &TransferOptions) -> Result<String> {
             threshold::TrainOptions::new(train_dir.clone(), train_dir, color, trees.clone());
         t.holdout = threshold::Holdout::Dir(held_dir);
         t.max_depth = threshold::Depth::Auto;
+        t.negatives_per_line = threshold::Negatives::Auto;
         t.append = Some(trees.clone());
         t.blur = o.suite.preprocess.config()?.blur;
         let (learned, _) = threshold::train_scored(&t)?;
