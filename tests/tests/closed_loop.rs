@@ -146,6 +146,29 @@ fn baseline_laps_with_yuyv_latency_wood_and_shadows() {
     assert!(r.completed, "{:?}", (r.progress_m, r.max_cte_m, &r.stops));
 }
 
+/// A latency longer than the frame period (200 ms at 15 fps): frames arrive late but keep
+/// arriving, each with its capture time. (The camera once held one frame in flight, so every
+/// capture replaced the one before it became available and the robot never saw a frame.)
+#[test]
+fn frames_keep_coming_when_the_latency_exceeds_the_frame_period() {
+    let robot = RobotConfig::default();
+    let cfg = SimConfig {
+        fps: 15.0,
+        latency_s: 0.2,
+        ..sim()
+    };
+    let mut world = World::new(Track::s_curve(2.0), cfg);
+    let mut guide: Guide<Baseline, 320, 1, 5> = Guide::new(
+        Config::new(),
+        trees(),
+        Follow::Index(0),
+        Baseline::default(),
+        robot,
+    );
+    let r = world.run(&mut guide, &robot, |_| {}, &mut |_, _| {});
+    assert!(r.completed, "{:?}", (r.progress_m, r.max_cte_m, &r.stops));
+}
+
 #[test]
 fn yuyv_conversion_round_trips_through_the_core_decoder() {
     let rgb: Vec<u8> = (0..64 * 3).map(|i| ((i * 37) % 256) as u8).collect();

@@ -38,13 +38,11 @@ fn synth(out: &Path, tree: &Path, tracks: usize, frames: usize, seed: u64) {
         tracks,
         frames,
         light: "mixed".into(),
-        no_decoys: false,
         seed,
         mirror: false,
         colors: vec!["yellow".into()],
         tree: Some(tree.to_path_buf()),
-        vignette: 0.0,
-        gaps: 0.0,
+        world: Default::default(),
         output: out.to_path_buf(),
     })
     .unwrap();

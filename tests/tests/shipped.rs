@@ -33,8 +33,7 @@ fn unseen_rows() -> data::Rows {
         mirror: false,
         colors: vec!["yellow".into()],
         tree: Some(tree),
-        vignette: 0.0,
-        gaps: 0.0,
+        world: Default::default(),
         output: csv.clone(),
     })
     .unwrap();

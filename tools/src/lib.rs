@@ -32,3 +32,4 @@ pub mod progress;
 pub mod robot;
 pub mod stages;
 pub mod train;
+pub mod world;

@@ -51,7 +51,8 @@ enum Command {
     },
     /// Runs the closed loop in the simulated world, headless, and reports how it drove.
     Sim {
-        /// oval, figure8, s-curve or random:SEED.
+        /// oval, figure8, s-curve, random:SEED (gentle) or hard:SEED (0.3 m turns, a hairpin,
+        /// chicanes).
         #[arg(long, default_value = "oval")]
         track: String,
         /// baseline, expert, or a model file (.tgm).
@@ -87,12 +88,9 @@ enum Command {
         /// Objects lying across the tape.
         #[arg(long, default_value_t = 0)]
         occlusion: usize,
-        /// Lens vignetting strength, 0 (none) to 1 (black corners).
-        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-        vignette: f32,
-        /// Fraction of the tape removed, 0 to 0.9, in gaps 5-20 cm long.
-        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-        gaps: f32,
+        /// Damaged tape, vignetting, camera mount and latency.
+        #[command(flatten)]
+        world: trajguide_tools::world::WorldArgs,
         /// Write REPORT.json.
         #[arg(long)]
         report: Option<PathBuf>,
@@ -173,7 +171,7 @@ enum Command {
     /// on, in low light with objects across the tape; prints the report and writes the run
     /// picture and report to --output.
     Demo {
-        /// oval, figure8, s-curve or random:SEED (training used random:1000..1059).
+        /// oval, figure8, s-curve, random:SEED (training used random:1000..1059) or hard:SEED.
         #[arg(long, default_value = "random:9001")]
         track: String,
         /// Controller: mlp, mlp-f32, cnn, cnn-f32 (shipped), baseline, expert or a .tgm file.
@@ -214,22 +212,27 @@ enum Command {
         /// Seed of the first track (training used 1000..1059).
         #[arg(long, default_value_t = 5000)]
         first_seed: u64,
+        /// Track kinds: random (gentle, random:SEED), hard (hard:SEED: 0.3 m turns, a hairpin,
+        /// chicanes), figure8, s-curve (one track each; the seed changes noise and objects).
+        #[arg(long, value_delimiter = ',', default_value = "random")]
+        kinds: Vec<String>,
+        /// Speeds and frame rates, V@FPS (m/s @ frames per second); `v_max` of each run.
+        #[arg(long, value_delimiter = ',', default_value = "0.5@6")]
+        speeds: Vec<String>,
         /// Controllers: mlp, mlp-f32, cnn, cnn-f32, baseline, expert or .tgm files.
         #[arg(long, value_delimiter = ',', default_value = "mlp,cnn,baseline,expert")]
         controllers: Vec<String>,
-        /// Conditions: full, low, clutter, occlusion, low+occlusion.
+        /// Conditions: full, low, clutter, occlusion, low+occlusion, gaps, vignette,
+        /// camera-high, camera-low, tilt-up, tilt-down, latency.
         #[arg(
             long,
             value_delimiter = ',',
             default_value = "full,low,clutter,occlusion"
         )]
         conditions: Vec<String>,
-        /// Lens vignetting strength in every condition, 0 (none) to 1 (black corners).
-        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-        vignette: f32,
-        /// Fraction of the tape removed in every condition, 0 to 0.9, in gaps 5-20 cm long.
-        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-        gaps: f32,
+        /// Damaged tape, vignetting, camera mount and latency.
+        #[command(flatten)]
+        world: trajguide_tools::world::WorldArgs,
         /// Write every run's result (JSON).
         #[arg(long)]
         report: Option<PathBuf>,
@@ -496,12 +499,9 @@ enum DatasetCommand {
         /// Colour tree used for every colour instead of the built-in hand-made ones.
         #[arg(long)]
         tree: Option<PathBuf>,
-        /// Lens vignetting strength on every track, 0 (none) to 1 (black corners).
-        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-        vignette: f32,
-        /// Fraction of the tape removed on every track, 0 to 0.9, in gaps 5-20 cm long.
-        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-        gaps: f32,
+        /// Damaged tape, vignetting, camera mount and latency.
+        #[command(flatten)]
+        world: trajguide_tools::world::WorldArgs,
         /// Output CSV.
         #[arg(long)]
         output: PathBuf,
@@ -613,8 +613,7 @@ fn run(cli: Cli) -> Result<String> {
                 seed: 1,
                 clutter: c.clutter,
                 occlusion: c.occlusion,
-                vignette: 0.0,
-                gaps: 0.0,
+                world: Default::default(),
                 color: "yellow".into(),
                 report: Some(output.join("report.json")),
                 plot: Some(output.join("run.png")),
@@ -650,10 +649,11 @@ fn run(cli: Cli) -> Result<String> {
         Command::Suite {
             tracks,
             first_seed,
+            kinds,
+            speeds,
             controllers,
             conditions,
-            vignette,
-            gaps,
+            world,
             report,
             colors,
             tree,
@@ -662,10 +662,14 @@ fn run(cli: Cli) -> Result<String> {
         } => suite::run(&suite::SuiteOptions {
             tracks,
             first_seed,
+            kinds,
+            speeds: speeds
+                .iter()
+                .map(|s| suite::parse_speed(s))
+                .collect::<Result<_>>()?,
             controllers,
             conditions,
-            vignette,
-            gaps,
+            world,
             report,
             colors,
             tree,
@@ -805,8 +809,7 @@ fn run(cli: Cli) -> Result<String> {
             mirror,
             colors,
             tree,
-            vignette,
-            gaps,
+            world,
             output,
         }) => dataset::synth(&dataset::SynthOptions {
             tracks,
@@ -816,8 +819,7 @@ fn run(cli: Cli) -> Result<String> {
             mirror,
             colors,
             tree,
-            vignette,
-            gaps,
+            world,
             output,
         }),
         Command::Sim {
@@ -832,8 +834,7 @@ fn run(cli: Cli) -> Result<String> {
             seed,
             clutter,
             occlusion,
-            vignette,
-            gaps,
+            world,
             color,
             report,
             plot,
@@ -852,8 +853,7 @@ fn run(cli: Cli) -> Result<String> {
             seed,
             clutter,
             occlusion,
-            vignette,
-            gaps,
+            world,
             color,
             report,
             plot,

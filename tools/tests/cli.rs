@@ -637,7 +637,7 @@ fn another_tree_is_a_note_and_a_preprocessing_mismatch_names_the_fix() {
                     "--negatives-per-line",
                     "0",
                 ],
-                "--negatives-per-line 0 is not in 1..=100",
+                "--negatives-per-line `0` is not 1 to 100 or auto",
             ),
         ],
         &d,
@@ -731,7 +731,7 @@ fn transfer_learns_a_tree_and_drives_another_colour() {
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(
-        text.contains("mlp          blue    full              1/1 (100 %)"),
+        text.contains("mlp          blue    random   0.5@6   full              1/1 (100 %)"),
         "{text}"
     );
     let trees = std::fs::read_to_string(d.join("t/trees.json")).unwrap();
@@ -748,6 +748,81 @@ fn transfer_learns_a_tree_and_drives_another_colour() {
                 "purple",
             ),
             (&["transfer", "--survey", "1", "--output", "u"], "--survey"),
+        ],
+        &d,
+    );
+}
+
+/// The hard worlds from the command line: a `hard:` track in a condition at a speed, with its
+/// difficulty and conditions in the report, and one error line for each bad world option.
+#[test]
+fn suite_drives_hard_tracks_and_reports_their_difficulty() {
+    let d = scratch("hard-suite");
+    std::fs::write(d.join("robot.json"), br#"{"search_s": 3}"#).unwrap();
+    let o = trajguide(
+        &[
+            "suite",
+            "--kinds",
+            "hard",
+            "--speeds",
+            "0.5@15",
+            "--conditions",
+            "latency",
+            "--controllers",
+            "baseline",
+            "--tracks",
+            "1",
+            "--first-seed",
+            "1",
+            "--config",
+            "robot.json",
+            "--report",
+            "r.json",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("baseline     yellow  hard     0.5@15  latency"),
+        "{text}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("r.json")).unwrap()).unwrap();
+    let run = &r[0];
+    assert_eq!(run["track"]["name"], "hard:1", "{run}");
+    let radius = run["track"]["min_radius_m"].as_f64().unwrap();
+    assert!((0.29..0.35).contains(&radius), "{run}");
+    assert!(run["track"]["sharpest_turn_deg_in_1m"].as_f64().unwrap() >= 150.0);
+    assert_eq!(run["conditions"]["latency_ms"], 100.0);
+    assert_eq!(run["conditions"]["fps"], 15.0);
+    assert_eq!(run["completed"], true, "{run}");
+    assert_one_error_line(
+        &[
+            (
+                &["suite", "--speeds", "fast", "--tracks", "1"],
+                "speed `fast` is not V@FPS",
+            ),
+            (
+                &["suite", "--kinds", "spiral", "--tracks", "1"],
+                "track kind `spiral` is not one of random, hard, figure8, s-curve",
+            ),
+            (
+                &["suite", "--camera-height", "5", "--tracks", "1"],
+                "camera height 5 m is not in 0.1..=2",
+            ),
+            (
+                &["sim", "--camera-tilt", "90", "--seconds", "1"],
+                "camera tilt 90 degrees is not in 5..=85",
+            ),
+            (
+                &["sim", "--latency", "-5", "--seconds", "1"],
+                "latency -0.005 s is not in 0..=1",
+            ),
+            (
+                &["sim", "--track", "hard:x", "--seconds", "1"],
+                "track seed `x` is not a number",
+            ),
         ],
         &d,
     );

@@ -102,6 +102,12 @@ pub enum ConfigError {
     Vignette(f32),
     /// `gaps` is negative, above 0.9 or not finite.
     Gaps(f32),
+    /// The camera's height (m) is not in 0.1..=2.
+    CameraHeight(f32),
+    /// The camera's tilt below the horizon (degrees) is not in 5..=85.
+    CameraTilt(f32),
+    /// `latency_s` is negative, above 1 s or not finite.
+    Latency(f32),
 }
 
 impl std::fmt::Display for ConfigError {
@@ -109,6 +115,9 @@ impl std::fmt::Display for ConfigError {
         match self {
             ConfigError::Vignette(v) => write!(f, "vignette strength {v} is not in 0..=1"),
             ConfigError::Gaps(v) => write!(f, "tape gap fraction {v} is not in 0..=0.9"),
+            ConfigError::CameraHeight(v) => write!(f, "camera height {v} m is not in 0.1..=2"),
+            ConfigError::CameraTilt(v) => write!(f, "camera tilt {v} degrees is not in 5..=85"),
+            ConfigError::Latency(v) => write!(f, "latency {v} s is not in 0..=1"),
         }
     }
 }
@@ -116,8 +125,18 @@ impl std::fmt::Display for ConfigError {
 impl std::error::Error for ConfigError {}
 
 impl SimConfig {
-    /// Checks the values that have a range: `vignette` in 0..=1, `gaps` in 0..=0.9.
+    /// Checks the values that have a range: `vignette` in 0..=1, `gaps` in 0..=0.9, the
+    /// camera's height in 0.1..=2 m and tilt in 5..=85 degrees, latency in 0..=1 s.
     pub fn check(&self) -> Result<(), ConfigError> {
+        if !(0.1..=2.0).contains(&self.mount.0) {
+            return Err(ConfigError::CameraHeight(self.mount.0));
+        }
+        if !(5.0..=85.0).contains(&self.mount.1) {
+            return Err(ConfigError::CameraTilt(self.mount.1));
+        }
+        if !(0.0..=1.0).contains(&self.latency_s) {
+            return Err(ConfigError::Latency(self.latency_s));
+        }
         if !(0.0..=1.0).contains(&self.vignette) {
             return Err(ConfigError::Vignette(self.vignette));
         }
@@ -156,25 +175,55 @@ impl Default for SimConfig {
     }
 }
 
-/// The camera: holds the latest rendered frame until the guide polls it.
+/// The camera: frames in flight (captured, not yet available because of the latency), oldest
+/// first, and the frame last handed to the guide. A poll hands over the newest frame that has
+/// become available and drops older ones, as a driver that keeps only the latest frame does;
+/// so a latency longer than the frame period delays frames without losing all of them.
 pub struct SimCamera {
+    /// The frame last handed over.
     buffer: Vec<u8>,
     size: (usize, usize),
-    /// Capture time of the frame in `buffer`, and when it becomes available.
-    pending: Option<(Instant, Instant)>,
+    /// Frames in flight: pixels, capture time, when available.
+    in_flight: std::collections::VecDeque<(Vec<u8>, Instant, Instant)>,
+    /// Buffers to reuse.
+    spare: Vec<Vec<u8>>,
     format: PixelFormat,
     now: Instant,
+}
+
+impl SimCamera {
+    /// A buffer for the next capture.
+    fn take_buffer(&mut self) -> Vec<u8> {
+        self.spare
+            .pop()
+            .unwrap_or_else(|| vec![0; self.buffer.len()])
+    }
+
+    /// Queues a captured frame, available at `ready`.
+    fn capture(&mut self, pixels: Vec<u8>, at: Instant, ready: Instant) {
+        self.in_flight.push_back((pixels, at, ready));
+    }
 }
 
 impl Camera for SimCamera {
     type Error = ErrorKind;
 
     fn poll_frame(&mut self) -> nb::Result<Captured<'_>, ErrorKind> {
-        let (at, ready) = self.pending.ok_or(nb::Error::WouldBlock)?;
-        if self.now < ready {
+        let ready = self
+            .in_flight
+            .iter()
+            .take_while(|f| f.2 <= self.now)
+            .count();
+        if ready == 0 {
             return Err(nb::Error::WouldBlock);
         }
-        self.pending = None;
+        for _ in 1..ready {
+            let (old, _, _) = self.in_flight.pop_front().expect("counted");
+            self.spare.push(old);
+        }
+        let (pixels, at, _) = self.in_flight.pop_front().expect("counted");
+        let old = std::mem::replace(&mut self.buffer, pixels);
+        self.spare.push(old);
         let frame = Frame::new(&self.buffer, self.size.0, self.size.1, self.format)
             .map_err(|_| nb::Error::Other(ErrorKind::Protocol))?;
         Ok(Captured {
@@ -411,7 +460,8 @@ impl World {
         let mut camera = SimCamera {
             buffer: vec![0; w * h * format.bytes_per_pixel()],
             size: (w, h),
-            pending: None,
+            in_flight: std::collections::VecDeque::new(),
+            spare: Vec::new(),
             format,
             now: Instant(0),
         };
@@ -433,13 +483,14 @@ impl World {
             if step % frame_every == 0 {
                 self.render(&mut rgb, self.config.seed ^ step);
                 on_frame(report.frames, &rgb);
+                let mut pixels = camera.take_buffer();
                 if self.config.yuyv {
-                    rgb_to_yuyv(&rgb, &mut camera.buffer);
+                    rgb_to_yuyv(&rgb, &mut pixels);
                 } else {
-                    camera.buffer.copy_from_slice(&rgb);
+                    pixels.copy_from_slice(&rgb);
                 }
                 let ready = Instant(now.0 + (self.config.latency_s.max(0.0) * 1e6) as u64);
-                camera.pending = Some((now, ready));
+                camera.capture(pixels, now, ready);
                 report.frames += 1;
             }
             let r = guide.step(now, &mut camera, &mut drive, &mut estop);

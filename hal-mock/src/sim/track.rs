@@ -13,7 +13,11 @@ pub struct Track {
 
 impl Track {
     fn from_curve(n: usize, f: impl Fn(f32) -> (f32, f32)) -> Track {
-        let raw: Vec<(f32, f32)> = (0..n).map(|i| f(i as f32 / n as f32 * TAU)).collect();
+        Track::from_points((0..n).map(|i| f(i as f32 / n as f32 * TAU)).collect())
+    }
+
+    fn from_points(raw: Vec<(f32, f32)>) -> Track {
+        let n = raw.len();
         let mut arc = Vec::with_capacity(n);
         let mut s = 0.0;
         for i in 0..n {
@@ -78,6 +82,92 @@ impl Track {
                         .sum::<f32>());
             (rr * t.cos(), squash * rr * t.sin())
         })
+    }
+
+    /// A hard random track from `seed`: a closed polygon of 7–9 corners around the origin,
+    /// each corner rounded by an arc of radius 0.3–0.9 m, with
+    ///
+    /// - one hairpin: a spike corner turning 152–160° on a 0.3 m arc (0.8 m of track);
+    /// - S-chicanes wherever a corner turns the other way from its neighbours (some corners
+    ///   lie inward of them);
+    /// - straights of up to 3 m between the arcs.
+    ///
+    /// The radius is never below [`HARD_MIN_RADIUS`]; parts of the track more than 1.5 m apart
+    /// along it stay at least 0.45 m apart, so the camera sees one line at a time except at
+    /// the hairpin. Draws are retried from the seed's own stream until all that holds.
+    pub fn hard(seed: u64) -> Track {
+        let mut rnd = xorshift(seed ^ 0x4A2D_0000);
+        for _ in 0..10_000 {
+            if let Some(t) = hard_attempt(&mut rnd) {
+                return t;
+            }
+        }
+        // Not reached for any seed tried (0..10_000); a plain rounded square if it were.
+        Track::oval(1.6, 1.6)
+    }
+
+    /// The smallest turn radius along the track (m): the circumradius of points 5 cm apart on
+    /// either side of each point.
+    pub fn min_radius(&self) -> f32 {
+        let n = self.points.len();
+        let k = ((0.05 / (self.length / n as f32)).round() as usize).max(1);
+        (0..n)
+            .map(|i| {
+                let (a, b, c) = (
+                    self.points[(i + n - k) % n],
+                    self.points[i],
+                    self.points[(i + k) % n],
+                );
+                circumradius(a, b, c)
+            })
+            .fold(f32::MAX, f32::min)
+    }
+
+    /// The largest change of heading (degrees) within any `window` metres of track.
+    pub fn sharpest_turn(&self, window: f32) -> f32 {
+        let n = self.points.len();
+        let step = self.length / n as f32;
+        let k = ((window / step).round() as usize).clamp(2, n / 2);
+        let heading = |i: usize| {
+            let (a, b) = (self.points[i % n], self.points[(i + 1) % n]);
+            (b.1 - a.1).atan2(b.0 - a.0)
+        };
+        // Accumulate signed turning so that turns past 180° are measured whole.
+        let turn: Vec<f32> = (0..n).map(|i| wrap(heading(i + 1) - heading(i))).collect();
+        let mut best = 0f32;
+        let mut sum: f32 = turn[..k].iter().sum();
+        for i in 0..n {
+            best = best.max(sum.abs());
+            sum += turn[(i + k) % n] - turn[i];
+        }
+        best.to_degrees()
+    }
+
+    /// The longest stretch (m) whose heading changes by less than 1° per 10 cm.
+    pub fn longest_straight(&self) -> f32 {
+        let n = self.points.len();
+        let step = self.length / n as f32;
+        let k = ((0.1 / step).round() as usize).max(1);
+        let straight = |i: usize| {
+            let (a, b, c) = (
+                self.points[i % n],
+                self.points[(i + k) % n],
+                self.points[(i + 2 * k) % n],
+            );
+            let h1 = (b.1 - a.1).atan2(b.0 - a.0);
+            let h2 = (c.1 - b.1).atan2(c.0 - b.0);
+            wrap(h2 - h1).abs() < 1f32.to_radians()
+        };
+        let (mut best, mut run) = (0usize, 0usize);
+        for i in 0..2 * n {
+            if straight(i) {
+                run += 1;
+                best = best.max(run.min(n));
+            } else {
+                run = 0;
+            }
+        }
+        (best + 2 * k) as f32 * step
     }
 
     /// Centre-line points.
@@ -150,4 +240,167 @@ impl Track {
                 (b.0.min(p.0), b.1.min(p.1), b.2.max(p.0), b.3.max(p.1))
             })
     }
+}
+
+/// The smallest turn radius of every track `hard:SEED` (m).
+pub const HARD_MIN_RADIUS: f32 = 0.3;
+
+fn xorshift(seed: u64) -> impl FnMut() -> f32 {
+    let mut s = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407)
+        | 1;
+    move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f32 / (1u64 << 53) as f32
+    }
+}
+
+fn wrap(a: f32) -> f32 {
+    let mut a = a;
+    while a > std::f32::consts::PI {
+        a -= TAU;
+    }
+    while a < -std::f32::consts::PI {
+        a += TAU;
+    }
+    a
+}
+
+fn circumradius(a: (f32, f32), b: (f32, f32), c: (f32, f32)) -> f32 {
+    let d = |p: (f32, f32), q: (f32, f32)| ((p.0 - q.0).powi(2) + (p.1 - q.1).powi(2)).sqrt();
+    let cross = ((b.0 - a.0) * (c.1 - a.1) - (b.1 - a.1) * (c.0 - a.0)).abs();
+    if cross < 1e-9 {
+        f32::MAX
+    } else {
+        d(a, b) * d(b, c) * d(c, a) / (2.0 * cross)
+    }
+}
+
+/// One try at [`Track::hard`]: `None` when the draw breaks a rule.
+fn hard_attempt(rnd: &mut impl FnMut() -> f32) -> Option<Track> {
+    let n = 7 + (rnd() * 3.0) as usize % 3;
+    let base = TAU / n as f32;
+    let mut corners: Vec<(f32, f32)> = Vec::with_capacity(n + 2);
+    // The spike: a far corner between two near ones, close in angle.
+    let spike_r = 3.2 + 0.4 * rnd();
+    let (side_r, side_a) = (1.0 + 0.2 * rnd(), 0.30 + 0.12 * rnd());
+    corners.push((side_r * (-side_a).cos(), side_r * (-side_a).sin()));
+    corners.push((spike_r, 0.0));
+    corners.push((side_r * side_a.cos(), side_r * side_a.sin()));
+    // The rest: corners at jittered angles, some pulled inward (chicanes).
+    let start = side_a + 0.6 * base;
+    let span = TAU - 2.0 * side_a - 1.2 * base;
+    let others = n - 3;
+    for k in 0..others {
+        let a = start + span * (k as f32 + 0.2 + 0.6 * rnd()) / others as f32;
+        let r = if rnd() < 0.3 {
+            0.9 + 0.3 * rnd()
+        } else {
+            1.5 + 0.7 * rnd()
+        };
+        corners.push((r * a.cos(), r * a.sin()));
+    }
+    // Round each corner with an arc: the tangent points at distance t = r tan(|turn| / 2).
+    let m = corners.len();
+    let mut turns = Vec::with_capacity(m);
+    for i in 0..m {
+        let (p, c, q) = (corners[(i + m - 1) % m], corners[i], corners[(i + 1) % m]);
+        let h_in = (c.1 - p.1).atan2(c.0 - p.0);
+        let h_out = (q.1 - c.1).atan2(q.0 - c.0);
+        turns.push(wrap(h_out - h_in));
+    }
+    let spike = turns[1].abs().to_degrees();
+    if !(152.0..=160.0).contains(&spike) {
+        return None;
+    }
+    let mut radius: Vec<f32> = (0..m)
+        .map(|i| {
+            if i == 1 {
+                HARD_MIN_RADIUS
+            } else {
+                0.3 + 0.6 * rnd()
+            }
+        })
+        .collect();
+    let tangent = |r: f32, turn: f32| r * (turn.abs() / 2.0).tan();
+    for i in 0..m {
+        let j = (i + 1) % m;
+        let (c, q) = (corners[i], corners[j]);
+        let len = ((q.0 - c.0).powi(2) + (q.1 - c.1).powi(2)).sqrt();
+        for _ in 0..20 {
+            if tangent(radius[i], turns[i]) + tangent(radius[j], turns[j]) <= len - 0.05 {
+                break;
+            }
+            for k in [i, j] {
+                radius[k] = (radius[k] * 0.85).max(HARD_MIN_RADIUS);
+            }
+        }
+        let straight = len - tangent(radius[i], turns[i]) - tangent(radius[j], turns[j]);
+        // The hairpin's legs are straight for at least 0.2 m, so that no other turn falls
+        // within a metre of its apex.
+        let shortest = if i <= 1 { 0.2 } else { 0.05 };
+        if !(shortest..=3.0).contains(&straight) {
+            return None;
+        }
+    }
+    // Walk: for each corner, its arc, then the straight to the next corner's arc.
+    let mut pts: Vec<(f32, f32)> = Vec::new();
+    let mut apex = 0;
+    for i in 0..m {
+        let (p, c) = (corners[(i + m - 1) % m], corners[i]);
+        let h_in = (c.1 - p.1).atan2(c.0 - p.0);
+        let t = tangent(radius[i], turns[i]);
+        let a = (c.0 - t * h_in.cos(), c.1 - t * h_in.sin());
+        // The arc's centre is to the left for a left turn.
+        let s = turns[i].signum();
+        let centre = (
+            a.0 - s * radius[i] * h_in.sin(),
+            a.1 + s * radius[i] * h_in.cos(),
+        );
+        let steps = ((radius[i] * turns[i].abs()) / 0.01).ceil().max(1.0) as usize;
+        if i == 1 {
+            apex = pts.len() + steps / 2;
+        }
+        for k in 0..steps {
+            let h = h_in + turns[i] * k as f32 / steps as f32;
+            pts.push((
+                centre.0 + s * radius[i] * h.sin(),
+                centre.1 - s * radius[i] * h.cos(),
+            ));
+        }
+        let h_out = h_in + turns[i];
+        let b = (c.0 + t * h_out.cos(), c.1 + t * h_out.sin());
+        let q = corners[(i + 1) % m];
+        let t_next = tangent(radius[(i + 1) % m], turns[(i + 1) % m]);
+        let len = ((q.0 - c.0).powi(2) + (q.1 - c.1).powi(2)).sqrt() - t - t_next;
+        let steps = (len / 0.01).ceil().max(1.0) as usize;
+        for k in 0..steps {
+            let f = k as f32 / steps as f32 * len;
+            pts.push((b.0 + f * h_out.cos(), b.1 + f * h_out.sin()));
+        }
+    }
+    let track = Track::from_points(pts);
+    // Parts far apart along the track stay apart on the floor, except the hairpin's legs
+    // (within 2 m of its apex).
+    let far = 1.5;
+    let along = |i: usize, j: usize| {
+        let d = (track.arc[j] - track.arc[i]).abs();
+        d.min(track.length - d)
+    };
+    let coarse: Vec<usize> = (0..track.points.len()).step_by(5).collect();
+    for (x, &i) in coarse.iter().enumerate() {
+        for &j in &coarse[x + 1..] {
+            if along(i, j) < far || (along(i, apex) < 2.0 && along(j, apex) < 2.0) {
+                continue;
+            }
+            let (p, q) = (track.points[i], track.points[j]);
+            if (p.0 - q.0).powi(2) + (p.1 - q.1).powi(2) < 0.45 * 0.45 {
+                return None;
+            }
+        }
+    }
+    Some(track)
 }

@@ -34,10 +34,9 @@ pub struct SynthOptions {
     pub colors: Vec<String>,
     /// Colour tree for every colour instead of the built-in ones (e.g. a learned one).
     pub tree: Option<PathBuf>,
-    /// Lens vignetting strength on every track, 0..=1 (0 = none).
-    pub vignette: f32,
-    /// Fraction of the tape removed in gaps on every track, 0..=0.9.
-    pub gaps: f32,
+    /// Damaged tape, vignetting, camera mount (default: drawn per track) and latency on every
+    /// track.
+    pub world: crate::world::WorldArgs,
     /// Output CSV.
     pub output: PathBuf,
 }
@@ -78,13 +77,15 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
             no_decoys: false,
         },
         yuyv: r() < 0.5,
-        vignette: o.vignette,
-        gaps: o.gaps,
         laps: 100,
         seconds: frames as f32 / fps,
         seed: o.seed ^ k as u64,
         ..SimConfig::default()
     };
+    let sim = o
+        .world
+        .apply(sim)
+        .expect("synth checked the world options, and the drawn mounts are in range");
     let robot = RobotConfig::default();
     let mut world = World::new(Track::random(o.seed.wrapping_add(k as u64), 1.6 + r()), sim);
     // The driver is a human-like expert (late and noisy), so the robot also visits poses off
@@ -146,13 +147,7 @@ pub fn synth(o: &SynthOptions) -> Result<String> {
     if !matches!(o.light.as_str(), "mixed" | "full" | "low") {
         bail!("light `{}` is not one of mixed, full, low", o.light);
     }
-    SimConfig {
-        vignette: o.vignette,
-        gaps: o.gaps,
-        ..SimConfig::default()
-    }
-    .check()
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    o.world.apply(SimConfig::default())?;
     let per_track = o.frames.div_ceil(o.tracks);
     let bar = crate::progress::bar(o.tracks as u64, "dataset");
     let workers = std::thread::available_parallelism()

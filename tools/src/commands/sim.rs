@@ -73,10 +73,8 @@ pub struct SimOptions {
     pub clutter: usize,
     /// Occluders across the tape.
     pub occlusion: usize,
-    /// Lens vignetting strength, 0..=1 (0 = none).
-    pub vignette: f32,
-    /// Fraction of the tape removed in gaps, 0..=0.9.
-    pub gaps: f32,
+    /// Damaged tape, vignetting, camera mount and latency.
+    pub world: crate::world::WorldArgs,
     /// REPORT.json.
     pub report: Option<PathBuf>,
     /// RUN.png.
@@ -91,20 +89,36 @@ pub struct SimOptions {
     pub config: Option<PathBuf>,
 }
 
-/// Parses a track name.
+/// Parses a track name: `oval`, `figure8`, `s-curve`, `random:SEED` (gentle) or `hard:SEED`
+/// (turns down to 0.3 m, a hairpin, chicanes; [`Track::hard`]).
 pub fn track(name: &str) -> Result<Track> {
+    let seed = |s: &str| -> Result<u64> {
+        s.parse()
+            .with_context(|| format!("track seed `{s}` is not a number"))
+    };
     Ok(match name {
         "oval" => Track::oval(2.0, 1.3),
         "figure8" => Track::figure8(2.0),
         "s-curve" => Track::s_curve(2.0),
-        other => match other.strip_prefix("random:") {
-            Some(seed) => Track::random(
-                seed.parse()
-                    .with_context(|| format!("track seed `{seed}` is not a number"))?,
-                2.0,
+        other => match (other.strip_prefix("random:"), other.strip_prefix("hard:")) {
+            (Some(s), _) => Track::random(seed(s)?, 2.0),
+            (_, Some(s)) => Track::hard(seed(s)?),
+            _ => bail!(
+                "track `{other}` is not one of oval, figure8, s-curve, random:SEED, hard:SEED"
             ),
-            None => bail!("track `{other}` is not one of oval, figure8, s-curve, random:SEED"),
         },
+    })
+}
+
+/// What a report says about its track: name, length and how hard it is.
+pub fn track_json(name: &str, t: &Track) -> serde_json::Value {
+    let round = |x: f32| (x * 1000.0).round() / 1000.0;
+    serde_json::json!({
+        "name": name,
+        "length_m": round(t.length()),
+        "min_radius_m": round(t.min_radius()),
+        "sharpest_turn_deg_in_1m": round(t.sharpest_turn(1.0)),
+        "longest_straight_m": round(t.longest_straight()),
     })
 }
 
@@ -133,12 +147,10 @@ pub fn run(o: &SimOptions) -> Result<String> {
         seed: o.seed,
         clutter: o.clutter,
         occlusion: o.occlusion,
-        vignette: o.vignette,
-        gaps: o.gaps,
         tape,
         ..SimConfig::default()
     };
-    sim.check().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let sim = o.world.apply(sim)?;
     let (mut robot, _) = crate::robot::settings::read(o.config.as_deref())?;
     robot.v_max = o.speed;
     let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -162,7 +174,7 @@ pub fn run(o: &SimOptions) -> Result<String> {
     )?;
     bar.finish_and_clear();
     if let Some(p) = &o.report {
-        crate::atomic::write(p, report_json(&report, o).as_bytes())?;
+        crate::atomic::write(p, report_json(&report, o, &world).as_bytes())?;
     }
     if let Some(p) = &o.plot {
         let mut img = plot(&world, &report);
@@ -392,15 +404,16 @@ impl Run<'_> {
 }
 
 /// REPORT.json: the run's results and the conditions it ran in.
-pub fn report_json(r: &Report, o: &SimOptions) -> String {
+pub fn report_json(r: &Report, o: &SimOptions, world: &World) -> String {
+    let mut conditions = o.world.json(&world.config);
+    conditions["light"] = o.light.clone().into();
+    conditions["clutter"] = o.clutter.into();
+    conditions["occlusion"] = o.occlusion.into();
+    conditions["fps"] = o.fps.into();
+    conditions["speed_mps"] = o.speed.into();
     serde_json::json!({
-        "conditions": {
-            "light": o.light,
-            "clutter": o.clutter,
-            "occlusion": o.occlusion,
-            "vignette": o.vignette,
-            "gaps": o.gaps,
-        },
+        "track": track_json(&o.track, &world.track),
+        "conditions": conditions,
         "completed": r.completed,
         "laps": r.laps,
         "progress_m": r.progress_m,

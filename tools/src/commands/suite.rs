@@ -27,39 +27,87 @@ pub struct Condition {
     pub clutter: usize,
     /// Occluders across the tape.
     pub occlusion: usize,
+    /// Fraction of the tape removed in gaps.
+    pub gaps: f32,
+    /// Lens vignetting strength.
+    pub vignette: f32,
+    /// Camera height and tilt, as factors of the default mount (0.5 m, 40°).
+    pub mount: (f32, f32),
+    /// Frame delay (s).
+    pub latency_s: f32,
 }
 
-/// The conditions of the acceptance table, and the demo's.
-pub const CONDITIONS: &[Condition] = &[
-    Condition {
+impl Condition {
+    const FULL: Condition = Condition {
         name: "full",
         light: 1.0,
         clutter: 0,
         occlusion: 0,
-    },
+        gaps: 0.0,
+        vignette: 0.0,
+        mount: (1.0, 1.0),
+        latency_s: 0.0,
+    };
+}
+
+/// The conditions of the acceptance tables, and the demo's.
+pub const CONDITIONS: &[Condition] = &[
+    Condition::FULL,
     Condition {
         name: "low",
         light: 0.45,
-        clutter: 0,
-        occlusion: 0,
+        ..Condition::FULL
     },
     Condition {
         name: "clutter",
-        light: 1.0,
         clutter: 30,
-        occlusion: 0,
+        ..Condition::FULL
     },
     Condition {
         name: "occlusion",
-        light: 1.0,
-        clutter: 0,
         occlusion: 6,
+        ..Condition::FULL
     },
     Condition {
         name: "low+occlusion",
         light: 0.45,
-        clutter: 0,
         occlusion: 6,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "gaps",
+        gaps: 0.2,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "vignette",
+        vignette: 0.6,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "camera-high",
+        mount: (1.2, 1.0),
+        ..Condition::FULL
+    },
+    Condition {
+        name: "camera-low",
+        mount: (0.8, 1.0),
+        ..Condition::FULL
+    },
+    Condition {
+        name: "tilt-up",
+        mount: (1.0, 0.8),
+        ..Condition::FULL
+    },
+    Condition {
+        name: "tilt-down",
+        mount: (1.0, 1.2),
+        ..Condition::FULL
+    },
+    Condition {
+        name: "latency",
+        latency_s: 0.1,
+        ..Condition::FULL
     },
 ];
 
@@ -80,12 +128,58 @@ pub fn condition(name: &str) -> Result<Condition> {
 
 /// The simulator settings of a condition.
 pub fn sim_config(c: &Condition, seed: u64) -> SimConfig {
+    let d = SimConfig::default();
     SimConfig {
         light: c.light,
         clutter: c.clutter,
         occlusion: c.occlusion,
+        gaps: c.gaps,
+        vignette: c.vignette,
+        mount: (d.mount.0 * c.mount.0, d.mount.1 * c.mount.1),
+        latency_s: c.latency_s,
         seed,
-        ..SimConfig::default()
+        ..d
+    }
+}
+
+/// The kinds of track a suite drives.
+pub const KINDS: &[&str] = &["random", "hard", "figure8", "s-curve"];
+
+/// The track of `kind` for one seed: `random:SEED` and `hard:SEED` are new tracks per seed;
+/// `figure8` and `s-curve` are one track each, and the seed changes their noise and objects.
+pub fn kind_track(kind: &str, seed: u64) -> Result<String> {
+    Ok(match kind {
+        "random" | "hard" => format!("{kind}:{seed}"),
+        "figure8" | "s-curve" => kind.to_owned(),
+        k => bail!("track kind `{k}` is not one of {}", KINDS.join(", ")),
+    })
+}
+
+/// A speed and frame rate to drive at.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Speed {
+    /// `v_max` (m/s).
+    pub v_max: f32,
+    /// Frames per second.
+    pub fps: f32,
+}
+
+impl std::fmt::Display for Speed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}@{}", self.v_max, self.fps)
+    }
+}
+
+/// Parses `V@FPS`, e.g. `1.0@15`.
+pub fn parse_speed(s: &str) -> Result<Speed> {
+    let parsed = s
+        .split_once('@')
+        .and_then(|(v, f)| Some((v.trim().parse::<f32>().ok()?, f.trim().parse::<f32>().ok()?)));
+    match parsed {
+        Some((v_max, fps)) if v_max > 0.0 && v_max <= 3.0 && fps > 0.0 && fps <= 60.0 => {
+            Ok(Speed { v_max, fps })
+        }
+        _ => bail!("speed `{s}` is not V@FPS with V in (0, 3] m/s and FPS in (0, 60]"),
     }
 }
 
@@ -96,14 +190,16 @@ pub struct SuiteOptions {
     pub tracks: usize,
     /// Seed of the first track.
     pub first_seed: u64,
+    /// Track kinds ([`KINDS`]).
+    pub kinds: Vec<String>,
+    /// Speeds and frame rates, each driven in every condition.
+    pub speeds: Vec<Speed>,
     /// Controller names (see [`Controller::parse`]).
     pub controllers: Vec<String>,
     /// Condition names.
     pub conditions: Vec<String>,
-    /// Lens vignetting strength added to every condition, 0..=1 (0 = none).
-    pub vignette: f32,
-    /// Fraction of the tape removed in gaps in every condition, 0..=0.9.
-    pub gaps: f32,
+    /// World options on top of every condition.
+    pub world: crate::world::WorldArgs,
     /// Write every run's result here (JSON).
     pub report: Option<PathBuf>,
     /// Tape colours (yellow, blue, red, green, black); every condition runs in each.
@@ -122,11 +218,15 @@ impl Default for SuiteOptions {
         SuiteOptions {
             tracks: 20,
             first_seed: 5000,
+            kinds: vec!["random".into()],
+            speeds: vec![Speed {
+                v_max: 0.5,
+                fps: 6.0,
+            }],
             controllers: vec!["mlp".into()],
             conditions: vec!["full".into()],
             report: None,
-            vignette: 0.0,
-            gaps: 0.0,
+            world: crate::world::WorldArgs::default(),
             colors: vec!["yellow".into()],
             tree: None,
             preprocess: PreprocessArgs::default(),
@@ -169,6 +269,10 @@ pub struct Run {
     pub condition: &'static str,
     /// Tape colour.
     pub color: String,
+    /// Track kind.
+    pub kind: String,
+    /// Speed and frame rate.
+    pub speed: Speed,
     /// Track seed.
     pub seed: u64,
     /// Lap completed.
@@ -179,6 +283,27 @@ pub struct Run {
     pub max_cte_m: f32,
     /// Why it stopped, if it did.
     pub stops: Vec<String>,
+}
+
+/// The world of one run: the condition at the speed's frame rate, with the suite's world
+/// options on top where they are not at their defaults.
+pub fn world_config(o: &SuiteOptions, c: &Condition, speed: Speed, seed: u64) -> Result<SimConfig> {
+    let base = SimConfig {
+        fps: speed.fps,
+        ..sim_config(c, seed)
+    };
+    let w = &o.world;
+    let mut sim = w.apply(base.clone())?;
+    if w.vignette == 0.0 {
+        sim.vignette = base.vignette;
+    }
+    if w.gaps == 0.0 {
+        sim.gaps = base.gaps;
+    }
+    if w.latency == 0.0 {
+        sim.latency_s = base.latency_s;
+    }
+    Ok(sim)
 }
 
 /// Runs every controller on every track in every condition and colour, on all cores; also
@@ -214,21 +339,26 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
         }
         colors.push((name.clone(), tape, trees));
     }
-    let world_config = |c: &Condition, seed: u64| SimConfig {
-        vignette: o.vignette,
-        gaps: o.gaps,
-        ..sim_config(c, seed)
-    };
-    world_config(&conditions[0], o.first_seed)
-        .check()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    if o.kinds.is_empty() || o.speeds.is_empty() {
+        bail!("nothing to run: give --kinds and --speeds");
+    }
+    for c in &conditions {
+        world_config(o, c, o.speeds[0], o.first_seed)?;
+    }
+    for k in &o.kinds {
+        kind_track(k, 0)?;
+    }
     let (robot, _) = crate::robot::settings::read(o.config.as_deref())?;
     let mut jobs = Vec::new();
     for (ci, _) in controllers.iter().enumerate() {
         for k in 0..colors.len() {
-            for c in &conditions {
-                for t in 0..o.tracks {
-                    jobs.push((ci, k, *c, o.first_seed + t as u64));
+            for kind in &o.kinds {
+                for &speed in &o.speeds {
+                    for c in &conditions {
+                        for t in 0..o.tracks {
+                            jobs.push((ci, k, kind.as_str(), speed, *c, o.first_seed + t as u64));
+                        }
+                    }
                 }
             }
         }
@@ -243,17 +373,20 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
             scope.spawn(|| {
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(ci, k, c, seed)) = jobs.get(i) else {
+                    let Some(&(ci, k, kind, speed, c, seed)) = jobs.get(i) else {
                         break;
                     };
                     let (name, controller) = &controllers[ci];
                     let (color, tape, trees) = &colors[k];
-                    let outcome = track(&format!("random:{seed}")).and_then(|t| {
+                    let outcome = kind_track(kind, seed).and_then(|n| {
                         let sim = SimConfig {
                             tape: *tape,
-                            ..world_config(&c, seed)
+                            ..world_config(o, &c, speed, seed)?
                         };
-                        let mut world = World::new(t, sim);
+                        let mut world = World::new(track(&n)?, sim);
+                        let mut robot = robot;
+                        robot.v_max = speed.v_max;
+                        let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
                         controller.drive(&mut world, (&config, trees), &robot, |_| {}, None)
                     });
                     match outcome {
@@ -263,6 +396,8 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
                                 controller: name.clone(),
                                 condition: c.name,
                                 color: color.clone(),
+                                kind: kind.to_owned(),
+                                speed,
                                 seed,
                                 completed: r.completed,
                                 mean_cte_m: r.mean_cte_m,
@@ -290,39 +425,76 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
     Ok((results.into_iter().map(|r| r.1).collect(), notes))
 }
 
-/// The table: completion and mean cross-track error per controller and condition.
+/// The runs of one cell of the table.
+pub struct Cell<'a> {
+    /// Controller, colour, track kind, speed and condition.
+    pub key: (&'a str, &'a str, &'a str, Speed, &'static str),
+    /// Its runs.
+    pub runs: Vec<&'a Run>,
+}
+
+impl Cell<'_> {
+    /// Laps completed.
+    pub fn completed(&self) -> usize {
+        self.runs.iter().filter(|r| r.completed).count()
+    }
+
+    /// Mean of the runs' mean cross-track errors (m).
+    pub fn mean_cte_m(&self) -> f32 {
+        self.runs.iter().map(|r| r.mean_cte_m).sum::<f32>() / self.runs.len() as f32
+    }
+
+    /// Largest cross-track error of any run (m).
+    pub fn max_cte_m(&self) -> f32 {
+        self.runs.iter().map(|r| r.max_cte_m).fold(0.0, f32::max)
+    }
+}
+
+/// The runs grouped by controller, colour, kind, speed and condition, in run order.
+pub fn cells(runs: &[Run]) -> Vec<Cell<'_>> {
+    let mut cells: Vec<Cell<'_>> = Vec::new();
+    for r in runs {
+        let key = (
+            r.controller.as_str(),
+            r.color.as_str(),
+            r.kind.as_str(),
+            r.speed,
+            r.condition,
+        );
+        match cells.iter_mut().find(|c| c.key == key) {
+            Some(c) => c.runs.push(r),
+            None => cells.push(Cell { key, runs: vec![r] }),
+        }
+    }
+    cells
+}
+
+/// The table: completion and mean cross-track error per controller, colour, track kind,
+/// speed and condition.
 pub fn table(runs: &[Run]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<12} {:<7} {:<14} {:>14} {:>14} {:>13}",
-        "controller", "colour", "condition", "completed", "mean CTE (cm)", "max CTE (cm)"
+        "{:<12} {:<7} {:<8} {:<7} {:<14} {:>14} {:>14} {:>13}",
+        "controller",
+        "colour",
+        "track",
+        "speed",
+        "condition",
+        "completed",
+        "mean CTE (cm)",
+        "max CTE (cm)"
     );
-    let mut keys: Vec<(&str, &str, &str)> = Vec::new();
-    for r in runs {
-        let key = (r.controller.as_str(), r.color.as_str(), r.condition);
-        if !keys.contains(&key) {
-            keys.push(key);
-        }
-    }
-    for (ctl, color, cond) in keys {
-        let group: Vec<&Run> = runs
-            .iter()
-            .filter(|r| r.controller == ctl && r.color == color && r.condition == cond)
-            .collect();
-        let done = group.iter().filter(|r| r.completed).count();
-        let mean = group.iter().map(|r| r.mean_cte_m).sum::<f32>() / group.len() as f32;
-        let max = group.iter().map(|r| r.max_cte_m).fold(0.0, f32::max);
+    for cell in cells(runs) {
+        let (ctl, color, kind, speed, cond) = cell.key;
+        let (done, n) = (cell.completed(), cell.runs.len());
         let _ = writeln!(
             s,
-            "{ctl:<12} {color:<7} {cond:<14} {:>14} {:>14.1} {:>13.1}",
-            format!(
-                "{done}/{} ({:.0} %)",
-                group.len(),
-                100.0 * done as f32 / group.len() as f32
-            ),
-            100.0 * mean,
-            100.0 * max
+            "{ctl:<12} {color:<7} {kind:<8} {:<7} {cond:<14} {:>14} {:>14.1} {:>13.1}",
+            speed.to_string(),
+            format!("{done}/{n} ({:.0} %)", 100.0 * done as f32 / n as f32),
+            100.0 * cell.mean_cte_m(),
+            100.0 * cell.max_cte_m()
         );
     }
     s
@@ -338,9 +510,22 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
         let json: Vec<serde_json::Value> = runs
             .iter()
             .map(|r| {
+                let name = kind_track(&r.kind, r.seed).unwrap_or_default();
+                let track = track(&name).map(|t| super::sim::track_json(&name, &t));
+                let c = condition(r.condition).expect("ran it");
+                let sim = world_config(o, &c, r.speed, r.seed).expect("ran it");
+                let mut conditions = o.world.json(&sim);
+                conditions["vignette"] = sim.vignette.into();
+                conditions["gaps"] = sim.gaps.into();
+                conditions["latency_ms"] = (1000.0 * sim.latency_s).into();
+                conditions["light"] = sim.light.into();
+                conditions["clutter"] = sim.clutter.into();
+                conditions["occlusion"] = sim.occlusion.into();
+                conditions["fps"] = r.speed.fps.into();
+                conditions["speed_mps"] = r.speed.v_max.into();
                 serde_json::json!({
                     "controller": r.controller, "condition": r.condition, "color": r.color,
-                    "track": r.seed, "vignette": o.vignette, "gaps": o.gaps,
+                    "seed": r.seed, "track": track.ok(), "conditions": conditions,
                     "completed": r.completed, "mean_cte_m": r.mean_cte_m,
                     "max_cte_m": r.max_cte_m, "stops": r.stops,
                 })
@@ -348,26 +533,28 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
             .collect();
         crate::atomic::write(p, serde_json::to_string_pretty(&json)?.as_bytes())?;
     }
+    let extra = o.world.describe();
     let mut s = format!(
-        "{} tracks (random:{}..{}) per condition, 1 lap each{}\n",
+        "{} seeds ({}..{}) per track kind and condition, 1 lap each{}\n",
         o.tracks,
         o.first_seed,
         o.first_seed + o.tracks as u64 - 1,
-        if o.vignette > 0.0 || o.gaps > 0.0 {
-            format!("; vignette {}, tape gaps {}", o.vignette, o.gaps)
-        } else {
+        if extra.is_empty() {
             String::new()
+        } else {
+            format!("; {extra}")
         }
     );
     s.push_str(&table(&runs));
     for r in runs.iter().filter(|r| !r.completed) {
         let _ = writeln!(
             s,
-            "not completed: {} {} {} random:{}: {}",
+            "not completed: {} {} {} {} {}: {}",
             r.controller,
             r.color,
             r.condition,
-            r.seed,
+            r.speed,
+            kind_track(&r.kind, r.seed).unwrap_or_default(),
             r.stops.join("; ")
         );
     }

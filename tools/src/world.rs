@@ -1,0 +1,77 @@
+//! The simulated world's options every simulating command shares (`sim`, `suite`, `dataset
+//! synth`, `dataset dagger`): damaged tape, lens vignetting, the camera's mount and the delay
+//! of its frames. Each run's report records them.
+
+use anyhow::{Result, anyhow};
+use serde_json::{Value, json};
+use trajguide_hal_mock::sim::SimConfig;
+
+/// `--vignette`, `--gaps`, `--camera-height`, `--camera-tilt` and `--latency`.
+#[derive(clap::Args, Clone, Debug, Default, PartialEq)]
+pub struct WorldArgs {
+    /// Lens vignetting strength, 0 (none) to 1 (black corners).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub vignette: f32,
+    /// Fraction of the tape removed, 0 to 0.9, in gaps 5-20 cm long.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub gaps: f32,
+    /// Camera height above the floor, metres (default 0.5, the D415 mount).
+    #[arg(long, allow_negative_numbers = true)]
+    pub camera_height: Option<f32>,
+    /// Camera tilt below the horizon, degrees (default 40).
+    #[arg(long, allow_negative_numbers = true)]
+    pub camera_tilt: Option<f32>,
+    /// Delay from capture until the frame reaches the guide, milliseconds.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub latency: f32,
+}
+
+impl WorldArgs {
+    /// `sim` with these options applied, checked.
+    pub fn apply(&self, sim: SimConfig) -> Result<SimConfig> {
+        let out = SimConfig {
+            vignette: self.vignette,
+            gaps: self.gaps,
+            mount: (
+                self.camera_height.unwrap_or(sim.mount.0),
+                self.camera_tilt.unwrap_or(sim.mount.1),
+            ),
+            latency_s: self.latency / 1000.0,
+            ..sim
+        };
+        out.check().map_err(|e| anyhow!("{e}"))?;
+        Ok(out)
+    }
+
+    /// The options as recorded in a report.
+    pub fn json(&self, sim: &SimConfig) -> Value {
+        json!({
+            "vignette": self.vignette,
+            "gaps": self.gaps,
+            "camera_height_m": sim.mount.0,
+            "camera_tilt_deg": sim.mount.1,
+            "latency_ms": self.latency,
+        })
+    }
+
+    /// The options that differ from the defaults, for a summary line ("" when none does).
+    pub fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        if self.vignette > 0.0 {
+            parts.push(format!("vignette {}", self.vignette));
+        }
+        if self.gaps > 0.0 {
+            parts.push(format!("tape gaps {}", self.gaps));
+        }
+        if let Some(h) = self.camera_height {
+            parts.push(format!("camera height {h} m"));
+        }
+        if let Some(t) = self.camera_tilt {
+            parts.push(format!("camera tilt {t} deg"));
+        }
+        if self.latency > 0.0 {
+            parts.push(format!("latency {} ms", self.latency));
+        }
+        parts.join(", ")
+    }
+}
