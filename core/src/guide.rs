@@ -6,7 +6,7 @@
 use embedded_hal::digital::InputPin;
 
 use crate::control::baseline::Baseline;
-use crate::control::law::{Shaper, wheel_targets};
+use crate::control::law::{Shaper, wheel_targets, wheel_targets_at};
 use crate::control::safety::{Action, Inputs, Reason, Safety, State, Transition};
 use crate::control::{RobotConfig, Sight};
 use crate::hal::{Camera, Drive, Error as _, Instant, WheelSpeeds};
@@ -18,7 +18,20 @@ use crate::tree::{ColorSelector, Follow, TreeSet};
 pub trait Steer {
     /// The direction, or `None` when the line is not visible.
     fn steer(&mut self, grid: &Grid, now: Instant) -> Option<(f32, f32)>;
+
+    /// The speeds `(v_max, w_max)` the direction is given at, when they are fixed rather than
+    /// the robot's: the guide then keeps the curvature the direction means there and scales
+    /// the speed to the robot's `v_max` ([`wheel_targets_at`]). `None`: the direction is for
+    /// this robot's own `v_max` and `w_max`.
+    fn reference(&self) -> Option<(f32, f32)> {
+        None
+    }
 }
+
+/// The speeds the demonstrations are labelled at (`dataset synth` and `dataset dagger` label
+/// every frame with the ideal expert of the default robot): a network's direction means the
+/// curvature it has at these speeds.
+pub const LABEL_SPEEDS: (f32, f32) = (0.5, 1.5);
 
 impl Steer for Baseline {
     fn steer(&mut self, grid: &Grid, now: Instant) -> Option<(f32, f32)> {
@@ -59,6 +72,10 @@ impl Steer for Network<'_, '_> {
         let approx = micromath::F32Ext::sqrt(sq);
         let n = 0.5 * (approx + sq / approx);
         Some((l / n, a / n))
+    }
+
+    fn reference(&self) -> Option<(f32, f32)> {
+        Some(LABEL_SPEEDS)
     }
 }
 
@@ -257,7 +274,10 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         match action {
             Action::Follow => {
                 if let Some((l, a)) = direction {
-                    self.target = wheel_targets(l, a, &self.robot);
+                    self.target = match self.steer.reference() {
+                        Some(r) => wheel_targets_at(l, a, r, &self.robot),
+                        None => wheel_targets(l, a, &self.robot),
+                    };
                 }
                 self.shaper.next(self.target, dt, &self.robot)
             }

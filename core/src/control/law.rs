@@ -8,8 +8,37 @@ use crate::hal::WheelSpeeds;
 /// `±max_rpm` (both wheels scaled together, so the curvature is kept).
 pub fn wheel_targets(linear: f32, angular: f32, c: &RobotConfig) -> WheelSpeeds {
     let (l, a) = (finite_or_zero(linear), finite_or_zero(angular));
-    let v = l * c.v_max;
-    let w = a * c.w_max;
+    wheels(l * c.v_max, a * c.w_max, c)
+}
+
+/// Wheel RPM for a direction given at reference speeds `(v_ref, w_ref)`: the curvature it
+/// means there, `a w_ref / (l v_ref)`, is kept, and the speed scaled to `v_max`:
+/// `v = l * v_max`, `w = a * w_ref * v_max / v_ref`. A turn faster than `w_max` slows both
+/// (the curvature is still kept). A network's output is such a direction: its demonstrations
+/// were labelled at fixed speeds, so at another `v_max` plain [`wheel_targets`] would turn
+/// too little (faster) or too much (slower) for the same line.
+pub fn wheel_targets_at(
+    linear: f32,
+    angular: f32,
+    reference: (f32, f32),
+    c: &RobotConfig,
+) -> WheelSpeeds {
+    let (l, a) = (finite_or_zero(linear), finite_or_zero(angular));
+    let (v_ref, w_ref) = reference;
+    if !(v_ref.is_finite() && v_ref > 0.0 && w_ref.is_finite() && w_ref > 0.0) {
+        return wheel_targets(l, a, c);
+    }
+    let scale = c.v_max / v_ref;
+    let (mut v, mut w) = (l * c.v_max, a * w_ref * scale);
+    if w.abs() > c.w_max {
+        let k = c.w_max / w.abs();
+        v *= k;
+        w *= k;
+    }
+    wheels(v, w, c)
+}
+
+fn wheels(v: f32, w: f32, c: &RobotConfig) -> WheelSpeeds {
     let to_rpm = 60.0 / (core::f32::consts::PI * c.wheel_diameter);
     let left = (v - w * c.track_width / 2.0) * to_rpm;
     let right = (v + w * c.track_width / 2.0) * to_rpm;
@@ -123,6 +152,38 @@ mod tests {
             s.left_rpm / s.right_rpm,
             free.left_rpm / free.right_rpm
         ));
+    }
+
+    #[test]
+    fn a_direction_at_reference_speeds_keeps_its_curvature_at_any_speed() {
+        let slow = RobotConfig::default();
+        // At the reference speeds themselves, nothing changes.
+        assert_eq!(
+            wheel_targets_at(0.6, 0.3, (0.5, 1.5), &slow),
+            wheel_targets(0.6, 0.3, &slow)
+        );
+        // Twice as fast: v = 0.6 m/s, w = 0.3 * 1.5 * 2 = 0.9 rad/s; the curvature 1.5 /m of
+        // the reference is kept, where plain wheel_targets would give 0.45 / 0.6 = 0.75 /m.
+        let fast = RobotConfig {
+            v_max: 1.0,
+            max_rpm: 500.0,
+            ..slow
+        };
+        let rpm = 60.0 / (core::f32::consts::PI * 0.25);
+        let t = wheel_targets_at(0.6, 0.3, (0.5, 1.5), &fast);
+        assert!(close(t.left_rpm, (0.6 - 0.9 * 0.2) * rpm), "{t:?}");
+        assert!(close(t.right_rpm, (0.6 + 0.9 * 0.2) * rpm), "{t:?}");
+        let plain = wheel_targets(0.6, 0.3, &fast);
+        assert!(
+            close(plain.right_rpm, (0.6 + 0.45 * 0.2) * rpm),
+            "{plain:?}"
+        );
+        // A turn beyond w_max slows down and keeps the curvature: w 0.5 * 1.5 * 2 = 1.5 > 1.2.
+        let capped = RobotConfig { w_max: 1.2, ..fast };
+        let t = wheel_targets_at(0.2, 0.5, (0.5, 1.5), &capped);
+        let (v, w) = (0.2 * 1.2 / 1.5, 1.2);
+        assert!(close(t.right_rpm, (v + w * 0.2) * rpm), "{t:?}");
+        assert!(close(t.left_rpm, (v - w * 0.2) * rpm), "{t:?}");
     }
 
     #[test]
