@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use trajguide_hal_linux::files::RawSpec;
 use trajguide_tools::commands::{
-    capture, dataset, drive, eval, nn, preprocess, record, sim, suite, threshold, transfer,
+    capture, dagger, dataset, drive, eval, nn, preprocess, record, sim, suite, threshold, transfer,
 };
 use trajguide_tools::pipeline::PreprocessArgs;
 use trajguide_tools::robot::RobotArgs;
@@ -474,6 +474,48 @@ enum ThresholdCommand {
 
 #[derive(Subcommand)]
 enum DatasetCommand {
+    /// On-policy data (DAgger): per round, drive the model on gentle, hard, figure-eight and
+    /// S-curve tracks in randomised worlds (0.3-1.2 m/s, 6-30 fps), label every frame it saw
+    /// with the ideal expert, add the rows to the demonstrations, retrain from scratch and
+    /// convert; each round is scored on a small hard suite (unseen seeds).
+    Dagger {
+        /// Model driving the first round: mlp, cnn (shipped) or a .tgm file.
+        #[arg(long, default_value = "mlp")]
+        model: String,
+        /// The demonstrations (dataset CSV, e.g. from `dataset synth`).
+        #[arg(long)]
+        data: PathBuf,
+        /// Rounds.
+        #[arg(long, default_value_t = 3)]
+        rounds: usize,
+        /// Tracks driven per round.
+        #[arg(long, default_value_t = 60)]
+        tracks: usize,
+        /// Rows added per round.
+        #[arg(long, default_value_t = 20000)]
+        rows: usize,
+        /// Seed of the first driven track (the suite scores on 30000..).
+        #[arg(long, default_value_t = 20000)]
+        seed: u64,
+        /// Architecture retrained: mlp or cnn.
+        #[arg(long, default_value = "mlp")]
+        arch: String,
+        /// Most training epochs per round.
+        #[arg(long, default_value_t = 20)]
+        epochs: usize,
+        /// Stop after this many epochs without a better validation loss.
+        #[arg(long, default_value_t = 4)]
+        patience: usize,
+        /// Adam learning rate.
+        #[arg(long, default_value_t = 3e-4)]
+        lr: f64,
+        /// Seeds per cell of each round's score (0 skips it).
+        #[arg(long, default_value_t = 5)]
+        eval_tracks: usize,
+        /// Output directory.
+        #[arg(long)]
+        output: PathBuf,
+    },
     /// The expert drives generated tracks in varied conditions (light, camera tilt and height,
     /// frame rate, clutter, occlusion); every frame is preprocessed as on the robot and written
     /// with the expert's unit-length (linear, angular) command. Uses all cores.
@@ -799,6 +841,37 @@ fn run(cli: Cli) -> Result<String> {
             plain,
             light,
             no_decoys,
+            output,
+        }),
+        Command::Dataset(DatasetCommand::Dagger {
+            model,
+            data,
+            rounds,
+            tracks,
+            rows,
+            seed,
+            arch,
+            epochs,
+            patience,
+            lr,
+            eval_tracks,
+            output,
+        }) => dagger::run(&dagger::DaggerOptions {
+            model,
+            data,
+            rounds,
+            tracks,
+            rows,
+            seed,
+            arch: match arch.as_str() {
+                "mlp" => train::Arch::Mlp,
+                "cnn" => train::Arch::Cnn,
+                a => anyhow::bail!("--arch `{a}` is not one of mlp, cnn"),
+            },
+            epochs,
+            patience,
+            lr,
+            eval_tracks,
             output,
         }),
         Command::Dataset(DatasetCommand::Synth {

@@ -827,3 +827,55 @@ fn suite_drives_hard_tracks_and_reports_their_difficulty() {
         &d,
     );
 }
+
+/// `dataset dagger` refuses what cannot work before it drives anything.
+#[test]
+fn dagger_refuses_bad_input_with_one_error_line() {
+    let d = scratch("dagger-errors");
+    let small = fixtures().join("nn/data_small.csv");
+    std::fs::copy(&small, d.join("demo.csv")).unwrap();
+    std::fs::write(d.join("bad.csv"), "p0,p1,linear,angular\n0,1,1,0\n").unwrap();
+    assert_one_error_line(
+        &[
+            (
+                &[
+                    "dataset",
+                    "dagger",
+                    "--data",
+                    "missing.csv",
+                    "--output",
+                    "o",
+                ],
+                "cannot read missing.csv",
+            ),
+            (
+                &["dataset", "dagger", "--data", "bad.csv", "--output", "o"],
+                "bad.csv",
+            ),
+            (
+                &[
+                    "dataset", "dagger", "--data", "demo.csv", "--rounds", "0", "--output", "o",
+                ],
+                "--rounds 0 is not 1 to 50",
+            ),
+            (
+                &["dataset", "dagger", "--data", "demo.csv", "--output", "."],
+                "holds --data",
+            ),
+            (
+                &[
+                    "dataset", "dagger", "--data", "demo.csv", "--model", "baseline", "--output",
+                    "o",
+                ],
+                "is not a network",
+            ),
+            (
+                &[
+                    "dataset", "dagger", "--data", "demo.csv", "--arch", "rnn", "--output", "o",
+                ],
+                "`rnn` is not one of mlp, cnn",
+            ),
+        ],
+        &d,
+    );
+}

@@ -41,7 +41,8 @@ pub struct SynthOptions {
     pub output: PathBuf,
 }
 
-fn row(out: &mut String, grid: &Grid, l: f32, a: f32, run: usize, mirror: bool) {
+/// Appends one dataset row: the grid's cells, the direction and the run number.
+pub(crate) fn row(out: &mut String, grid: &Grid, l: f32, a: f32, run: usize, mirror: bool) {
     let (w, h) = (grid.width(), grid.height());
     for y in 0..h {
         for x in 0..w {

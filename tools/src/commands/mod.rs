@@ -1,6 +1,7 @@
 //! The subcommands of `trajguide`, one module each; `main.rs` only parses arguments.
 
 pub mod capture;
+pub mod dagger;
 pub mod dataset;
 pub mod drive;
 pub mod eval;
