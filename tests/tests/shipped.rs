@@ -106,6 +106,41 @@ fn shipped_int8_models_drive_unseen_laps() {
     }
 }
 
+/// The stall of the hard-worlds issue, at twice the speed of the demonstrations: the network's
+/// direction means a curvature at the speeds its demonstrations were labelled at, and the
+/// guide used to scale the turn with `v_max` as well as the speed, so at 1.0 m/s the robot
+/// turned half as much as the line asked, lost figure8's lobe after 2 m and stopped beside
+/// it. Now the curvature is kept and only the speed scales (`core::control::law`).
+#[test]
+fn shipped_mlp_keeps_its_curvature_at_twice_the_speed() {
+    let trees = sim::default_tree("yellow").unwrap();
+    let mut robot = RobotConfig::default();
+    robot.v_max = 1.0;
+    for (name, track) in [
+        ("figure8", Track::figure8(2.0)),
+        ("s-curve", Track::s_curve(2.0)),
+    ] {
+        let mut world = World::new(track, suite::sim_config(&suite::CONDITIONS[0], 1));
+        let report = sim::Controller::parse("mlp")
+            .unwrap()
+            .drive(
+                &mut world,
+                (&trajguide_core::Config::new(), &trees),
+                &robot,
+                |_| {},
+                None,
+            )
+            .unwrap();
+        assert!(
+            report.completed && report.mean_cte_m < 0.03,
+            "mlp at 1.0 m/s on {name}: completed {}, mean error {:.3} m, stops {:?}",
+            report.completed,
+            report.mean_cte_m,
+            report.stops
+        );
+    }
+}
+
 /// The shipped yellow tree (`assets/trees/yellow.json`) on surveys of seeds it never saw, in
 /// full and in low light: at least 95 % of the tape pixels found and at least 95 % of the
 /// pixels it calls line are tape, when no clutter takes the tape's own hue. With such decoys

@@ -349,6 +349,10 @@ pub struct Report {
     pub seconds: f32,
     /// The driven path (x, y, cross-track error), one point per step.
     pub path: Vec<(f32, f32, f32)>,
+    /// Pearson correlation, over the steps while moving, between the robot's speed and the
+    /// track's curvature 0.5 m ahead: negative when it slows before curves, as the paper
+    /// claims the network does. `None` when speed or curvature did not vary.
+    pub speed_curvature_corr: Option<f32>,
 }
 
 /// A world: track, floor, camera, robot.
@@ -475,6 +479,9 @@ impl World {
         let mut last_arc = self.track.arc(i0);
         let mut last_index = i0;
         let (mut cte_sum, mut speed_sum) = (0.0f64, 0.0f64);
+        // Sums for the speed-curvature correlation: n, x, y, xx, yy, xy.
+        let mut corr = [0.0f64; 6];
+        let curvature = self.track.curvatures();
         let steps = (self.config.seconds * self.config.rate) as u64;
         let mut step = 0;
         while step < steps {
@@ -528,7 +535,15 @@ impl World {
             report.progress_m += d;
             cte_sum += cte as f64;
             let to_mps = std::f32::consts::PI * robot.wheel_diameter / 60.0;
-            speed_sum += ((self.wheels.left_rpm + self.wheels.right_rpm) / 2.0 * to_mps) as f64;
+            let speed = (self.wheels.left_rpm + self.wheels.right_rpm) / 2.0 * to_mps;
+            speed_sum += speed as f64;
+            if speed > 0.05 {
+                let k = curvature[self.track.index_ahead(i, 0.5)] as f64;
+                let v = speed as f64;
+                for (s, x) in corr.iter_mut().zip([1.0, v, k, v * v, k * k, v * k]) {
+                    *s += x;
+                }
+            }
             report.max_cte_m = report.max_cte_m.max(cte);
             report.path.push((x, y, cte));
             step += 1;
@@ -542,6 +557,10 @@ impl World {
         report.completed = report.laps >= self.config.laps;
         report.mean_cte_m = (cte_sum / step.max(1) as f64) as f32;
         report.mean_speed_mps = (speed_sum / step.max(1) as f64) as f32;
+        let [n, sx, sy, sxx, syy, sxy] = corr;
+        let (vx, vy) = (n * sxx - sx * sx, n * syy - sy * sy);
+        report.speed_curvature_corr = (n > 10.0 && vx > 1e-9 && vy > 1e-9)
+            .then(|| ((n * sxy - sx * sy) / (vx * vy).sqrt()) as f32);
         if !report.completed && report.max_cte_m > self.config.max_cte {
             report.stops.push(format!(
                 "{:.1} s: left the line (cross-track error over {} m)",

@@ -208,6 +208,42 @@ impl Track {
         (best.0, best.1.sqrt())
     }
 
+    /// The curvature (1/m, unsigned) at every point: the inverse circumradius of the points
+    /// 5 cm before and after it.
+    pub fn curvatures(&self) -> Vec<f32> {
+        let n = self.points.len();
+        let k = ((0.05 / (self.length / n as f32)).round() as usize).max(1);
+        (0..n)
+            .map(|i| {
+                let r = circumradius(
+                    self.points[(i + n - k) % n],
+                    self.points[i],
+                    self.points[(i + k) % n],
+                );
+                if r == f32::MAX { 0.0 } else { 1.0 / r }
+            })
+            .collect()
+    }
+
+    /// The index of the point `ds` metres ahead of point `i` along the track.
+    pub fn index_ahead(&self, i: usize, ds: f32) -> usize {
+        let n = self.points.len();
+        let target = self.arc(i) + ds;
+        let mut j = i % n;
+        for _ in 0..n {
+            let next = (j + 1) % n;
+            let mut a = self.arc(next);
+            if next <= i % n {
+                a += self.length;
+            }
+            if a > target {
+                return j;
+            }
+            j = next;
+        }
+        j
+    }
+
     /// Arc length at point `i`.
     pub fn arc(&self, i: usize) -> f32 {
         self.arc[i % self.arc.len()]

@@ -225,6 +225,12 @@ pub fn run(o: &SimOptions) -> Result<String> {
         "cross-track error mean {:.3} m, max {:.3} m; mean speed {:.2} m/s; line lost {} times",
         report.mean_cte_m, report.max_cte_m, report.mean_speed_mps, report.line_lost_events
     )?;
+    if let Some(c) = report.speed_curvature_corr {
+        writeln!(
+            s,
+            "speed vs curvature 0.5 m ahead: correlation {c:.2} (negative: slows before curves)"
+        )?;
+    }
     for stop in &report.stops {
         writeln!(s, "stop: {stop}")?;
     }
@@ -420,6 +426,7 @@ pub fn report_json(r: &Report, o: &SimOptions, world: &World) -> String {
         "mean_cte_m": r.mean_cte_m,
         "max_cte_m": r.max_cte_m,
         "mean_speed_mps": r.mean_speed_mps,
+        "speed_curvature_corr": r.speed_curvature_corr,
         "line_lost_events": r.line_lost_events,
         "line_lost": r.line_lost,
         "stops": r.stops,

@@ -281,6 +281,8 @@ pub struct Run {
     pub mean_cte_m: f32,
     /// Largest cross-track error (m).
     pub max_cte_m: f32,
+    /// Correlation of speed and curvature 0.5 m ahead (see the simulator's report).
+    pub speed_curvature_corr: Option<f32>,
     /// Why it stopped, if it did.
     pub stops: Vec<String>,
 }
@@ -402,6 +404,7 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
                                 completed: r.completed,
                                 mean_cte_m: r.mean_cte_m,
                                 max_cte_m: r.max_cte_m,
+                                speed_curvature_corr: r.speed_curvature_corr,
                                 stops: r.stops,
                             },
                         )),
@@ -448,6 +451,16 @@ impl Cell<'_> {
     pub fn max_cte_m(&self) -> f32 {
         self.runs.iter().map(|r| r.max_cte_m).fold(0.0, f32::max)
     }
+
+    /// Mean speed-curvature correlation of the runs that have one.
+    pub fn speed_curvature_corr(&self) -> Option<f32> {
+        let c: Vec<f32> = self
+            .runs
+            .iter()
+            .filter_map(|r| r.speed_curvature_corr)
+            .collect();
+        (!c.is_empty()).then(|| c.iter().sum::<f32>() / c.len() as f32)
+    }
 }
 
 /// The runs grouped by controller, colour, kind, speed and condition, in run order.
@@ -475,7 +488,7 @@ pub fn table(runs: &[Run]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<12} {:<7} {:<8} {:<7} {:<14} {:>14} {:>14} {:>13}",
+        "{:<12} {:<7} {:<8} {:<7} {:<14} {:>14} {:>14} {:>13} {:>6}",
         "controller",
         "colour",
         "track",
@@ -483,18 +496,21 @@ pub fn table(runs: &[Run]) -> String {
         "condition",
         "completed",
         "mean CTE (cm)",
-        "max CTE (cm)"
+        "max CTE (cm)",
+        "v~k"
     );
     for cell in cells(runs) {
         let (ctl, color, kind, speed, cond) = cell.key;
         let (done, n) = (cell.completed(), cell.runs.len());
         let _ = writeln!(
             s,
-            "{ctl:<12} {color:<7} {kind:<8} {:<7} {cond:<14} {:>14} {:>14.1} {:>13.1}",
+            "{ctl:<12} {color:<7} {kind:<8} {:<7} {cond:<14} {:>14} {:>14.1} {:>13.1} {:>6}",
             speed.to_string(),
             format!("{done}/{n} ({:.0} %)", 100.0 * done as f32 / n as f32),
             100.0 * cell.mean_cte_m(),
-            100.0 * cell.max_cte_m()
+            100.0 * cell.max_cte_m(),
+            cell.speed_curvature_corr()
+                .map_or("-".to_owned(), |c| format!("{c:.2}"))
         );
     }
     s
@@ -528,6 +544,7 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
                     "seed": r.seed, "track": track.ok(), "conditions": conditions,
                     "completed": r.completed, "mean_cte_m": r.mean_cte_m,
                     "max_cte_m": r.max_cte_m, "stops": r.stops,
+                    "speed_curvature_corr": r.speed_curvature_corr,
                 })
             })
             .collect();
