@@ -19,6 +19,25 @@ fn shipped(name: &str) -> &'static [u8] {
         .unwrap()
 }
 
+/// One lap of `world` with the shipped model `name`.
+fn drive(
+    name: &str,
+    world: &mut World,
+    trees: &trajguide_core::TreeSet,
+    robot: &RobotConfig,
+) -> trajguide_hal_mock::sim::Report {
+    sim::Controller::parse(name)
+        .unwrap()
+        .drive(
+            world,
+            (&trajguide_core::Config::new(), trees),
+            robot,
+            |_| {},
+            None,
+        )
+        .unwrap()
+}
+
 fn unseen_rows() -> data::Rows {
     let dir = std::env::temp_dir().join(format!("tg-shipped-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -86,16 +105,7 @@ fn shipped_int8_models_drive_unseen_laps() {
     for (name, condition, seed) in [("mlp", "low+occlusion", 9001), ("cnn", "full", 9002)] {
         let c = suite::condition(condition).unwrap();
         let mut world = World::new(Track::random(seed, 2.0), suite::sim_config(&c, seed));
-        let report = sim::Controller::parse(name)
-            .unwrap()
-            .drive(
-                &mut world,
-                (&trajguide_core::Config::new(), &trees),
-                &robot,
-                |_| {},
-                None,
-            )
-            .unwrap();
+        let report = drive(name, &mut world, &trees, &robot);
         assert!(
             report.completed && report.mean_cte_m < 0.05,
             "{name} in {condition} on random:{seed}: completed {}, mean error {:.3} m, stops {:?}",
@@ -121,16 +131,7 @@ fn shipped_mlp_keeps_its_curvature_at_twice_the_speed() {
         ("s-curve", Track::s_curve(2.0)),
     ] {
         let mut world = World::new(track, suite::sim_config(&suite::CONDITIONS[0], 1));
-        let report = sim::Controller::parse("mlp")
-            .unwrap()
-            .drive(
-                &mut world,
-                (&trajguide_core::Config::new(), &trees),
-                &robot,
-                |_| {},
-                None,
-            )
-            .unwrap();
+        let report = drive("mlp", &mut world, &trees, &robot);
         assert!(
             report.completed && report.mean_cte_m < 0.03,
             "mlp at 1.0 m/s on {name}: completed {}, mean error {:.3} m, stops {:?}",

@@ -32,4 +32,5 @@ pub mod progress;
 pub mod robot;
 pub mod stages;
 pub mod train;
+pub mod workers;
 pub mod world;

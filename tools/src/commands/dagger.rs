@@ -19,14 +19,12 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, bail};
 use trajguide_core::control::{LineRule, RobotConfig};
 use trajguide_core::guide::{Guide, LABEL_SPEEDS};
 use trajguide_core::tree::Follow;
-use trajguide_core::{Config, Frame, PixelFormat, Preprocessor, TreeSet};
+use trajguide_core::{Config, Preprocessor, TreeSet};
 use trajguide_hal_mock::sim::render::{Look, Material};
 use trajguide_hal_mock::sim::{Expert, SimConfig, World, uniform};
 
@@ -143,15 +141,11 @@ fn collect(model: &[u8], seed: u64, trees: &TreeSet, run: usize) -> Result<Colle
         let mut pre: Box<Preprocessor<640, 1, 5>> = Box::default();
         let mut rows = Vec::new();
         let mut record = |_: u32, rgb: &[u8]| {
-            let Ok(frame) = Frame::new(rgb, w, h, PixelFormat::Rgb888) else {
+            let Some(grid) = dataset::grid_of(&mut pre, rgb, (w, h), trees, &config) else {
                 return;
             };
-            let Ok(out) = pre.process(&frame, &trees.trees()[..1], &config) else {
-                return;
-            };
-            let Some(grid) = out.grid(0) else { return };
             // What the network would read: the grid after the line rule, when it sees a line.
-            let (sight, kept) = rule.track(grid, true);
+            let (sight, kept) = rule.track(&grid, true);
             if !sight.is_seen() {
                 return;
             }
@@ -179,28 +173,6 @@ fn thin(rows: Vec<String>, keep: usize) -> Vec<String> {
         .filter(|(i, _)| (i + 1) * keep / n != i * keep / n)
         .map(|(_, r)| r)
         .collect()
-}
-
-/// Runs `f` on every job on all cores; results in job order.
-fn parallel<J: Sync, R: Send>(jobs: &[J], f: impl Fn(&J) -> Result<R> + Sync) -> Result<Vec<R>> {
-    let next = AtomicUsize::new(0);
-    let out = Mutex::new(Vec::new());
-    let workers = std::thread::available_parallelism().map_or(2, |n| n.get());
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(job) = jobs.get(i) else { break };
-                    let r = f(job);
-                    out.lock().expect("no panics").push((i, r));
-                }
-            });
-        }
-    });
-    let mut out = out.into_inner().expect("no panics");
-    out.sort_by_key(|r| r.0);
-    out.into_iter().map(|(_, r)| r).collect()
 }
 
 /// The per-round score: `model` on the small hard suite.
@@ -295,7 +267,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             .collect();
         let bar = crate::progress::bar(seeds.len() as u64, &format!("round {round}: drive"));
         let per_track = o.rows.div_ceil(o.tracks);
-        let collected = parallel(&seeds, |&(seed, run)| {
+        let collected = crate::workers::map(&seeds, |&(seed, run)| {
             let c = collect(&model_bytes, seed, &trees, run);
             bar.inc(1);
             c

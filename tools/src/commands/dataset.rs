@@ -54,6 +54,19 @@ pub(crate) fn row(out: &mut String, grid: &Grid, l: f32, a: f32, run: usize, mir
     let _ = writeln!(out, "{l},{},{run}", if mirror { -a } else { a });
 }
 
+/// The grid of a rendered RGB frame through the robot's preprocessing and the first tree.
+pub(crate) fn grid_of(
+    pre: &mut Preprocessor<640, 1, 5>,
+    rgb: &[u8],
+    (w, h): (usize, usize),
+    trees: &TreeSet,
+    config: &Config,
+) -> Option<Grid> {
+    let frame = Frame::new(rgb, w, h, PixelFormat::Rgb888).ok()?;
+    let out = pre.process(&frame, &trees.trees()[..1], config).ok()?;
+    out.grid(0).copied()
+}
+
 /// Rows (CSV text) for track number `k`.
 fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [u8; 3]) -> String {
     let mut r = rng(o.seed ^ (k as u64 * 7919));
@@ -108,13 +121,10 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
     let (w, h) = world.config.image;
     let mut text = String::new();
     let mut record = |_: u32, rgb: &[u8]| {
-        let Ok(frame) = Frame::new(rgb, w, h, PixelFormat::Rgb888) else {
+        let Some(grid) = grid_of(&mut pre, rgb, (w, h), trees, &config) else {
             return;
         };
-        let Ok(out) = pre.process(&frame, &trees.trees()[..1], &config) else {
-            return;
-        };
-        let Some(grid) = out.grid(0) else { return };
+        let grid = &grid;
         let (l, a) = probe.direction();
         row(&mut text, grid, l, a, k, false);
         if o.mirror {

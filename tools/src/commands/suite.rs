@@ -6,8 +6,6 @@
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, bail};
 use trajguide_core::TreeSet;
@@ -366,66 +364,39 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
         }
     }
     let bar = crate::progress::bar(jobs.len() as u64, "suite");
-    let next = AtomicUsize::new(0);
-    let results = Mutex::new(Vec::new());
-    let errors = Mutex::new(Vec::new());
-    let workers = std::thread::available_parallelism().map_or(2, |n| n.get());
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(ci, k, kind, speed, c, seed)) = jobs.get(i) else {
-                        break;
-                    };
-                    let (name, controller) = &controllers[ci];
-                    let (color, tape, trees) = &colors[k];
-                    let outcome = kind_track(kind, seed).and_then(|n| {
-                        let sim = SimConfig {
-                            tape: *tape,
-                            ..world_config(o, &c, speed, seed)?
-                        };
-                        let mut world = World::new(track(&n)?, sim);
-                        let mut robot = robot;
-                        robot.v_max = speed.v_max;
-                        let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
-                        controller.drive(&mut world, (&config, trees), &robot, |_| {}, None)
-                    });
-                    match outcome {
-                        Ok(r) => results.lock().expect("no panics").push((
-                            i,
-                            Run {
-                                controller: name.clone(),
-                                condition: c.name,
-                                color: color.clone(),
-                                kind: kind.to_owned(),
-                                speed,
-                                seed,
-                                completed: r.completed,
-                                mean_cte_m: r.mean_cte_m,
-                                max_cte_m: r.max_cte_m,
-                                speed_curvature_corr: r.speed_curvature_corr,
-                                stops: r.stops,
-                            },
-                        )),
-                        Err(e) => errors
-                            .lock()
-                            .expect("no panics")
-                            .push(format!("{name}: {e:#}")),
-                    }
-                    bar.inc(1);
-                }
-            });
-        }
+    let runs = crate::workers::map(&jobs, |&(ci, k, kind, speed, c, seed)| {
+        let (name, controller) = &controllers[ci];
+        let (color, tape, trees) = &colors[k];
+        let outcome = kind_track(kind, seed).and_then(|n| {
+            let sim = SimConfig {
+                tape: *tape,
+                ..world_config(o, &c, speed, seed)?
+            };
+            let mut world = World::new(track(&n)?, sim);
+            let mut robot = robot;
+            robot.v_max = speed.v_max;
+            let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+            controller.drive(&mut world, (&config, trees), &robot, |_| {}, None)
+        });
+        bar.inc(1);
+        let r = outcome.with_context(|| name.clone())?;
+        Ok(Run {
+            controller: name.clone(),
+            condition: c.name,
+            color: color.clone(),
+            kind: kind.to_owned(),
+            speed,
+            seed,
+            completed: r.completed,
+            mean_cte_m: r.mean_cte_m,
+            max_cte_m: r.max_cte_m,
+            speed_curvature_corr: r.speed_curvature_corr,
+            stops: r.stops,
+        })
     });
     bar.finish_and_clear();
-    if let Some(e) = errors.into_inner().expect("no panics").into_iter().next() {
-        bail!("{e}");
-    }
-    let mut results = results.into_inner().expect("no panics");
-    results.sort_by_key(|r| r.0);
     notes.dedup();
-    Ok((results.into_iter().map(|r| r.1).collect(), notes))
+    Ok((runs?, notes))
 }
 
 /// The runs of one cell of the table.
