@@ -43,6 +43,7 @@ fn synth(out: &Path, tree: &Path, tracks: usize, frames: usize, seed: u64) {
         colors: vec!["yellow".into()],
         tree: Some(tree.to_path_buf()),
         world: Default::default(),
+        vary: false,
         output: out.to_path_buf(),
     })
     .unwrap();

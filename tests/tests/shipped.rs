@@ -53,6 +53,7 @@ fn unseen_rows() -> data::Rows {
         colors: vec!["yellow".into()],
         tree: Some(tree),
         world: Default::default(),
+        vary: false,
         output: csv.clone(),
     })
     .unwrap();

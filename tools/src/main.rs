@@ -544,6 +544,11 @@ enum DatasetCommand {
         /// Damaged tape, vignetting, camera mount and latency.
         #[command(flatten)]
         world: trajguide_tools::world::WorldArgs,
+        /// Domain randomisation: also draw per track the speed (0.3-1.2 m/s), frame rate (6,
+        /// 15, 30), vignetting, tape gaps, latency, camera mount and occluders, and make every
+        /// third track hard:SEED.
+        #[arg(long)]
+        vary: bool,
         /// Output CSV.
         #[arg(long)]
         output: PathBuf,
@@ -883,6 +888,7 @@ fn run(cli: Cli) -> Result<String> {
             colors,
             tree,
             world,
+            vary,
             output,
         }) => dataset::synth(&dataset::SynthOptions {
             tracks,
@@ -893,6 +899,7 @@ fn run(cli: Cli) -> Result<String> {
             colors,
             tree,
             world,
+            vary,
             output,
         }),
         Command::Sim {

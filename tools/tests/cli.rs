@@ -393,6 +393,26 @@ fn dataset_synth_writes_unit_targets_and_mirrors() {
         .sum::<f32>()
         / rows.len() as f32;
     assert!(ones > 10.0 && ones < 300.0, "mean set bits {ones}");
+    // Domain randomisation changes the worlds, not the row format: unit targets still, and
+    // other grids than the unvaried run's.
+    let o = trajguide(
+        &[
+            "dataset", "synth", "--tracks", "2", "--frames", "24", "--vary", "--output", "v.csv",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let varied = std::fs::read_to_string(d.join("v.csv")).unwrap();
+    let vrows: Vec<Vec<f32>> = varied
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert!(vrows.len() >= 12, "{} rows", vrows.len());
+    for r in &vrows {
+        assert!(((r[1024].powi(2) + r[1025].powi(2)).sqrt() - 1.0).abs() < 1e-4);
+    }
+    assert_ne!(vrows[0][..1024], rows[0][..1024]);
 }
 
 #[test]

@@ -9,7 +9,8 @@
 //!    it also visits where it loses the line;
 //! 2. **label** every frame it saw with the ideal expert at the pose the frame was taken from
 //!    (at [`LABEL_SPEEDS`], like `dataset synth`), through the robot's own preprocessing and
-//!    line rule, so rows are exactly the grids the network reads;
+//!    line rule, so rows are exactly the grids the network reads; frames taken more than
+//!    [`MAX_LABEL_CTE_M`] from the line are not labelled;
 //! 3. **aggregate** the rows with the demonstrations and all earlier rounds, and **retrain**
 //!    the network from scratch (`train`, mirrored rows), then convert it to int8;
 //! 4. **score** it on a small hard suite (unseen seeds), so each round shows whether it helped.
@@ -74,6 +75,9 @@ pub struct Score {
     pub mean_cte_m: f32,
 }
 
+/// Frames taken farther than this from the line (m) are not labelled.
+pub const MAX_LABEL_CTE_M: f32 = 0.15;
+
 /// What one driven track gave.
 struct Collected {
     rows: Vec<String>,
@@ -130,6 +134,7 @@ fn collect(model: &[u8], seed: u64, trees: &TreeSet, run: usize) -> Result<Colle
     let labeller = Expert::new(world.track.clone(), world.pose.clone(), at_label_speeds);
     let rule = LineRule::default();
     let (w, h) = world.config.image;
+    let (track, pose) = (world.track.clone(), world.pose.clone());
     with_network(model, &config, |net| {
         let mut guide: Box<Guide<_, 640, 1, 5>> = Box::new(Guide::new(
             config,
@@ -147,6 +152,12 @@ fn collect(model: &[u8], seed: u64, trees: &TreeSet, run: usize) -> Result<Colle
             // What the network would read: the grid after the line rule, when it sees a line.
             let (sight, kept) = rule.track(&grid, true);
             if !sight.is_seen() {
+                return;
+            }
+            // Far from the line, the view no longer says where the robot is, and the expert's
+            // label (steer towards the nearest point) is a guess: such rows teach noise.
+            let (x, y, _) = pose.get();
+            if track.nearest((x, y)).1 > MAX_LABEL_CTE_M {
                 return;
             }
             let (l, a) = labeller.direction();
@@ -295,7 +306,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             arch: o.arch,
             data: data.clone(),
             epochs: o.epochs,
-            batch: 64,
+            batch: 32,
             lr: o.lr,
             seed: round as u64,
             mirror: true,

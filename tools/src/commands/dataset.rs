@@ -37,6 +37,10 @@ pub struct SynthOptions {
     /// Damaged tape, vignetting, camera mount (default: drawn per track) and latency on every
     /// track.
     pub world: crate::world::WorldArgs,
+    /// Domain randomisation: also draw per track the driver's speed (0.3-1.2 m/s), frame rate
+    /// (6, 15, 30), vignetting, tape gaps, latency, camera mount (±20 %) and up to 6
+    /// occluders, and make every third track `hard:`; overrides the world options.
+    pub vary: bool,
     /// Output CSV.
     pub output: PathBuf,
 }
@@ -96,19 +100,45 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
         seed: o.seed ^ k as u64,
         ..SimConfig::default()
     };
-    let sim = o
+    let mut sim = o
         .world
         .apply(sim)
         .expect("synth checked the world options, and the drawn mounts are in range");
-    let robot = RobotConfig::default();
-    let mut world = World::new(Track::random(o.seed.wrapping_add(k as u64), 1.6 + r()), sim);
+    let label_robot = RobotConfig::default();
+    let mut robot = label_robot;
+    let radius = 1.6 + r();
+    let track = if o.vary {
+        // Its own stream, so the draws above (and the unvaried datasets) stay as they were.
+        let mut v = rng(o.seed ^ (k as u64 * 7919) ^ 0x7A41_D000);
+        robot.v_max = 0.3 + 0.9 * v();
+        sim.fps = [6.0, 15.0, 30.0][(v() * 3.0) as usize % 3];
+        sim.seconds = frames as f32 / sim.fps;
+        sim.vignette = 0.6 * v();
+        sim.gaps = if v() < 0.3 { 0.1 + 0.1 * v() } else { 0.0 };
+        sim.latency_s = 0.1 * v();
+        let d = SimConfig::default().mount;
+        sim.mount = (d.0 * (0.8 + 0.4 * v()), d.1 * (0.8 + 0.4 * v()));
+        sim.occlusion = (v() * 6.0) as usize;
+        if k % 3 == 0 {
+            Track::hard(o.seed.wrapping_add(k as u64))
+        } else {
+            Track::random(o.seed.wrapping_add(k as u64), radius)
+        }
+    } else {
+        Track::random(o.seed.wrapping_add(k as u64), radius)
+    };
+    if o.vary {
+        robot.search_s = 3.0;
+    }
+    let mut world = World::new(track, sim);
     // The driver is a human-like expert (late and noisy), so the robot also visits poses off
     // the line; every row is labelled by an ideal expert at the pose the frame was taken from,
     // so the network learns how to come back (DART-style noise injection).
     let mut expert = Expert::new(world.track.clone(), world.pose.clone(), robot);
     expert.reaction_s = 0.1 + 0.2 * r();
     expert.noise = 0.4 * r();
-    let probe = Expert::new(world.track.clone(), world.pose.clone(), robot);
+    // Labels at the label speeds whatever the driver's speed (`core::guide::LABEL_SPEEDS`).
+    let probe = Expert::new(world.track.clone(), world.pose.clone(), label_robot);
     let mut guide: Box<Guide<Expert, 640, 1, 5>> = Box::new(Guide::new(
         Config::new(),
         trees.clone(),
