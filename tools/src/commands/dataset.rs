@@ -150,11 +150,19 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
     let config = Config::new();
     let (w, h) = world.config.image;
     let mut text = String::new();
+    let rule = robot.line;
     let mut record = |_: u32, rgb: &[u8]| {
         let Some(grid) = grid_of(&mut pre, rgb, (w, h), trees, &config) else {
             return;
         };
-        let grid = &grid;
+        // Only what the network would read: the guide steers only by a grid the line rule
+        // calls a line, after clearing what is not line. (Rows of empty or phantom grids were
+        // a sixth of a dataset, labels the network cannot predict from its input.)
+        let (sight, kept) = rule.track(&grid, true);
+        if !sight.is_seen() {
+            return;
+        }
+        let grid = &kept;
         let (l, a) = probe.direction();
         row(&mut text, grid, l, a, k, false);
         if o.mirror {
