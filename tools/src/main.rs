@@ -736,11 +736,7 @@ fn run(cli: Cli) -> Result<String> {
             max_rows,
             output,
         } => train::run(&train::Options {
-            arch: match arch.as_str() {
-                "mlp" => train::Arch::Mlp,
-                "cnn" => train::Arch::Cnn,
-                a => anyhow::bail!("--arch `{a}` is not one of mlp, cnn"),
-            },
+            arch: train::parse_arch(&arch)?,
             data,
             epochs,
             batch,
@@ -868,11 +864,7 @@ fn run(cli: Cli) -> Result<String> {
             tracks,
             rows,
             seed,
-            arch: match arch.as_str() {
-                "mlp" => train::Arch::Mlp,
-                "cnn" => train::Arch::Cnn,
-                a => anyhow::bail!("--arch `{a}` is not one of mlp, cnn"),
-            },
+            arch: train::parse_arch(&arch)?,
             epochs,
             patience,
             lr,

@@ -381,6 +381,15 @@ pub fn run(o: &Options) -> Result<String> {
     Ok(s)
 }
 
+/// Parses `--arch`: `mlp` or `cnn`.
+pub fn parse_arch(s: &str) -> Result<Arch> {
+    match s {
+        "mlp" => Ok(Arch::Mlp),
+        "cnn" => Ok(Arch::Cnn),
+        a => bail!("--arch `{a}` is not one of mlp, cnn"),
+    }
+}
+
 /// Parses `72/20/8`.
 pub fn parse_split(s: &str) -> Result<[u32; 3]> {
     let parts: Vec<u32> = s
