@@ -119,7 +119,7 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
         let d = SimConfig::default().mount;
         sim.mount = (d.0 * (0.8 + 0.4 * v()), d.1 * (0.8 + 0.4 * v()));
         sim.occlusion = (v() * 6.0) as usize;
-        if k % 3 == 0 {
+        if k.is_multiple_of(3) {
             Track::hard(o.seed.wrapping_add(k as u64))
         } else {
             Track::random(o.seed.wrapping_add(k as u64), radius)
