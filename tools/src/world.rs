@@ -6,6 +6,22 @@ use anyhow::{Result, anyhow};
 use serde_json::{Value, json};
 use trajguide_hal_mock::sim::SimConfig;
 
+/// A run's conditions as its report records them, read from the world it ran in.
+pub fn conditions_json(sim: &SimConfig, v_max: f32) -> Value {
+    json!({
+        "light": sim.light,
+        "clutter": sim.clutter,
+        "occlusion": sim.occlusion,
+        "vignette": sim.vignette,
+        "gaps": sim.gaps,
+        "camera_height_m": sim.mount.0,
+        "camera_tilt_deg": sim.mount.1,
+        "latency_ms": 1000.0 * sim.latency_s,
+        "fps": sim.fps,
+        "speed_mps": v_max,
+    })
+}
+
 /// `--vignette`, `--gaps`, `--camera-height`, `--camera-tilt` and `--latency`.
 #[derive(clap::Args, Clone, Debug, Default, PartialEq)]
 pub struct WorldArgs {
@@ -27,31 +43,22 @@ pub struct WorldArgs {
 }
 
 impl WorldArgs {
-    /// `sim` with these options applied, checked.
+    /// `sim` with the options that were given (not at their defaults) applied, checked: a
+    /// condition or a drawn world keeps what an option leaves alone.
     pub fn apply(&self, sim: SimConfig) -> Result<SimConfig> {
+        let given = |v: f32| (v != 0.0).then_some(v);
         let out = SimConfig {
-            vignette: self.vignette,
-            gaps: self.gaps,
+            vignette: given(self.vignette).unwrap_or(sim.vignette),
+            gaps: given(self.gaps).unwrap_or(sim.gaps),
             mount: (
                 self.camera_height.unwrap_or(sim.mount.0),
                 self.camera_tilt.unwrap_or(sim.mount.1),
             ),
-            latency_s: self.latency / 1000.0,
+            latency_s: given(self.latency).map_or(sim.latency_s, |ms| ms / 1000.0),
             ..sim
         };
         out.check().map_err(|e| anyhow!("{e}"))?;
         Ok(out)
-    }
-
-    /// The options as recorded in a report.
-    pub fn json(&self, sim: &SimConfig) -> Value {
-        json!({
-            "vignette": self.vignette,
-            "gaps": self.gaps,
-            "camera_height_m": sim.mount.0,
-            "camera_tilt_deg": sim.mount.1,
-            "latency_ms": self.latency,
-        })
     }
 
     /// The options that differ from the defaults, for a summary line ("" when none does).

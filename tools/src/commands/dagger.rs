@@ -267,6 +267,10 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             "round": 0, "completed": s.completed, "laps": s.laps, "mean_cte_m": s.mean_cte_m,
         }));
     }
+    // What every converted model records: the default preprocessing and the shipped tree.
+    let settings = crate::pipeline::PreprocessArgs::default().settings()?;
+    let tree_file = o.output.join("tree.json");
+    crate::atomic::write(&tree_file, super::sim::SHIPPED_TREE)?;
     let mut aggregate = base.trim_end().to_owned();
     aggregate.push('\n');
     for round in 1..=o.rounds {
@@ -315,9 +319,6 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             max_rows: None,
             output: safetensors.clone(),
         })?;
-        let settings = crate::pipeline::PreprocessArgs::default().settings()?;
-        let tree_file = o.output.join("tree.json");
-        crate::atomic::write(&tree_file, super::sim::SHIPPED_TREE)?;
         let mut paths = Vec::new();
         for (precision, suffix) in [("f32", "f32"), ("i8", "i8")] {
             let out = o.output.join(format!("model_{round}_{suffix}.tgm"));

@@ -119,6 +119,7 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
         let d = SimConfig::default().mount;
         sim.mount = (d.0 * (0.8 + 0.4 * v()), d.1 * (0.8 + 0.4 * v()));
         sim.occlusion = (v() * 6.0) as usize;
+        robot.search_s = 3.0;
         if k.is_multiple_of(3) {
             Track::hard(o.seed.wrapping_add(k as u64))
         } else {
@@ -127,9 +128,6 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
     } else {
         Track::random(o.seed.wrapping_add(k as u64), radius)
     };
-    if o.vary {
-        robot.search_s = 3.0;
-    }
     let mut world = World::new(track, sim);
     // The driver is a human-like expert (late and noisy), so the robot also visits poses off
     // the line; every row is labelled by an ideal expert at the pose the frame was taken from,

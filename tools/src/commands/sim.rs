@@ -411,12 +411,8 @@ impl Run<'_> {
 
 /// REPORT.json: the run's results and the conditions it ran in.
 pub fn report_json(r: &Report, o: &SimOptions, world: &World) -> String {
-    let mut conditions = o.world.json(&world.config);
+    let mut conditions = crate::world::conditions_json(&world.config, o.speed);
     conditions["light"] = o.light.clone().into();
-    conditions["clutter"] = o.clutter.into();
-    conditions["occlusion"] = o.occlusion.into();
-    conditions["fps"] = o.fps.into();
-    conditions["speed_mps"] = o.speed.into();
     serde_json::json!({
         "track": track_json(&o.track, &world.track),
         "conditions": conditions,

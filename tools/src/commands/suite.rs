@@ -283,27 +283,18 @@ pub struct Run {
     pub speed_curvature_corr: Option<f32>,
     /// Why it stopped, if it did.
     pub stops: Vec<String>,
+    /// The track's difficulty and the run's conditions, as the report records them.
+    pub details: serde_json::Value,
 }
 
-/// The world of one run: the condition at the speed's frame rate, with the suite's world
-/// options on top where they are not at their defaults.
+/// The world of one run: the condition at the speed's frame rate, with the world options
+/// that were given on top.
 pub fn world_config(o: &SuiteOptions, c: &Condition, speed: Speed, seed: u64) -> Result<SimConfig> {
     let base = SimConfig {
         fps: speed.fps,
         ..sim_config(c, seed)
     };
-    let w = &o.world;
-    let mut sim = w.apply(base.clone())?;
-    if w.vignette == 0.0 {
-        sim.vignette = base.vignette;
-    }
-    if w.gaps == 0.0 {
-        sim.gaps = base.gaps;
-    }
-    if w.latency == 0.0 {
-        sim.latency_s = base.latency_s;
-    }
-    Ok(sim)
+    o.world.apply(base)
 }
 
 /// Runs every controller on every track in every condition and colour, on all cores; also
@@ -376,10 +367,15 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
             let mut robot = robot;
             robot.v_max = speed.v_max;
             let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
-            controller.drive(&mut world, (&config, trees), &robot, |_| {}, None)
+            let r = controller.drive(&mut world, (&config, trees), &robot, |_| {}, None)?;
+            let details = serde_json::json!({
+                "track": super::sim::track_json(&n, &world.track),
+                "conditions": crate::world::conditions_json(&world.config, speed.v_max),
+            });
+            Ok((r, details))
         });
         bar.inc(1);
-        let r = outcome.with_context(|| name.clone())?;
+        let (r, details) = outcome.with_context(|| name.clone())?;
         Ok(Run {
             controller: name.clone(),
             condition: c.name,
@@ -392,6 +388,7 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
             max_cte_m: r.max_cte_m,
             speed_curvature_corr: r.speed_curvature_corr,
             stops: r.stops,
+            details,
         })
     });
     bar.finish_and_clear();
@@ -497,22 +494,9 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
         let json: Vec<serde_json::Value> = runs
             .iter()
             .map(|r| {
-                let name = kind_track(&r.kind, r.seed).unwrap_or_default();
-                let track = track(&name).map(|t| super::sim::track_json(&name, &t));
-                let c = condition(r.condition).expect("ran it");
-                let sim = world_config(o, &c, r.speed, r.seed).expect("ran it");
-                let mut conditions = o.world.json(&sim);
-                conditions["vignette"] = sim.vignette.into();
-                conditions["gaps"] = sim.gaps.into();
-                conditions["latency_ms"] = (1000.0 * sim.latency_s).into();
-                conditions["light"] = sim.light.into();
-                conditions["clutter"] = sim.clutter.into();
-                conditions["occlusion"] = sim.occlusion.into();
-                conditions["fps"] = r.speed.fps.into();
-                conditions["speed_mps"] = r.speed.v_max.into();
                 serde_json::json!({
                     "controller": r.controller, "condition": r.condition, "color": r.color,
-                    "seed": r.seed, "track": track.ok(), "conditions": conditions,
+                    "seed": r.seed, "track": r.details["track"], "conditions": r.details["conditions"],
                     "completed": r.completed, "mean_cte_m": r.mean_cte_m,
                     "max_cte_m": r.max_cte_m, "stops": r.stops,
                     "speed_curvature_corr": r.speed_curvature_corr,
