@@ -1,5 +1,6 @@
 //! The simulator's camera and tape conditions, measured on real rendered pixels: vignetting,
-//! tape gaps, frames without tape, and the variety of survey scenes.
+//! tape gaps, frames without tape, motion blur, exposure drift, and the variety of survey
+//! scenes.
 
 use trajguide_hal_mock::sim::render::{Material, in_gap};
 use trajguide_hal_mock::sim::survey;
@@ -114,12 +115,135 @@ fn out_of_range_conditions_are_refused() {
         };
         assert!(matches!(c.check(), Err(ConfigError::Gaps(_))), "{g}");
     }
+    for e in [-0.001, 0.11, f32::NAN] {
+        let c = SimConfig {
+            exposure_s: e,
+            ..SimConfig::default()
+        };
+        assert!(matches!(c.check(), Err(ConfigError::Exposure(_))), "{e}");
+    }
+    for d in [-0.1, 0.61, f32::INFINITY] {
+        let c = SimConfig {
+            exposure_drift: d,
+            ..SimConfig::default()
+        };
+        assert!(
+            matches!(c.check(), Err(ConfigError::ExposureDrift(_))),
+            "{d}"
+        );
+    }
     let ok = SimConfig {
         vignette: 1.0,
         gaps: 0.9,
+        exposure_s: 0.1,
+        exposure_drift: 0.6,
         ..SimConfig::default()
     };
     assert_eq!(ok.check(), Ok(()));
+}
+
+/// Sum of the absolute differences between horizontal neighbours: how sharp a frame is.
+fn sharpness(rgb: &[u8], width: usize) -> u64 {
+    rgb.chunks_exact(width * 3)
+        .flat_map(|row| {
+            row.windows(4)
+                .step_by(3)
+                .map(|p| p[0].abs_diff(p[3]) as u64)
+        })
+        .sum()
+}
+
+#[test]
+fn motion_blur_grows_with_the_turn_rate_and_vanishes_at_rest() {
+    let world = World::new(
+        Track::oval(2.0, 1.3),
+        SimConfig {
+            image: (160, 120),
+            noise: 0,
+            exposure_s: 0.03,
+            ..SimConfig::default()
+        },
+    );
+    let (w, h) = world.config.image;
+    let moving = |motion: (f32, f32)| {
+        let mut rgb = vec![0; w * h * 3];
+        world.render_moving(&mut rgb, 7, 0.0, motion);
+        rgb
+    };
+    let sharp = frame(&world);
+    // At rest an exposure sees one pose: exactly the still frame.
+    assert!(world.exposure_poses(0.0, 0.0).len() == 1);
+    assert!(moving((0.0, 0.0)) == sharp);
+    // Turning smears the floor and the tape's edges sideways, more the faster it turns.
+    let (s0, s1, s2) = (
+        sharpness(&sharp, w),
+        sharpness(&moving((0.0, 0.3)), w),
+        sharpness(&moving((0.0, 1.5)), w),
+    );
+    assert!(
+        s1 < s0 && s2 < s1,
+        "sharpness still {s0}, w 0.3: {s1}, w 1.5: {s2}"
+    );
+    assert!((s2 as f64) < 0.7 * s0 as f64, "w 1.5 keeps {s2} of {s0}");
+    assert_eq!(world.exposure_poses(1.0, 1.5).len(), 8);
+    // The blur is the mean of the views along the motion: the tape's pixels keep its colour
+    // in the mean, so the frame's mean brightness hardly moves.
+    let mean = |rgb: &[u8]| rgb.iter().map(|&v| v as f64).sum::<f64>() / rgb.len() as f64;
+    let blurred = moving((1.0, 1.5));
+    assert!((mean(&blurred) - mean(&sharp)).abs() < 2.0);
+    // Without an exposure time, motion changes nothing.
+    let still = World::new(
+        Track::oval(2.0, 1.3),
+        SimConfig {
+            exposure_s: 0.0,
+            ..world.config.clone()
+        },
+    );
+    let mut rgb = vec![0; w * h * 3];
+    still.render_moving(&mut rgb, 7, 0.0, (1.0, 1.5));
+    assert!(rgb == sharp);
+}
+
+#[test]
+fn exposure_drift_swings_the_light_by_its_amplitude_over_its_period() {
+    let world = |exposure_drift: f32| {
+        World::new(
+            Track::oval(2.0, 1.3),
+            small(SimConfig {
+                light: 0.8,
+                exposure_drift,
+                seed: 3,
+                ..SimConfig::default()
+            }),
+        )
+    };
+    let drifting = world(0.4);
+    let gains: Vec<f32> = (0..600)
+        .map(|k| drifting.gain_at(k as f32 * trajguide_hal_mock::sim::DRIFT_PERIOD_S / 600.0))
+        .collect();
+    let (lo, hi) = gains
+        .iter()
+        .fold((f32::MAX, 0.0f32), |(a, b), &g| (a.min(g), b.max(g)));
+    assert!(
+        (hi - 0.8 * 1.4).abs() < 1e-3 && (lo - 0.8 * 0.6).abs() < 1e-3,
+        "{lo}..{hi}"
+    );
+    let mean = gains.iter().sum::<f32>() / gains.len() as f32;
+    assert!((mean - 0.8).abs() < 1e-3, "{mean}");
+    // The frames follow the gain: brightest at its peak, darkest at its trough.
+    let at = |t: f32| {
+        let (w, h) = drifting.config.image;
+        let mut rgb = vec![0; w * h * 3];
+        drifting.render_moving(&mut rgb, 7, t, (0.0, 0.0));
+        block_mean(&rgb, w, 0, 24, 24)
+    };
+    let period = trajguide_hal_mock::sim::DRIFT_PERIOD_S;
+    let t_hi = gains.iter().position(|&g| g == hi).unwrap() as f32 * period / 600.0;
+    let t_lo = gains.iter().position(|&g| g == lo).unwrap() as f32 * period / 600.0;
+    assert!(at(t_hi) > 1.8 * at(t_lo), "{} vs {}", at(t_hi), at(t_lo));
+    // No drift: the configured light at any time.
+    let steady = world(0.0);
+    assert!((0..50).all(|k| steady.gain_at(k as f32 * 0.37) == 0.8));
 }
 
 /// Share of the track's length (by arc) whose centre line shows no tape on the floor.

@@ -17,12 +17,15 @@ pub fn conditions_json(sim: &SimConfig, v_max: f32) -> Value {
         "camera_height_m": sim.mount.0,
         "camera_tilt_deg": sim.mount.1,
         "latency_ms": 1000.0 * sim.latency_s,
+        "exposure_ms": 1000.0 * sim.exposure_s,
+        "exposure_drift": sim.exposure_drift,
         "fps": sim.fps,
         "speed_mps": v_max,
     })
 }
 
-/// `--vignette`, `--gaps`, `--camera-height`, `--camera-tilt` and `--latency`.
+/// `--vignette`, `--gaps`, `--camera-height`, `--camera-tilt`, `--latency`, `--motion-blur`
+/// and `--exposure-drift`.
 #[derive(clap::Args, Clone, Debug, Default, PartialEq)]
 pub struct WorldArgs {
     /// Lens vignetting strength, 0 (none) to 1 (black corners).
@@ -40,6 +43,13 @@ pub struct WorldArgs {
     /// Delay from capture until the frame reaches the guide, milliseconds.
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub latency: f32,
+    /// Exposure time, milliseconds (0 to 100): frames blur with the robot's motion.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub motion_blur: f32,
+    /// Light gain swinging by ± this fraction (0 to 0.6) over 6 s, as a hunting
+    /// auto-exposure does.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub exposure_drift: f32,
 }
 
 impl WorldArgs {
@@ -55,6 +65,8 @@ impl WorldArgs {
                 self.camera_tilt.unwrap_or(sim.mount.1),
             ),
             latency_s: given(self.latency).map_or(sim.latency_s, |ms| ms / 1000.0),
+            exposure_s: given(self.motion_blur).map_or(sim.exposure_s, |ms| ms / 1000.0),
+            exposure_drift: given(self.exposure_drift).unwrap_or(sim.exposure_drift),
             ..sim
         };
         out.check().map_err(|e| anyhow!("{e}"))?;
@@ -78,6 +90,12 @@ impl WorldArgs {
         }
         if self.latency > 0.0 {
             parts.push(format!("latency {} ms", self.latency));
+        }
+        if self.motion_blur > 0.0 {
+            parts.push(format!("exposure {} ms", self.motion_blur));
+        }
+        if self.exposure_drift > 0.0 {
+            parts.push(format!("exposure drift {}", self.exposure_drift));
         }
         parts.join(", ")
     }

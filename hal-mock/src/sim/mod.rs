@@ -93,7 +93,21 @@ pub struct SimConfig {
     /// Lay no tape at all: the floor, clutter and occluders stay, the mask is all black (for
     /// "phantom line" frames). Default `false`.
     pub no_tape: bool,
+    /// The camera's exposure time (s), 0..=0.1: a frame integrates the view over the last
+    /// `exposure_s` of the robot's motion, so motion blur follows speed and turn rate
+    /// ([`World::exposure_poses`]). 0 = a sharp frame (the default).
+    pub exposure_s: f32,
+    /// Exposure drift, 0..=0.6: the light gain swings by ± this fraction over
+    /// [`DRIFT_PERIOD_S`], as an auto-exposure hunting or passing clouds do
+    /// ([`World::gain_at`]). 0 = constant light (the default).
+    pub exposure_drift: f32,
 }
+
+/// The period of the [exposure drift](SimConfig::exposure_drift) (s).
+pub const DRIFT_PERIOD_S: f32 = 6.0;
+
+/// The most sub-frames a motion-blurred frame averages.
+pub const MAX_BLUR_SAMPLES: usize = 8;
 
 /// A [`SimConfig`] value out of its range.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -108,6 +122,10 @@ pub enum ConfigError {
     CameraTilt(f32),
     /// `latency_s` is negative, above 1 s or not finite.
     Latency(f32),
+    /// `exposure_s` is negative, above 0.1 s or not finite.
+    Exposure(f32),
+    /// `exposure_drift` is negative, above 0.6 or not finite.
+    ExposureDrift(f32),
 }
 
 impl std::fmt::Display for ConfigError {
@@ -118,6 +136,8 @@ impl std::fmt::Display for ConfigError {
             ConfigError::CameraHeight(v) => write!(f, "camera height {v} m is not in 0.1..=2"),
             ConfigError::CameraTilt(v) => write!(f, "camera tilt {v} degrees is not in 5..=85"),
             ConfigError::Latency(v) => write!(f, "latency {v} s is not in 0..=1"),
+            ConfigError::Exposure(v) => write!(f, "exposure time {v} s is not in 0..=0.1"),
+            ConfigError::ExposureDrift(v) => write!(f, "exposure drift {v} is not in 0..=0.6"),
         }
     }
 }
@@ -126,7 +146,8 @@ impl std::error::Error for ConfigError {}
 
 impl SimConfig {
     /// Checks the values that have a range: `vignette` in 0..=1, `gaps` in 0..=0.9, the
-    /// camera's height in 0.1..=2 m and tilt in 5..=85 degrees, latency in 0..=1 s.
+    /// camera's height in 0.1..=2 m and tilt in 5..=85 degrees, latency in 0..=1 s, exposure
+    /// time in 0..=0.1 s and exposure drift in 0..=0.6.
     pub fn check(&self) -> Result<(), ConfigError> {
         if !(0.1..=2.0).contains(&self.mount.0) {
             return Err(ConfigError::CameraHeight(self.mount.0));
@@ -142,6 +163,12 @@ impl SimConfig {
         }
         if !(0.0..=0.9).contains(&self.gaps) {
             return Err(ConfigError::Gaps(self.gaps));
+        }
+        if !(0.0..=0.1).contains(&self.exposure_s) {
+            return Err(ConfigError::Exposure(self.exposure_s));
+        }
+        if !(0.0..=0.6).contains(&self.exposure_drift) {
+            return Err(ConfigError::ExposureDrift(self.exposure_drift));
         }
         Ok(())
     }
@@ -171,6 +198,8 @@ impl Default for SimConfig {
             vignette: 0.0,
             gaps: 0.0,
             no_tape: false,
+            exposure_s: 0.0,
+            exposure_drift: 0.0,
         }
     }
 }
@@ -419,6 +448,63 @@ impl World {
         );
     }
 
+    /// The light gain at `t` seconds into a run: `light`, swung by the
+    /// [exposure drift](SimConfig::exposure_drift) on a sine of period [`DRIFT_PERIOD_S`]
+    /// whose phase comes from the seed.
+    pub fn gain_at(&self, t: f32) -> f32 {
+        let a = self.config.exposure_drift;
+        if a == 0.0 {
+            return self.config.light;
+        }
+        let phase = (self.config.seed % 628) as f32 / 100.0;
+        let swing = (std::f32::consts::TAU * t / DRIFT_PERIOD_S + phase).sin();
+        self.config.light * (1.0 + a * swing)
+    }
+
+    /// The camera's poses during one exposure that ends now, for a robot moving at `v` m/s
+    /// and turning at `w` rad/s: the current pose and, with an
+    /// [exposure time](SimConfig::exposure_s), earlier ones along the motion, one per 5 mm of
+    /// travel of the camera's view (a point 1 m away for the turn), at most
+    /// [`MAX_BLUR_SAMPLES`].
+    pub fn exposure_poses(&self, v: f32, w: f32) -> Vec<(f32, f32, f32)> {
+        let now = self.pose.get();
+        let t = self.config.exposure_s;
+        let sweep = (v.abs() + w.abs()) * t;
+        let n = ((sweep / 0.005).ceil() as usize).clamp(1, MAX_BLUR_SAMPLES);
+        (0..n)
+            .map(|k| {
+                // Back along a constant-velocity arc, `tau` seconds before now.
+                let tau = if n == 1 {
+                    0.0
+                } else {
+                    t * k as f32 / (n - 1) as f32
+                };
+                let (x, y, th) = now;
+                let mid = th - w * tau / 2.0;
+                (
+                    x - v * mid.cos() * tau,
+                    y - v * mid.sin() * tau,
+                    th - w * tau,
+                )
+            })
+            .collect()
+    }
+
+    /// Renders what the camera records at `t` seconds into a run while moving at `v` m/s and
+    /// turning at `w` rad/s: the [gain](World::gain_at) of that moment and the
+    /// [motion blur](World::exposure_poses) of that motion. Without exposure time or drift it
+    /// is exactly [`render`](World::render).
+    pub fn render_moving(&self, out: &mut [u8], seed: u64, t: f32, (v, w): (f32, f32)) {
+        self.camera_model.render_exposure(
+            &self.floor,
+            &self.exposure_poses(v, w),
+            self.gain_at(t),
+            self.config.noise,
+            seed,
+            out,
+        );
+    }
+
     /// The ground-truth mask (255 = tape) of the camera's view from the current pose.
     pub fn render_mask(&self, out: &mut [u8]) {
         self.camera_model
@@ -488,7 +574,14 @@ impl World {
             let now = Instant((step as f64 * dt as f64 * 1e6) as u64);
             camera.now = now;
             if step % frame_every == 0 {
-                self.render(&mut rgb, self.config.seed ^ step);
+                let to_mps = std::f32::consts::PI * robot.wheel_diameter / 60.0;
+                let (vl, vr) = (
+                    self.wheels.left_rpm * to_mps,
+                    self.wheels.right_rpm * to_mps,
+                );
+                let motion = ((vl + vr) / 2.0, (vr - vl) / robot.track_width);
+                let t = now.seconds_since(Instant(0));
+                self.render_moving(&mut rgb, self.config.seed ^ step, t, motion);
                 on_frame(report.frames, &rgb);
                 let mut pixels = camera.take_buffer();
                 if self.config.yuyv {

@@ -472,8 +472,29 @@ impl CameraModel {
         seed: u64,
         out: &mut [u8],
     ) {
-        let (x, y, th) = pose;
-        let (s, c) = th.sin_cos();
+        self.render_exposure(floor, &[pose], gain, noise, seed, out);
+    }
+
+    /// As [`render`](CameraModel::render), for an exposure during which the camera moved
+    /// through `poses` (at least one): each pixel is the mean of what it saw from each pose,
+    /// which is motion blur. One pose gives exactly [`render`](CameraModel::render).
+    pub fn render_exposure(
+        &self,
+        floor: &Floor,
+        poses: &[(f32, f32, f32)],
+        gain: f32,
+        noise: u8,
+        seed: u64,
+        out: &mut [u8],
+    ) {
+        let at: Vec<(f32, f32, f32, f32)> = poses
+            .iter()
+            .map(|&(x, y, th)| {
+                let (s, c) = th.sin_cos();
+                (x, y, s, c)
+            })
+            .collect();
+        let share = 1.0 / at.len().max(1) as f32;
         let wall = floor.wall();
         let (cx, cy) = (
             (self.width as f32 - 1.0) / 2.0,
@@ -482,8 +503,23 @@ impl CameraModel {
         let corner2 = (cx * cx + cy * cy).max(1.0);
         for (i, (ray, px)) in self.rays.iter().zip(out.chunks_exact_mut(3)).enumerate() {
             let rgb = match ray {
-                Some((f, l)) => floor.at(x + f * c - l * s, y + f * s + l * c),
-                None => wall,
+                Some((f, l)) if at.len() == 1 => {
+                    let (x, y, s, c) = at[0];
+                    floor
+                        .at(x + f * c - l * s, y + f * s + l * c)
+                        .map(f32::from)
+                }
+                Some((f, l)) => {
+                    let mut sum = [0.0f32; 3];
+                    for &(x, y, s, c) in &at {
+                        let p = floor.at(x + f * c - l * s, y + f * s + l * c);
+                        for (s, v) in sum.iter_mut().zip(p) {
+                            *s += f32::from(v);
+                        }
+                    }
+                    sum.map(|v| v * share)
+                }
+                None => wall.map(f32::from),
             };
             let n = if noise > 0 {
                 (hash(i as u64 ^ seed) % (2 * noise as u64 + 1)) as f32 - noise as f32
@@ -497,7 +533,7 @@ impl CameraModel {
                 1.0
             };
             for k in 0..3 {
-                px[k] = (rgb[k] as f32 * gain * lens + n).clamp(0.0, 255.0) as u8;
+                px[k] = (rgb[k] * gain * lens + n).clamp(0.0, 255.0) as u8;
             }
         }
     }

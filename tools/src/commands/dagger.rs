@@ -13,10 +13,12 @@
 //!    [`MAX_LABEL_CTE_M`] from the line are not labelled;
 //! 3. **aggregate** the rows with the demonstrations and all earlier rounds, and **retrain**
 //!    the network from scratch (`train`, mirrored rows), then convert it to int8;
-//! 4. **score** it on a small hard suite (unseen seeds), so each round shows whether it helped.
+//! 4. **score** it on a small hard suite (unseen seeds, the robot of [`SCORE_ROBOT`]), so each
+//!    round shows whether it helped.
 //!
 //! Files in OUTPUT: `round_N.csv` (the rows of round N), `data_N.csv` (all rows trained on),
-//! `model_N.safetensors` / `model_N_i8.tgm` / `model_N_f32.tgm`, and `rounds.json`.
+//! `model_N.safetensors` / `model_N_i8.tgm` / `model_N_f32.tgm`, `score_robot.json` and
+//! `rounds.json`.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -117,6 +119,12 @@ fn world_for(seed: u64) -> (String, SimConfig, RobotConfig) {
         seed,
         ..d
     };
+    // Drawn last, so the worlds above stay those of earlier rounds.
+    let sim = SimConfig {
+        exposure_s: 0.03 * r(),
+        exposure_drift: if r() < 0.3 { 0.4 * r() } else { 0.0 },
+        ..sim
+    };
     let mut robot = RobotConfig::default();
     robot.v_max = v_max;
     robot.search_s = 3.0;
@@ -186,8 +194,13 @@ fn thin(rows: Vec<String>, keep: usize) -> Vec<String> {
         .collect()
 }
 
-/// The per-round score: `model` on the small hard suite.
-pub fn score(model: &Path, tracks: usize) -> Result<Score> {
+/// The robot of the per-round score: the defaults with the 3 s search, without which no
+/// controller passes a `hard:` hairpin (`docs/hard-worlds.md`).
+pub const SCORE_ROBOT: &str = "{ \"search_s\": 3 }\n";
+
+/// The per-round score: `model` on the small hard suite, driven by the robot in `config`
+/// (a robot.json, [`SCORE_ROBOT`] in `dataset dagger`).
+pub fn score(model: &Path, tracks: usize, config: &Path) -> Result<Score> {
     let o = suite::SuiteOptions {
         tracks,
         first_seed: 30_000,
@@ -204,6 +217,7 @@ pub fn score(model: &Path, tracks: usize) -> Result<Score> {
         ],
         controllers: vec![model.display().to_string()],
         conditions: vec!["full".into()],
+        config: Some(config.to_path_buf()),
         ..suite::SuiteOptions::default()
     };
     let (runs, _) = suite::runs(&o)?;
@@ -257,10 +271,12 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
     };
     let mut report = String::new();
     let mut rounds_json = Vec::new();
+    let score_robot = o.output.join("score_robot.json");
+    crate::atomic::write(&score_robot, SCORE_ROBOT.as_bytes())?;
     if o.eval_tracks > 0 {
         let p = o.output.join("model_0.tgm");
         crate::atomic::write(&p, &model_bytes)?;
-        let s = score(&p, o.eval_tracks)?;
+        let s = score(&p, o.eval_tracks, &score_robot)?;
         eprintln!("round 0 ({}): {}", o.model, describe(&s));
         writeln!(report, "round 0 ({}): {}", o.model, describe(&s))?;
         rounds_json.push(serde_json::json!({
@@ -345,7 +361,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             "new_rows": rows.len(), "rows": aggregate.lines().count() - 1,
         });
         let line = if o.eval_tracks > 0 {
-            let s = score(&paths[1], o.eval_tracks)?;
+            let s = score(&paths[1], o.eval_tracks, &score_robot)?;
             entry["completed"] = s.completed.into();
             entry["laps"] = s.laps.into();
             entry["mean_cte_m"] = s.mean_cte_m.into();

@@ -38,8 +38,9 @@ pub struct SynthOptions {
     /// track.
     pub world: crate::world::WorldArgs,
     /// Domain randomisation: also draw per track the driver's speed (0.3-1.2 m/s), frame rate
-    /// (6, 15, 30), vignetting, tape gaps, latency, camera mount (±20 %) and up to 6
-    /// occluders, and make every third track `hard:`; overrides the world options.
+    /// (6, 15, 30), vignetting, tape gaps, latency, camera mount (±20 %), up to 6 occluders,
+    /// exposure time (0-30 ms) and drift, and make every third track `hard:`; overrides the
+    /// world options.
     pub vary: bool,
     /// Output CSV.
     pub output: PathBuf,
@@ -120,6 +121,9 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
         sim.mount = (d.0 * (0.8 + 0.4 * v()), d.1 * (0.8 + 0.4 * v()));
         sim.occlusion = (v() * 6.0) as usize;
         robot.search_s = 3.0;
+        // Drawn last, so the draws above stay those of earlier `--vary` datasets.
+        sim.exposure_s = 0.03 * v();
+        sim.exposure_drift = if v() < 0.3 { 0.4 * v() } else { 0.0 };
         if k.is_multiple_of(3) {
             Track::hard(o.seed.wrapping_add(k as u64))
         } else {

@@ -33,6 +33,10 @@ pub struct Condition {
     pub mount: (f32, f32),
     /// Frame delay (s).
     pub latency_s: f32,
+    /// Exposure time (s): motion blur.
+    pub exposure_s: f32,
+    /// Exposure drift (± fraction of the light gain).
+    pub exposure_drift: f32,
 }
 
 impl Condition {
@@ -45,6 +49,8 @@ impl Condition {
         vignette: 0.0,
         mount: (1.0, 1.0),
         latency_s: 0.0,
+        exposure_s: 0.0,
+        exposure_drift: 0.0,
     };
 }
 
@@ -107,6 +113,16 @@ pub const CONDITIONS: &[Condition] = &[
         latency_s: 0.1,
         ..Condition::FULL
     },
+    Condition {
+        name: "motion-blur",
+        exposure_s: 0.03,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "exposure-drift",
+        exposure_drift: 0.4,
+        ..Condition::FULL
+    },
 ];
 
 /// A condition by name.
@@ -135,6 +151,8 @@ pub fn sim_config(c: &Condition, seed: u64) -> SimConfig {
         vignette: c.vignette,
         mount: (d.mount.0 * c.mount.0, d.mount.1 * c.mount.1),
         latency_s: c.latency_s,
+        exposure_s: c.exposure_s,
+        exposure_drift: c.exposure_drift,
         seed,
         ..d
     }
