@@ -981,7 +981,15 @@ fn run(cli: Cli) -> Result<String> {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    if matches!(
+        cli.command,
+        Command::Train { .. } | Command::Dataset(DatasetCommand::Dagger { .. })
+    ) {
+        // SAFETY: no thread has started yet.
+        unsafe { trajguide_tools::train::prepare_process() };
+    }
+    match run(cli) {
         Ok(text) => {
             print!("{text}");
             ExitCode::SUCCESS

@@ -8,13 +8,45 @@
 //!   (`restore_best_weights`), so the written model is the one the curves point at.
 //! - The reported train loss is the mean over the epoch's batches in training mode (dropout on),
 //!   as Keras reports it; the validation loss is computed in inference mode.
-//! - Adam is candle-nn's `AdamW` with weight decay 0 (which is Adam), learning rate 1e-4,
+//! - Adam is candle-nn's `AdamW` with weight decay 0 (which is Adam), fused into one loop per
+//!   variable ([`adam`]), learning rate 1e-4,
 //!   betas 0.9 / 0.999 and epsilon 1e-7 as Keras. candle adds epsilon to `sqrt(v_hat)`; Keras
 //!   adds it to `sqrt(v)` with the bias correction folded into the step size — the two differ
 //!   only by a rescaling of epsilon early in training.
 
+pub mod adam;
+pub mod binary;
 pub mod net;
 pub mod pool;
+
+/// Sets the process up for training. Call it first in `main`, before any thread starts.
+///
+/// - candle's kernels get one thread unless `RAYON_NUM_THREADS` or `CANDLE_NUM_THREADS` says
+///   otherwise: on this project's 2-core machine two threads synchronising around every
+///   batch-32 product were slower than one, for both networks (BENCHMARKS.md, "Training").
+/// - glibc keeps the memory of freed tensors (mmap threshold 64 MB, trim threshold 256 MB)
+///   instead of handing it back to the kernel after every op and faulting it in again: those
+///   page faults were about a third of an MLP epoch.
+///
+/// # Safety
+///
+/// It sets an environment variable, so no other thread may be running.
+// The two measured process settings above need `set_var` and `mallopt`.
+#[allow(unsafe_code)]
+pub unsafe fn prepare_process() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none()
+        && std::env::var_os("CANDLE_NUM_THREADS").is_none()
+    {
+        // SAFETY: the caller guarantees that no other thread reads the environment.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: `mallopt` only changes glibc's allocation thresholds.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+    }
+}
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -22,7 +54,6 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use candle_core::Tensor;
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 
 use crate::data::{self, Rows};
 use crate::metrics::{self, Metrics};
@@ -122,16 +153,15 @@ pub fn fit(
     }
     let mut net = Net::new(o.arch, o.seed)?;
     let dev = net.device().clone();
-    let mut opt = AdamW::new(
+    let mut opt = adam::Adam::new(
         net.vars(),
-        ParamsAdamW {
+        adam::AdamParams {
             lr: o.lr,
             beta1: 0.9,
             beta2: 0.999,
             eps: 1e-7,
-            weight_decay: 0.0,
         },
-    )?;
+    );
     let mut history = Vec::new();
     let (mut best, mut best_loss, mut snapshot) = (0, f64::INFINITY, net.snapshot()?);
     let mut order: Vec<usize> = (0..train.len()).collect();

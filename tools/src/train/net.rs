@@ -8,13 +8,14 @@
 //! - Dropout is inverted (kept values are scaled by `1 / (1 - rate)`) and only active in training.
 //!
 //! The CNN's first convolution, its dropout and the pooling over filters are one op over the
-//! 3-bit input patterns ([`super::pool`]): the same function and gradient, far less work.
+//! 3-bit input patterns ([`super::pool`]), and the MLP's first Dense layer sums the kernel rows
+//! of the set bits ([`super::binary`]): the same functions and gradients, far less work.
 //!
 //! All randomness (initial weights, dropout masks) comes from [`Rng`], so a seed repeats a run.
 
 use candle_core::{DType, Device, Result, Tensor, Var};
 
-use super::pool;
+use super::{binary, pool};
 use crate::data::Rng;
 
 /// Which network.
@@ -179,6 +180,21 @@ impl Net {
         y.reshape(dims)
     }
 
+    /// [`Net::linear`] for a (batch, inputs) tensor of 0.0 / 1.0 values, as one
+    /// [`binary::BinaryDense`] op; other values take the plain product.
+    fn linear_binary(&self, i: usize, x: &Tensor) -> Result<Tensor> {
+        let l = &self.linears[i];
+        let values = x.flatten_all()?.to_vec1::<f32>()?;
+        match binary::BinaryDense::new(&values, x.dim(1)?) {
+            Some(op) => l
+                .kernel
+                .as_tensor()
+                .apply_op1(op)?
+                .broadcast_add(l.bias.as_tensor()),
+            None => self.linear(i, x),
+        }
+    }
+
     fn norm(&mut self, i: usize, x: &Tensor, train: bool) -> Result<Tensor> {
         let dims = x.dims().to_vec();
         let c = dims[dims.len() - 1];
@@ -226,7 +242,7 @@ impl Net {
     pub fn forward(&mut self, x: &Tensor, train: bool) -> Result<Tensor> {
         match self.arch {
             Arch::Mlp => {
-                let h = self.linear(0, x)?.relu()?;
+                let h = self.linear_binary(0, x)?.relu()?;
                 let h = self.dropout(&h, 0.2, train)?;
                 let h = self.linear(1, &h)?.relu()?;
                 let h = self.norm(0, &h, train)?;
