@@ -106,6 +106,12 @@ pub struct SimConfig {
 /// The period of the [exposure drift](SimConfig::exposure_drift) (s).
 pub const DRIFT_PERIOD_S: f32 = 6.0;
 
+/// A run ends early once the guide has kept the robot stopped this long (s): in the still
+/// world nothing brings the line back into view, except an
+/// [exposure drift](SimConfig::exposure_drift), whose period is shorter. Such a run is not
+/// completed either way; ending it saves most of a failed run's time.
+pub const STOPPED_END_S: f32 = 10.0;
+
 /// The most sub-frames a motion-blurred frame averages.
 pub const MAX_BLUR_SAMPLES: usize = 8;
 
@@ -570,6 +576,7 @@ impl World {
         let curvature = self.track.curvatures();
         let steps = (self.config.seconds * self.config.rate) as u64;
         let mut step = 0;
+        let mut stopped_since: Option<Instant> = None;
         while step < steps {
             let now = Instant((step as f64 * dt as f64 * 1e6) as u64);
             camera.now = now;
@@ -595,6 +602,7 @@ impl World {
             }
             let r = guide.step(now, &mut camera, &mut drive, &mut estop);
             if let Some(t) = r.transition {
+                stopped_since = matches!(t.to, State::Stopped(_)).then_some(now);
                 match t.to {
                     State::LineLost { .. } => {
                         report.line_lost_events += 1;
@@ -642,7 +650,8 @@ impl World {
             step += 1;
             on_step(step as f32 / steps as f32);
             report.laps = (report.progress_m / len).max(0.0) as u32;
-            if report.laps >= self.config.laps || cte > self.config.max_cte {
+            let stopped_long = stopped_since.is_some_and(|t| now.seconds_since(t) > STOPPED_END_S);
+            if report.laps >= self.config.laps || cte > self.config.max_cte || stopped_long {
                 break;
             }
         }

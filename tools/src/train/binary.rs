@@ -20,7 +20,8 @@ impl BinaryDense {
     /// For a (rows, inputs) batch of 0.0 / 1.0 values (row-major); `None` when a value is
     /// neither, or a row is wider than `u16` indices reach.
     pub fn new(values: &[f32], inputs: usize) -> Option<BinaryDense> {
-        if inputs == 0 || inputs > usize::from(u16::MAX) + 1 || !values.len().is_multiple_of(inputs) {
+        if inputs == 0 || inputs > usize::from(u16::MAX) + 1 || !values.len().is_multiple_of(inputs)
+        {
             return None;
         }
         let mut bits = Vec::with_capacity(values.len() / inputs);
