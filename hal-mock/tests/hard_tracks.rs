@@ -1,5 +1,6 @@
 //! `hard:SEED` tracks keep their promises on seeds of every range: radius never below 0.3 m,
-//! a hairpin of at least 150° within 1 m, straights of at most 3 m, closed and smooth.
+//! a hairpin of at least 150° within 1 m, straights of at most 3 m, closed and smooth, a start
+//! on a straight.
 
 use trajguide_hal_mock::sim::track::{HARD_MIN_RADIUS, Track};
 
@@ -21,6 +22,13 @@ fn hard_tracks_keep_their_promises() {
         let gap = |a: (f32, f32), b: (f32, f32)| ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt();
         assert!(gap(p[p.len() - 1], p[0]) < 0.02, "hard:{seed}: not closed");
         assert!(p.windows(2).all(|w| gap(w[0], w[1]) < 0.02));
+        // The start is on a straight: no curvature within 20 cm either side of it.
+        let k = t.curvatures();
+        let n = k.len();
+        assert!(
+            (0..20).all(|d| k[d] < 0.05 && k[n - 1 - d] < 0.05),
+            "hard:{seed}: starts in a turn"
+        );
     }
     // Different seeds, different tracks; the same seed, the same track.
     assert_ne!(Track::hard(1).points()[100], Track::hard(2).points()[100]);

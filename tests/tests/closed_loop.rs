@@ -184,3 +184,25 @@ fn yuyv_conversion_round_trips_through_the_core_decoder() {
         "{back:?}"
     );
 }
+
+/// A robot the guide has stopped for good ends its run after `STOPPED_END_S`, not at the time
+/// limit, and the run says why it stopped. Without the search, the expert stops at the first
+/// hairpin of `hard:40000` (the line leaves the camera's view, `docs/hard-worlds.md`).
+#[test]
+fn a_run_ends_once_the_robot_has_stayed_stopped() {
+    let robot = RobotConfig::default();
+    let mut world = World::new(Track::hard(40_000), sim());
+    let expert = Expert::new(world.track.clone(), world.pose.clone(), robot);
+    let mut guide: Guide<Expert, 320, 1, 5> =
+        Guide::new(Config::new(), trees(), Follow::Index(0), expert, robot);
+    let r = world.run(&mut guide, &robot, |_| {}, &mut |_, _| {});
+    assert!(!r.completed);
+    let stop: f32 = r.stops[0].split(' ').next().unwrap().parse().unwrap();
+    assert!(r.stops[0].contains("line lost"), "{:?}", r.stops);
+    let ended = stop + trajguide_hal_mock::sim::STOPPED_END_S;
+    assert!(
+        r.seconds > ended - 1.0 && r.seconds < ended + 1.0,
+        "stopped at {stop} s, ended at {} s",
+        r.seconds
+    );
+}

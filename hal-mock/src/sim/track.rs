@@ -94,7 +94,8 @@ impl Track {
     ///
     /// The radius is never below [`HARD_MIN_RADIUS`]; parts of the track more than 1.5 m apart
     /// along it stay at least 0.45 m apart, so the camera sees one line at a time except at
-    /// the hairpin. Draws are retried from the seed's own stream until all that holds.
+    /// the hairpin. Draws are retried from the seed's own stream until all that holds. The
+    /// track starts in the middle of its longest straight.
     pub fn hard(seed: u64) -> Track {
         let mut rnd = xorshift(seed ^ 0x4A2D_0000);
         for _ in 0..10_000 {
@@ -385,6 +386,8 @@ fn hard_attempt(rnd: &mut impl FnMut() -> f32) -> Option<Track> {
     // Walk: for each corner, its arc, then the straight to the next corner's arc.
     let mut pts: Vec<(f32, f32)> = Vec::new();
     let mut apex = 0;
+    // The longest straight: index of its first point and its points.
+    let mut longest = (0, 0);
     for i in 0..m {
         let (p, c) = (corners[(i + m - 1) % m], corners[i]);
         let h_in = (c.1 - p.1).atan2(c.0 - p.0);
@@ -413,11 +416,19 @@ fn hard_attempt(rnd: &mut impl FnMut() -> f32) -> Option<Track> {
         let t_next = tangent(radius[(i + 1) % m], turns[(i + 1) % m]);
         let len = ((q.0 - c.0).powi(2) + (q.1 - c.1).powi(2)).sqrt() - t - t_next;
         let steps = (len / 0.01).ceil().max(1.0) as usize;
+        if steps > longest.1 {
+            longest = (pts.len(), steps);
+        }
         for k in 0..steps {
             let f = k as f32 / steps as f32 * len;
             pts.push((b.0 + f * h_out.cos(), b.1 + f * h_out.sin()));
         }
     }
+    // Start in the middle of the longest straight, so that every controller starts on the
+    // line and facing along it (from a corner's arc, the line may be out of view).
+    let first = longest.0 + longest.1 / 2;
+    pts.rotate_left(first);
+    apex = (apex + pts.len() - first) % pts.len();
     let track = Track::from_points(pts);
     // Parts far apart along the track stay apart on the floor, except the hairpin's legs
     // (within 2 m of its apex).
