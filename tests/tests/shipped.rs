@@ -191,3 +191,51 @@ fn shipped_yellow_tree_finds_the_tape_in_full_and_low_light() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A small version of the hard-worlds acceptance table (`BENCHMARKS.md`, "Hard worlds"), on
+/// seeds the models never saw, with the 3 s search the table uses: the shipped int8 MLP at
+/// 1.0 m/s and 15 fps on the S-curve under motion blur, exposure drift, 100 ms latency and
+/// tape gaps, and the int8 CNN at 0.5 m/s and 6 fps under the first two. Each completes every
+/// lap within 3 cm on average (the baseline's laps are in the message, for comparison).
+#[test]
+fn shipped_models_pass_a_small_hard_worlds_table() {
+    let dir = std::env::temp_dir().join(format!("trajguide-small-table-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("robot.json");
+    std::fs::write(&config, r#"{ "search_s": 3 }"#).unwrap();
+    let cells = [
+        ("mlp", 1.0, 15.0, "motion-blur,exposure-drift,latency,gaps"),
+        ("cnn", 0.5, 6.0, "motion-blur,exposure-drift"),
+    ];
+    for (model, v_max, fps, conditions) in cells {
+        let o = suite::SuiteOptions {
+            tracks: 1,
+            first_seed: 61_000,
+            kinds: vec!["s-curve".into()],
+            speeds: vec![suite::Speed { v_max, fps }],
+            controllers: vec![model.into(), "baseline".into()],
+            conditions: conditions.split(',').map(str::to_owned).collect(),
+            config: Some(config.clone()),
+            ..suite::SuiteOptions::default()
+        };
+        let (runs, _) = suite::runs(&o).unwrap();
+        for r in runs.iter().filter(|r| r.controller == model) {
+            let base = runs
+                .iter()
+                .find(|b| b.controller == "baseline" && b.condition == r.condition)
+                .unwrap();
+            assert!(
+                r.completed && r.mean_cte_m <= 0.03,
+                "{model} at {v_max}@{fps} in {}: completed {}, mean error {:.3} m (baseline {}, \
+                 {:.3} m), stops {:?}",
+                r.condition,
+                r.completed,
+                r.mean_cte_m,
+                base.completed,
+                base.mean_cte_m,
+                r.stops
+            );
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
