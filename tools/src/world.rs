@@ -56,6 +56,15 @@ impl WorldArgs {
     /// `sim` with the options that were given (not at their defaults) applied, checked: a
     /// condition or a drawn world keeps what an option leaves alone.
     pub fn apply(&self, sim: SimConfig) -> Result<SimConfig> {
+        // In the options' own units, before they become seconds.
+        for (name, v, max) in [
+            ("--latency", self.latency, 1000.0),
+            ("--motion-blur", self.motion_blur, 100.0),
+        ] {
+            if !(0.0..=max).contains(&v) {
+                return Err(anyhow!("{name} {v} ms is not in 0..={max}"));
+            }
+        }
         let given = |v: f32| (v != 0.0).then_some(v);
         let out = SimConfig {
             vignette: given(self.vignette).unwrap_or(sim.vignette),

@@ -837,7 +837,15 @@ fn suite_drives_hard_tracks_and_reports_their_difficulty() {
             ),
             (
                 &["sim", "--latency", "-5", "--seconds", "1"],
-                "latency -0.005 s is not in 0..=1",
+                "--latency -5 ms is not in 0..=1000",
+            ),
+            (
+                &["sim", "--motion-blur", "1000", "--seconds", "1"],
+                "--motion-blur 1000 ms is not in 0..=100",
+            ),
+            (
+                &["suite", "--exposure-drift", "0.9", "--tracks", "1"],
+                "exposure drift 0.9 is not in 0..=0.6",
             ),
             (
                 &["sim", "--track", "hard:x", "--seconds", "1"],
