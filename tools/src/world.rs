@@ -4,7 +4,7 @@
 
 use anyhow::{Result, anyhow};
 use serde_json::{Value, json};
-use trajguide_hal_mock::sim::SimConfig;
+use trajguide_hal_mock::sim::{ConfigError, MAX_EXPOSURE_S, MAX_LATENCY_S, SimConfig};
 
 /// A run's conditions as its report records them, read from the world it ran in.
 pub fn conditions_json(sim: &SimConfig, v_max: f32) -> Value {
@@ -22,6 +22,14 @@ pub fn conditions_json(sim: &SimConfig, v_max: f32) -> Value {
         "fps": sim.fps,
         "speed_mps": v_max,
     })
+}
+
+/// Draws a randomised world's camera exposure into `sim` from `r` (uniform in 0..1): an
+/// exposure time of 0–30 ms, and in 30 % of worlds a drift of up to ±40 %. One draw for
+/// `dataset synth --vary` and `dataset dagger`, whose worlds randomise the same way.
+pub fn draw_exposure(sim: &mut SimConfig, r: &mut impl FnMut() -> f32) {
+    sim.exposure_s = 0.03 * r();
+    sim.exposure_drift = if r() < 0.3 { 0.4 * r() } else { 0.0 };
 }
 
 /// `--vignette`, `--gaps`, `--camera-height`, `--camera-tilt`, `--latency`, `--motion-blur`
@@ -56,15 +64,6 @@ impl WorldArgs {
     /// `sim` with the options that were given (not at their defaults) applied, checked: a
     /// condition or a drawn world keeps what an option leaves alone.
     pub fn apply(&self, sim: SimConfig) -> Result<SimConfig> {
-        // In the options' own units, before they become seconds.
-        for (name, v, max) in [
-            ("--latency", self.latency, 1000.0),
-            ("--motion-blur", self.motion_blur, 100.0),
-        ] {
-            if !(0.0..=max).contains(&v) {
-                return Err(anyhow!("{name} {v} ms is not in 0..={max}"));
-            }
-        }
         let given = |v: f32| (v != 0.0).then_some(v);
         let out = SimConfig {
             vignette: given(self.vignette).unwrap_or(sim.vignette),
@@ -78,7 +77,19 @@ impl WorldArgs {
             exposure_drift: given(self.exposure_drift).unwrap_or(sim.exposure_drift),
             ..sim
         };
-        out.check().map_err(|e| anyhow!("{e}"))?;
+        // The two options given in ms are named in ms, when they are what is out of range.
+        let in_ms = |name: &str, v: f32, max_s: f32| {
+            anyhow!("{name} {v} ms is not in 0..={}", 1000.0 * max_s)
+        };
+        out.check().map_err(|e| match e {
+            ConfigError::Latency(_) if self.latency != 0.0 => {
+                in_ms("--latency", self.latency, MAX_LATENCY_S)
+            }
+            ConfigError::Exposure(_) if self.motion_blur != 0.0 => {
+                in_ms("--motion-blur", self.motion_blur, MAX_EXPOSURE_S)
+            }
+            e => anyhow!("{e}"),
+        })?;
         Ok(out)
     }
 

@@ -103,6 +103,11 @@ pub struct SimConfig {
     pub exposure_drift: f32,
 }
 
+/// The longest [`SimConfig::latency_s`] (s).
+pub const MAX_LATENCY_S: f32 = 1.0;
+/// The longest [`SimConfig::exposure_s`] (s).
+pub const MAX_EXPOSURE_S: f32 = 0.1;
+
 /// The period of the [exposure drift](SimConfig::exposure_drift) (s).
 pub const DRIFT_PERIOD_S: f32 = 6.0;
 
@@ -161,7 +166,7 @@ impl SimConfig {
         if !(5.0..=85.0).contains(&self.mount.1) {
             return Err(ConfigError::CameraTilt(self.mount.1));
         }
-        if !(0.0..=1.0).contains(&self.latency_s) {
+        if !(0.0..=MAX_LATENCY_S).contains(&self.latency_s) {
             return Err(ConfigError::Latency(self.latency_s));
         }
         if !(0.0..=1.0).contains(&self.vignette) {
@@ -170,7 +175,7 @@ impl SimConfig {
         if !(0.0..=0.9).contains(&self.gaps) {
             return Err(ConfigError::Gaps(self.gaps));
         }
-        if !(0.0..=0.1).contains(&self.exposure_s) {
+        if !(0.0..=MAX_EXPOSURE_S).contains(&self.exposure_s) {
             return Err(ConfigError::Exposure(self.exposure_s));
         }
         if !(0.0..=0.6).contains(&self.exposure_drift) {
@@ -517,6 +522,16 @@ impl World {
             .render_mask(&self.floor, self.pose.get(), out);
     }
 
+    /// The robot's forward speed (m/s) and turn rate (rad/s) from its wheels' speeds.
+    fn motion(&self, robot: &RobotConfig) -> (f32, f32) {
+        let to_mps = std::f32::consts::PI * robot.wheel_diameter / 60.0;
+        let (vl, vr) = (
+            self.wheels.left_rpm * to_mps,
+            self.wheels.right_rpm * to_mps,
+        );
+        ((vl + vr) / 2.0, (vr - vl) / robot.track_width)
+    }
+
     fn physics(&mut self, command: WheelSpeeds, dt: f32, robot: &RobotConfig) {
         let k = (dt / self.config.motor_lag.max(1e-3)).min(1.0);
         let lag = |w: f32, c: f32| w + (c.clamp(-robot.max_rpm, robot.max_rpm) - w) * k;
@@ -524,12 +539,7 @@ impl World {
             left_rpm: lag(self.wheels.left_rpm, command.left_rpm),
             right_rpm: lag(self.wheels.right_rpm, command.right_rpm),
         };
-        let to_mps = std::f32::consts::PI * robot.wheel_diameter / 60.0;
-        let (vl, vr) = (
-            self.wheels.left_rpm * to_mps,
-            self.wheels.right_rpm * to_mps,
-        );
-        let (v, w) = ((vl + vr) / 2.0, (vr - vl) / robot.track_width);
+        let (v, w) = self.motion(robot);
         let (x, y, th) = self.pose.get();
         let th2 = th + w * dt;
         let mid = th + w * dt / 2.0;
@@ -581,14 +591,8 @@ impl World {
             let now = Instant((step as f64 * dt as f64 * 1e6) as u64);
             camera.now = now;
             if step % frame_every == 0 {
-                let to_mps = std::f32::consts::PI * robot.wheel_diameter / 60.0;
-                let (vl, vr) = (
-                    self.wheels.left_rpm * to_mps,
-                    self.wheels.right_rpm * to_mps,
-                );
-                let motion = ((vl + vr) / 2.0, (vr - vl) / robot.track_width);
                 let t = now.seconds_since(Instant(0));
-                self.render_moving(&mut rgb, self.config.seed ^ step, t, motion);
+                self.render_moving(&mut rgb, self.config.seed ^ step, t, self.motion(robot));
                 on_frame(report.frames, &rgb);
                 let mut pixels = camera.take_buffer();
                 if self.config.yuyv {
@@ -635,8 +639,7 @@ impl World {
             last_arc = arc;
             report.progress_m += d;
             cte_sum += cte as f64;
-            let to_mps = std::f32::consts::PI * robot.wheel_diameter / 60.0;
-            let speed = (self.wheels.left_rpm + self.wheels.right_rpm) / 2.0 * to_mps;
+            let speed = self.motion(robot).0;
             speed_sum += speed as f64;
             if speed > 0.05 {
                 let k = curvature[self.track.index_ahead(i, 0.5)] as f64;

@@ -120,11 +120,8 @@ fn world_for(seed: u64) -> (String, SimConfig, RobotConfig) {
         ..d
     };
     // Drawn last, so the worlds above stay those of earlier rounds.
-    let sim = SimConfig {
-        exposure_s: 0.03 * r(),
-        exposure_drift: if r() < 0.3 { 0.4 * r() } else { 0.0 },
-        ..sim
-    };
+    let mut sim = sim;
+    crate::world::draw_exposure(&mut sim, &mut r);
     let mut robot = RobotConfig::default();
     robot.v_max = v_max;
     robot.search_s = 3.0;

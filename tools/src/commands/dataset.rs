@@ -122,8 +122,7 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
         sim.occlusion = (v() * 6.0) as usize;
         robot.search_s = 3.0;
         // Drawn last, so the draws above stay those of earlier `--vary` datasets.
-        sim.exposure_s = 0.03 * v();
-        sim.exposure_drift = if v() < 0.3 { 0.4 * v() } else { 0.0 };
+        crate::world::draw_exposure(&mut sim, &mut v);
         if k.is_multiple_of(3) {
             Track::hard(o.seed.wrapping_add(k as u64))
         } else {
