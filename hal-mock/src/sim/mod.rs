@@ -299,6 +299,9 @@ pub struct Expert {
     pose: Rc<Cell<Pose>>,
     /// Look-ahead distance (m).
     pub lookahead: f32,
+    /// The track point matched last: the next match searches near it, so the crossing of a
+    /// figure eight does not switch branches.
+    last: Cell<Option<usize>>,
     robot: RobotConfig,
     /// Human-like reaction delay (s): the command answers the view this long ago.
     pub reaction_s: f32,
@@ -316,6 +319,7 @@ impl Expert {
             track,
             pose,
             lookahead: 0.5,
+            last: Cell::new(None),
             robot,
             reaction_s: 0.0,
             noise: 0.0,
@@ -327,7 +331,7 @@ impl Expert {
     /// The direction on the unit circle for the current pose.
     pub fn direction(&self) -> (f32, f32) {
         let (x, y, th) = self.pose.get();
-        let (i, _) = self.track.nearest((x, y));
+        let i = self.matched((x, y));
         let (tx, ty) = self.track.ahead(i, self.lookahead);
         let (dx, dy) = (tx - x, ty - y);
         let (s, c) = th.sin_cos();
@@ -338,6 +342,21 @@ impl Expert {
         let (l, a) = (v / self.robot.v_max, w / self.robot.w_max);
         let n = (l * l + a * a).sqrt().max(1e-6);
         (l / n, a / n)
+    }
+
+    /// The track point nearest `p`: near the last match when the robot is still close to
+    /// the track there (within 0.3 m of the global nearest), else the global nearest.
+    fn matched(&self, p: (f32, f32)) -> usize {
+        let (global, d) = self.track.nearest(p);
+        let i = match self.last.get() {
+            Some(hint) => {
+                let (local, dl) = self.track.nearest_near(p, hint, 60);
+                if dl <= d + 0.3 { local } else { global }
+            }
+            None => global,
+        };
+        self.last.set(Some(i));
+        i
     }
 }
 
