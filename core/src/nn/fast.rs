@@ -1,6 +1,6 @@
 //! The fast engine: exact rearrangements that exploit the binary input, and row streaming.
 //!
-//! *MLP head* — the first Dense on the 0/1 grid is `b + Σ W[i]` over the set bits only.
+//! *MLP head* — the first Dense on the 0/1 grid (one row) is `b + Σ W[i]` over the set bits only.
 //!
 //! *CNN head* — Conv1d (kernel k ≤ 4) → MaxPoolRows → Dense. Each conv position sees a k-bit
 //! pattern `q`, so pooled row `i` at position `p` is `table[i][q_p]` (2^k entries per pooled row,
@@ -60,6 +60,8 @@ fn plan(model: &Model<'_>) -> Result<Layout, NnError> {
     let first = layers.first().ok_or(unsupported(0))?;
     let dense = |i: usize| matches!(layers.get(i).map(|l| l.kind), Some(LayerKind::Dense { .. }));
     let (head, tail) = match first.kind {
+        // The head streams one row: the input must be a single row (Conv1d's always is).
+        LayerKind::Dense { .. } if first.input.0 != 1 => return Err(unsupported(0)),
         LayerKind::Dense { .. } => (Head::Dense, 1),
         LayerKind::Conv1d { kernel, .. } => {
             let kernel = kernel as usize;
@@ -371,9 +373,10 @@ impl<'m, 's> Engine<'m, 's> {
                 }
             }
             if let Some(f) = lay.flatten {
-                let fd = &layers[f + 1];
+                let (flatten, fd) = (layers[f].activation, &layers[f + 1]);
                 let no = fd.output.1;
                 for (c, &x) in row_a[..width].iter().enumerate() {
+                    let x = flatten.apply(x);
                     axpy(x, fd.kernel_row(i * width + c, no), &mut acc[..no]);
                 }
             }

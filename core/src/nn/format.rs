@@ -31,7 +31,20 @@
 //! point -128 (0 → -128, 1 → 127), which is exact.
 //!
 //! Everything is checked by [`Model::parse`] before the model can be used: no engine ever reads
-//! outside the buffer or sees inconsistent shapes, whatever the bytes.
+//! outside the buffer or sees inconsistent shapes, whatever the bytes. A parsed model also
+//! guarantees what the engines' arithmetic relies on, on 32-bit targets as on 64-bit ones:
+//!
+//! - every dimension is at most [`MAX_DIM`] (a layer's sizes) or [`MAX_ELEMENTS`] (a tensor's),
+//!   and every tensor holds at most [`MAX_ELEMENTS`] values, so scratch offsets and activation
+//!   indices stay below 2^26;
+//! - every layer's weight count and weights length fit in a `u32` (sizes are multiplied and
+//!   added with overflow checks in `u32` on every target), so a weight index never overflows;
+//! - every int8 bias is within [`max_int8_bias`] of its layer, so no `i32` accumulator of
+//!   either int8 engine can overflow, and every int8 output scale is at most
+//!   [`MAX_OUTPUT_SCALE`], so dequantised outputs are finite.
+//!
+//! A file that breaks one of these is refused with [`NnError::BadShape`],
+//! [`NnError::BadWeights`] or [`NnError::BiasOutOfRange`].
 
 use super::{Activation, LayerKind, NnError};
 use crate::preprocess::{Config, Roi};
@@ -51,6 +64,39 @@ pub const RECORD_LEN: usize = 24;
 pub const MAX_DIM: usize = 1 << 16;
 /// Largest number of values in one activation tensor.
 pub const MAX_ELEMENTS: usize = 1 << 22;
+
+/// Largest `|(x - z) w|` one int8 multiply-accumulate adds: activations and zero points are int8
+/// (`|x - z| <= 255`) and so are weights (`|w| <= 128`).
+pub const MAX_INT8_PRODUCT: u32 = 255 * 128;
+
+/// Largest `|bias|` an int8 layer that sums `terms` products into each output may have (Dense:
+/// its inputs; Conv1d: its kernel), so that its `i32` accumulator provably cannot overflow:
+/// `i32::MAX - terms * MAX_INT8_PRODUCT`. (The int32 bias is part of the int8 scheme of
+/// `docs/networks.md`; the converter computes it as `bias / (input_scale * weight_scale)`.)
+///
+/// Why this suffices: every int8 sum, in either engine, starts from the bias and adds products
+/// `(x - z) w` of one output's terms, each at most [`MAX_INT8_PRODUCT`] in magnitude. The fast
+/// engine regroups them (per-pattern weight sums `S[q]` of the CNN head, the Flatten
+/// accumulator), but each of its partial sums is still the bias plus the products of a subset of
+/// the terms, and each `S[q]` or column sum is a sum of at most `terms` int8 weights. So every
+/// intermediate value lies within `±(|bias| + terms * MAX_INT8_PRODUCT)`, inside
+/// `±i32::MAX`. Requantisation saturates and adds only int8 zero points.
+///
+/// A layer has at most [`MAX_DIM`] terms, so the bound is never below
+/// [`MIN_INT8_BIAS_LIMIT`] = 2^23 - 1; for the paper's 1024-input layers it is 2,114,060,287.
+/// [`Model::parse`] refuses a larger bias with [`NnError::BiasOutOfRange`].
+pub const fn max_int8_bias(terms: usize) -> u32 {
+    let sum = terms as u64 * MAX_INT8_PRODUCT as u64;
+    (i32::MAX as u64).saturating_sub(sum) as u32
+}
+
+/// Largest int8 output scale: outputs are dequantised as `scale * (q - zero_point)` with
+/// `|q - zero_point| <= 255`, which stays finite for scales up to `f32::MAX / 256`.
+pub const MAX_OUTPUT_SCALE: f32 = f32::MAX / 256.0;
+
+/// [`max_int8_bias`] of the largest layer the format allows ([`MAX_DIM`] terms): 2^23 - 1.
+pub const MIN_INT8_BIAS_LIMIT: u32 = max_int8_bias(MAX_DIM);
+const _: () = assert!(MIN_INT8_BIAS_LIMIT == (1 << 23) - 1);
 
 const PRECISION_F32: u8 = 0;
 const PRECISION_INT8: u8 = 1;
@@ -201,10 +247,10 @@ impl<'a> Layer<'a> {
         self.kernel.get(i).map_or(0, |&v| v as i8)
     }
 
-    /// int8 kernel row `i` of `len` values.
+    /// int8 kernel row `i` of `len` values; empty past the end.
     #[inline(always)]
     pub(crate) fn kernel_row_i8(&self, i: usize, len: usize) -> &[u8] {
-        self.kernel.get(i * len..(i + 1) * len).unwrap_or(&[])
+        slice(self.kernel, i, len)
     }
 
     /// int32 bias number `i`; 0 past the end.
@@ -233,27 +279,36 @@ impl<'a> Layer<'a> {
         }
     }
 
-    /// Kernel row `i` of a Dense layer (its weights to every output) as raw little-endian bytes.
+    /// Kernel row `i` of a Dense layer (its weights to every output) as raw little-endian bytes;
+    /// empty past the end.
     #[inline(always)]
     pub(crate) fn kernel_row(&self, i: usize, len: usize) -> &[u8] {
-        self.kernel
-            .get(i * len * 4..(i + 1) * len * 4)
-            .unwrap_or(&[])
+        len.checked_mul(4)
+            .map_or(&[][..], |bytes| slice(self.kernel, i, bytes))
     }
+}
+
+/// Bytes `i * len..(i + 1) * len` of `bytes`; empty past the end, including where the offsets
+/// would not fit in a `usize` (a 32-bit target).
+#[inline(always)]
+fn slice(bytes: &[u8], i: usize, len: usize) -> &[u8] {
+    i.checked_mul(len)
+        .and_then(|start| bytes.get(start..start.checked_add(len)?))
+        .unwrap_or(&[])
 }
 
 #[inline(always)]
 pub(crate) fn read_i32(bytes: &[u8], i: usize) -> i32 {
-    match bytes.get(i * 4..i * 4 + 4) {
-        Some(&[a, b, c, d]) => i32::from_le_bytes([a, b, c, d]),
+    match slice(bytes, i, 4) {
+        &[a, b, c, d] => i32::from_le_bytes([a, b, c, d]),
         _ => 0,
     }
 }
 
 #[inline(always)]
 pub(crate) fn read_f32(bytes: &[u8], i: usize) -> f32 {
-    match bytes.get(i * 4..i * 4 + 4) {
-        Some(&[a, b, c, d]) => f32::from_le_bytes([a, b, c, d]),
+    match slice(bytes, i, 4) {
+        &[a, b, c, d] => f32::from_le_bytes([a, b, c, d]),
         _ => 0.0,
     }
 }
@@ -276,6 +331,32 @@ fn u16_at(b: &[u8], at: usize) -> usize {
 
 fn u32_at(b: &[u8], at: usize) -> usize {
     u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]]) as usize
+}
+
+/// `a * b` for sizes read from a file, `None` past `u32::MAX`. Sizes are computed in `u32` with
+/// overflow checks on every target, so a 64-bit host refuses exactly the files a 32-bit
+/// microcontroller refuses, and no product wraps to a small, plausible length on either.
+fn size_mul(a: usize, b: usize) -> Option<usize> {
+    let p = u32::try_from(a).ok()?.checked_mul(u32::try_from(b).ok()?)?;
+    usize::try_from(p).ok()
+}
+
+/// `a + b` for sizes read from a file, `None` past `u32::MAX` (see [`size_mul`]).
+fn size_add(a: usize, b: usize) -> Option<usize> {
+    let s = u32::try_from(a).ok()?.checked_add(u32::try_from(b).ok()?)?;
+    usize::try_from(s).ok()
+}
+
+/// Bytes of a layer's weights: `(kernel + outputs) * 4` in an f32 file; in an int8 file the
+/// four quantisation words, bias, multiplier and shift per output, the softsign table (`lut`
+/// bytes) and the kernel padded to 4 bytes. `None` past `u32::MAX`.
+fn weights_len(int8: bool, kernel: usize, outputs: usize, lut: usize) -> Option<usize> {
+    if int8 {
+        let padded = size_add(kernel, 3)? & !3;
+        size_add(size_add(16 + lut, size_mul(12, outputs)?)?, padded)
+    } else {
+        size_mul(size_add(kernel, outputs)?, 4)
+    }
 }
 
 impl<'a> Model<'a> {
@@ -357,7 +438,10 @@ impl<'a> Model<'a> {
         }
         let provenance = core::str::from_utf8(&bytes[header_len..header_len + prov_len])
             .map_err(|_| NnError::BadText)?;
-        if input.0 == 0 || input.1 == 0 || input.0 * input.1 > MAX_ELEMENTS {
+        if input.0 == 0
+            || input.1 == 0
+            || size_mul(input.0, input.1).is_none_or(|n| n > MAX_ELEMENTS)
+        {
             return Err(NnError::BadShape { index: 0 });
         }
         let mut layers = heapless::Vec::new();
@@ -382,7 +466,7 @@ impl<'a> Model<'a> {
                             outputs: b as u32,
                         },
                         (shape.0, b),
-                        a * b,
+                        size_mul(a, b).ok_or(bad_shape)?,
                         b,
                     )
                 }
@@ -394,7 +478,12 @@ impl<'a> Model<'a> {
                         kernel: a as u32,
                         filters: b as u32,
                     };
-                    (kind, (b, shape.1 - a + 1), a * b, b)
+                    (
+                        kind,
+                        (b, shape.1 - a + 1),
+                        size_mul(a, b).ok_or(bad_shape)?,
+                        b,
+                    )
                 }
                 3 => {
                     if a == 0 || a > shape.0 {
@@ -407,10 +496,15 @@ impl<'a> Model<'a> {
                         0,
                     )
                 }
-                4 => (LayerKind::Flatten, (1, shape.0 * shape.1), 0, 0),
+                4 => (
+                    LayerKind::Flatten,
+                    (1, size_mul(shape.0, shape.1).ok_or(bad_shape)?),
+                    0,
+                    0,
+                ),
                 _ => return Err(NnError::UnknownLayer { index }),
             };
-            if out.0 * out.1 > MAX_ELEMENTS {
+            if size_mul(out.0, out.1).is_none_or(|n| n > MAX_ELEMENTS) {
                 return Err(bad_shape);
             }
             let bad_weights = NnError::BadWeights { index };
@@ -419,10 +513,9 @@ impl<'a> Model<'a> {
             } else {
                 0
             };
-            let expected = match (int8, bias_len) {
-                (_, 0) => 0,
-                (true, o) => 16 + 12 * o + lut_len + kernel_len.next_multiple_of(4),
-                (false, o) => (kernel_len + o) * 4,
+            let expected = match bias_len {
+                0 => 0,
+                o => weights_len(int8, kernel_len, o, lut_len).ok_or(bad_weights)?,
             };
             let inside = offset >= weights_start
                 && offset % 4 == 0
@@ -454,11 +547,16 @@ impl<'a> Model<'a> {
                 let sane = (-128..=127).contains(&q.input_zero_point)
                     && (-128..=127).contains(&q.output_zero_point)
                     && (-128..=127).contains(&q.requant_zero_point)
-                    && q.output_scale.is_finite()
                     && q.output_scale > 0.0
+                    && q.output_scale <= MAX_OUTPUT_SCALE
                     && (0..o).all(|i| q.multiplier(i) >= 0 && (-31..=30).contains(&q.shift(i)));
                 if !sane {
                     return Err(bad_weights);
+                }
+                // Dense and Conv1d sum `a` products into each output: inputs, kernel values.
+                let limit = max_int8_bias(a);
+                if let Some(output) = (0..o).find(|&i| read_i32(bias, i).unsigned_abs() > limit) {
+                    return Err(NnError::BiasOutOfRange { index, output });
                 }
                 (&rest[..kernel_len], bias, Some(q))
             } else {
@@ -535,7 +633,10 @@ impl<'a> Model<'a> {
 
     /// Total parameters after folding.
     pub fn parameters(&self) -> usize {
-        self.layers.iter().map(Layer::parameters).sum()
+        // Saturating: the layers' weights may overlap in a crafted file.
+        self.layers
+            .iter()
+            .fold(0, |n: usize, l| n.saturating_add(l.parameters()))
     }
 
     /// Refuses a pipeline whose grid, blur, threshold or region of interest differ from those

@@ -135,6 +135,8 @@ fn plan(model: &Model<'_>) -> Result<Layout, NnError> {
         return Err(unsupported(0));
     }
     let (patterns, tail) = match first.kind {
+        // The head streams one row: the input must be a single row (Conv1d's always is).
+        LayerKind::Dense { .. } if first.input.0 != 1 => return Err(unsupported(0)),
         LayerKind::Dense { .. } => (None, 1),
         LayerKind::Conv1d { kernel, .. } => {
             let LayerKind::MaxPoolRows { pool } =

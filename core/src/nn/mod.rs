@@ -17,6 +17,8 @@ pub mod format;
 pub mod int8;
 pub mod naive;
 pub mod quant;
+#[cfg(test)]
+mod tests;
 
 use core::fmt;
 
@@ -133,15 +135,27 @@ pub enum NnError {
         /// Layer index.
         index: usize,
     },
-    /// Layer `index` does not fit the shape it receives, or has absurd sizes.
+    /// Layer `index` does not fit the shape it receives, or has absurd sizes (a dimension above
+    /// [`format::MAX_DIM`], a tensor above [`format::MAX_ELEMENTS`] values, or a size product
+    /// past `u32::MAX`).
     BadShape {
         /// Layer index.
         index: usize,
     },
-    /// Layer `index`'s weights lie outside the file, are misaligned or have the wrong length.
+    /// Layer `index`'s weights lie outside the file, are misaligned or have the wrong length
+    /// (including a length past `u32::MAX`), or its int8 zero points, scale, multipliers or
+    /// shifts are out of range.
     BadWeights {
         /// Layer index.
         index: usize,
+    },
+    /// Layer `index`'s int8 bias for output `output` is so large that the layer's `i32`
+    /// accumulator could overflow (the bound: [`format::max_int8_bias`]).
+    BiasOutOfRange {
+        /// Layer index.
+        index: usize,
+        /// Output (channel) whose bias is out of range.
+        output: usize,
     },
     /// The provenance text or tree name is not UTF-8.
     BadText,
@@ -217,9 +231,15 @@ impl fmt::Display for NnError {
             NnError::BadWeights { index } => {
                 write!(
                     f,
-                    "layer {index}: weights outside the file, misaligned or wrong length"
+                    "layer {index}: weights outside the file, misaligned, of the wrong length \
+                     or with int8 parameters out of range"
                 )
             }
+            NnError::BiasOutOfRange { index, output } => write!(
+                f,
+                "layer {index}: int8 bias of output {output} is out of range (the 32-bit \
+                 accumulator could overflow)"
+            ),
             NnError::BadText => write!(f, "model provenance or tree name is not UTF-8"),
             NnError::WrongIo { inputs, given } => {
                 write!(f, "model expects {inputs} inputs, got {given}")

@@ -181,9 +181,10 @@ pub fn quantize(layers: &[Lowered], f32_file: &[u8], calibration: &[Grid]) -> Re
                     .clamp(-127.0, 127.0) as i8;
             }
             let acc_scale = input.scale as f64 * ws;
-            bias[o] = (l.bias[o] as f64 / acc_scale)
-                .round()
-                .clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+            // Saturated to what the format accepts: the bound keeps the i32 accumulator from
+            // overflowing (`max_int8_bias`, docs/models.md).
+            let limit = trajguide_core::nn::format::max_int8_bias(k) as f64;
+            bias[o] = (l.bias[o] as f64 / acc_scale).round().clamp(-limit, limit) as i32;
             (multiplier[o], shift[o]) = quantize_multiplier(acc_scale / target.scale as f64);
         }
         let lut = (l.activation == Activation::Softsign).then(|| {
