@@ -15,8 +15,9 @@ pub fn parent_dir(path: &Path) -> &Path {
     }
 }
 
-/// Writes `bytes` to `path` atomically.
+/// Writes `bytes` to `path` atomically, once [`crate::paths::output`] allows it.
 pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
+    crate::paths::output(path)?;
     let dir = parent_dir(path);
     let name = path
         .file_name()

@@ -136,8 +136,7 @@ pub fn shuffle<T>(items: &mut [T], seed: u64) {
 
 /// Reads a dataset CSV with `inputs` pixel columns. Errors name the row and the column.
 pub fn read(path: &Path, inputs: usize) -> Result<Rows> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = crate::paths::read_to_string(path)?;
     parse(&text, inputs).with_context(|| path.display().to_string())
 }
 

@@ -15,17 +15,23 @@
 //! - [`pipeline`] — the preprocessing options (`--blur`, `--binarize`, `--grid`, `--roi`) and
 //!   the check of a model against them.
 //! - [`atomic`] — files written to a temporary name and renamed into place.
+//! - [`paths`] — inputs remembered, outputs checked: an output never replaces an input.
+//! - [`bounds`] — the range of every numeric option, checked as the command line is parsed.
+//! - [`output`] — printing that cannot panic; a closed stdout ends a command quietly.
 //! - [`robot`] — what `drive` and `record` share on the robot: the motor controller, robot.json,
 //!   Ctrl-C and keyboard teleoperation.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
 pub mod atomic;
+pub mod bounds;
 pub mod chart;
 pub mod commands;
 pub mod data;
 pub mod metrics;
 pub mod model;
+pub mod output;
+pub mod paths;
 pub mod pictures;
 pub mod pipeline;
 pub mod progress;

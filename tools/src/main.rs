@@ -13,6 +13,7 @@ use trajguide_tools::commands::{
 use trajguide_tools::pipeline::PreprocessArgs;
 use trajguide_tools::robot::RobotArgs;
 use trajguide_tools::train;
+use trajguide_tools::{bounds, output};
 
 #[derive(Parser)]
 #[command(
@@ -65,16 +66,16 @@ enum Command {
         #[arg(long, default_value = "full")]
         light: String,
         /// Camera frames per second.
-        #[arg(long, default_value_t = 6.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 6.0, value_parser = bounds::positive(60.0))]
         fps: f32,
         /// Top speed v_max (m/s).
-        #[arg(long, default_value_t = 0.5)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 0.5, value_parser = bounds::positive(5.0))]
         speed: f32,
         /// Laps to drive.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 1, value_parser = bounds::count::<u32>(1, 1000))]
         laps: u32,
         /// Time limit (simulated seconds).
-        #[arg(long, default_value_t = 120.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 120.0, value_parser = bounds::positive(bounds::MAX_SIM_SECONDS))]
         seconds: f32,
         /// Noise seed.
         #[arg(long, default_value_t = 1)]
@@ -83,10 +84,10 @@ enum Command {
         #[arg(long, default_value = "yellow")]
         color: String,
         /// Objects on the floor beside the track (a third of them of the tape's hue).
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 0, value_parser = bounds::count::<usize>(0, 1000))]
         clutter: usize,
         /// Objects lying across the tape.
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 0, value_parser = bounds::count::<usize>(0, 100))]
         occlusion: usize,
         /// Damaged tape, vignetting, camera mount and latency.
         #[command(flatten)]
@@ -138,13 +139,13 @@ enum Command {
         #[arg(long)]
         output: PathBuf,
         /// Frames to keep.
-        #[arg(long, default_value_t = 40)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 40, value_parser = bounds::count::<usize>(1, 1_000_000))]
         count: usize,
         /// Seconds between two kept frames (move the robot or the light between them).
-        #[arg(long, default_value_t = 1.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 1.0, value_parser = bounds::real(0.0, 3600.0))]
         every: f32,
         /// Camera frame rate (6, 15 or 30 for the D415).
-        #[arg(long, default_value_t = 15.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 15.0, value_parser = bounds::positive(1000.0))]
         fps: f32,
     },
     /// Drives the robot by hand and records a dataset: each frame's grid with the
@@ -164,7 +165,7 @@ enum Command {
         #[arg(long)]
         tree: Option<PathBuf>,
         /// How far back the `b` key marks rows bad, seconds.
-        #[arg(long, default_value_t = 3.0)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 3.0, value_parser = bounds::real(0.0, 60.0))]
         bad_seconds: f32,
     },
     /// The main job: the shipped int8 MLP drives the simulator on a track it was not trained
@@ -194,10 +195,10 @@ enum Command {
         #[arg(long)]
         plot: Option<PathBuf>,
         /// Rows drawn in the picture.
-        #[arg(long, default_value_t = 600)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 600, value_parser = bounds::count::<usize>(1, 1_000_000))]
         plot_rows: usize,
         /// Only the test rows of this train/test/validation split (as `train --split`).
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true, value_parser = bounds::checked(train::parse_split))]
         test_split: Option<String>,
         /// Seed of that split (as `train --seed`).
         #[arg(long, default_value_t = 1)]
@@ -207,7 +208,7 @@ enum Command {
     /// condition; prints completion and cross-track error.
     Suite {
         /// Tracks per condition.
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 20, value_parser = bounds::count::<usize>(1, 100_000))]
         tracks: usize,
         /// Seed of the first track (training used 1000..1059).
         #[arg(long, default_value_t = 5000)]
@@ -259,10 +260,10 @@ enum Command {
         #[arg(long, value_delimiter = ',', default_value = "blue,red,green,black")]
         colors: Vec<String>,
         /// Survey images per colour for training.
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 200, value_parser = bounds::count::<usize>(1, 100_000))]
         survey: usize,
         /// Held-out survey images per colour.
-        #[arg(long, default_value_t = 40)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 40, value_parser = bounds::count::<usize>(1, 100_000))]
         holdout: usize,
         /// Seed of the training surveys.
         #[arg(long, default_value_t = 21)]
@@ -271,7 +272,7 @@ enum Command {
         #[arg(long, default_value_t = 901)]
         holdout_seed: u64,
         /// Tracks per condition and colour.
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 20, value_parser = bounds::count::<usize>(1, 100_000))]
         tracks: usize,
         /// Seed of the first track (training used 1000..1059).
         #[arg(long, default_value_t = 7000)]
@@ -307,13 +308,13 @@ enum Command {
         #[arg(long)]
         data: PathBuf,
         /// Most epochs.
-        #[arg(long, default_value_t = 50)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 50, value_parser = bounds::count::<usize>(1, 100_000))]
         epochs: usize,
         /// Batch size.
-        #[arg(long, default_value_t = 32)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 32, value_parser = bounds::count::<usize>(1, 65_536))]
         batch: usize,
         /// Adam learning rate.
-        #[arg(long, default_value_t = 1e-4)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 1e-4, value_parser = bounds::positive64(1.0))]
         lr: f64,
         /// Seed of weights, split, shuffling and dropout.
         #[arg(long, default_value_t = 1)]
@@ -322,13 +323,13 @@ enum Command {
         #[arg(long)]
         mirror: bool,
         /// Train/test/validation percentages.
-        #[arg(long, default_value = "72/20/8")]
+        #[arg(long, allow_hyphen_values = true, default_value = "72/20/8", value_parser = bounds::checked(train::parse_split))]
         split: String,
         /// Stop after this many epochs without a better validation loss.
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 5, value_parser = bounds::count::<usize>(1, 100_000))]
         patience: usize,
         /// Use only the first N rows of the file.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true, value_parser = bounds::count::<usize>(1, 1_000_000_000))]
         max_rows: Option<usize>,
         /// Output model (.safetensors).
         #[arg(long)]
@@ -368,7 +369,7 @@ enum Command {
         #[arg(long)]
         color: Option<String>,
         /// With --color auto: frames a new colour must lead before it is followed.
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 3, value_parser = bounds::count::<u16>(1, 10_000))]
         switch_after: u16,
         #[command(flatten)]
         preprocess: PreprocessArgs,
@@ -377,10 +378,10 @@ enum Command {
         #[arg(long)]
         input: Option<PathBuf>,
         /// Raw frame width in pixels.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true, value_parser = bounds::count::<usize>(1, 16_384))]
         width: Option<usize>,
         /// Raw frame height in pixels.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true, value_parser = bounds::count::<usize>(1, 16_384))]
         height: Option<usize>,
         /// Raw frame format (yuyv, rgb, bgr); default: from the file extension.
         #[arg(long)]
@@ -409,10 +410,10 @@ enum ThresholdCommand {
         masks: PathBuf,
         /// Tree depth, 1 to 4, or `auto` (the shallowest whose held-out IoU is within 0.5
         /// points of the best).
-        #[arg(long, default_value = "2")]
+        #[arg(long, default_value = "2", allow_hyphen_values = true)]
         max_depth: String,
         /// Held out at random: this share of the images (at least one).
-        #[arg(long, default_value_t = 0.2)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 0.2, value_parser = bounds::open64())]
         holdout_fraction: f64,
         /// Seed of the held-out choice.
         #[arg(long, default_value_t = 0)]
@@ -421,21 +422,21 @@ enum ThresholdCommand {
         #[arg(long, conflicts_with_all = ["holdout_fraction", "seed"])]
         holdout: Option<PathBuf>,
         /// Region of interest, x,y,w,h in pixels (as `preprocess --roi`).
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true, value_parser = bounds::checked(trajguide_tools::pipeline::parse_roi))]
         roi: Option<String>,
         /// Colour name.
         #[arg(long, default_value = "line")]
         name: String,
         /// Blur kernel size the robot uses.
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 5, value_parser = bounds::blur)]
         blur: usize,
         /// Binarisation threshold the robot uses (for the grid agreement).
-        #[arg(long, default_value_t = 127)]
+        #[arg(long, default_value_t = 127, allow_hyphen_values = true)]
         binarize: u8,
         /// Non-line training samples per line sample, 1 to 100: 1 balances the classes (more
         /// recall), more favours precision; `auto` tries 1, 2, 4 and 8 and keeps the best
         /// held-out IoU.
-        #[arg(long, default_value_t = threshold::DEFAULT_NEGATIVES_PER_LINE.to_string())]
+        #[arg(long, allow_hyphen_values = true, default_value_t = threshold::DEFAULT_NEGATIVES_PER_LINE.to_string())]
         negatives_per_line: String,
         /// Add the tree to this set file (replacing a tree of the same name).
         #[arg(long)]
@@ -461,13 +462,13 @@ enum ThresholdCommand {
         #[arg(long)]
         masks: Option<PathBuf>,
         /// Region of interest, x,y,w,h in pixels (as `preprocess --roi`).
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true, value_parser = bounds::checked(trajguide_tools::pipeline::parse_roi))]
         roi: Option<String>,
         /// Blur kernel size the robot uses.
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 5, value_parser = bounds::blur)]
         blur: usize,
         /// Binarisation threshold the robot uses.
-        #[arg(long, default_value_t = 127)]
+        #[arg(long, default_value_t = 127, allow_hyphen_values = true)]
         binarize: u8,
     },
 }
@@ -486,13 +487,13 @@ enum DatasetCommand {
         #[arg(long)]
         data: PathBuf,
         /// Rounds.
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 3, value_parser = bounds::count::<usize>(1, 50))]
         rounds: usize,
         /// Tracks driven per round.
-        #[arg(long, default_value_t = 60)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 60, value_parser = bounds::count::<usize>(1, 10_000))]
         tracks: usize,
         /// Rows added per round.
-        #[arg(long, default_value_t = 20000)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 20000, value_parser = bounds::count::<usize>(1, 10_000_000))]
         rows: usize,
         /// Seed of the first driven track (the suite scores on 30000..).
         #[arg(long, default_value_t = 20000)]
@@ -501,16 +502,16 @@ enum DatasetCommand {
         #[arg(long, default_value = "mlp")]
         arch: String,
         /// Most training epochs per round.
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 20, value_parser = bounds::count::<usize>(1, 100_000))]
         epochs: usize,
         /// Stop after this many epochs without a better validation loss.
-        #[arg(long, default_value_t = 4)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 4, value_parser = bounds::count::<usize>(1, 100_000))]
         patience: usize,
         /// Adam learning rate.
-        #[arg(long, default_value_t = 3e-4)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 3e-4, value_parser = bounds::positive64(1.0))]
         lr: f64,
         /// Seeds per cell of each round's score (0 skips it).
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 5, value_parser = bounds::count::<usize>(0, 1000))]
         eval_tracks: usize,
         /// Output directory.
         #[arg(long)]
@@ -521,10 +522,10 @@ enum DatasetCommand {
     /// with the expert's unit-length (linear, angular) command. Uses all cores.
     Synth {
         /// Generated tracks.
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 20, value_parser = bounds::count::<usize>(1, 100_000))]
         tracks: usize,
         /// Frames in all.
-        #[arg(long, default_value_t = 2000)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 2000, value_parser = bounds::count::<usize>(1, 10_000_000))]
         frames: usize,
         /// mixed, full or low.
         #[arg(long, default_value = "mixed")]
@@ -561,7 +562,7 @@ enum DatasetCommand {
         #[arg(long, default_value = "yellow")]
         color: String,
         /// Number of images.
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 20, value_parser = bounds::count::<usize>(1, 100_000))]
         count: usize,
         /// Seed.
         #[arg(long, default_value_t = 1)]
@@ -645,8 +646,11 @@ fn run(cli: Cli) -> Result<String> {
             controller,
             output,
         } => {
-            std::fs::create_dir_all(&output)
-                .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", output.display()))?;
+            // Everything is checked before the directory is made.
+            trajguide_tools::paths::output_dir(&output)?;
+            sim::track(&track)?;
+            sim::Controller::parse(&controller)?;
+            trajguide_tools::paths::create_output_dir(&output)?;
             let c = suite::condition("low+occlusion")?;
             let text = sim::run(&sim::SimOptions {
                 track: track.clone(),
@@ -981,7 +985,10 @@ fn run(cli: Cli) -> Result<String> {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return usage_error(e),
+    };
     if matches!(
         cli.command,
         Command::Train { .. } | Command::Dataset(DatasetCommand::Dagger { .. })
@@ -989,14 +996,49 @@ fn main() -> ExitCode {
         // SAFETY: no thread has started yet.
         unsafe { trajguide_tools::train::prepare_process() };
     }
-    match run(cli) {
-        Ok(text) => {
-            print!("{text}");
-            ExitCode::SUCCESS
-        }
+    match run(cli).and_then(|text| output::stdout(&text)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if output::is_stdout_closed(&e) => ExitCode::from(141),
         Err(e) => {
-            eprintln!("error: {e:#}");
+            output::stderr(&format!("error: {}\n", one_line(&format!("{e:#}"))));
             ExitCode::FAILURE
         }
     }
+}
+
+/// Help and version as clap prints them; a usage error as one line naming the option, exit 2.
+fn usage_error(e: clap::Error) -> ExitCode {
+    use clap::error::ErrorKind;
+    if e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand {
+        output::stderr(&e.render().to_string());
+        return ExitCode::from(2);
+    }
+    if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
+        return match output::stdout(&e.render().to_string()) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) if output::is_stdout_closed(&e) => ExitCode::from(141),
+            Err(_) => ExitCode::FAILURE,
+        };
+    }
+    let text = e.render().to_string();
+    // Clap's message, without its usage and "For more information" lines.
+    let message: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .filter(|l| !l.is_empty())
+        .collect();
+    let message = message.join(" ");
+    let message = message.strip_prefix("error: ").unwrap_or(&message);
+    output::stderr(&format!("error: {message}\n"));
+    ExitCode::from(2)
+}
+
+/// An error message on one line: the causes of a chain may hold line breaks of their own.
+fn one_line(text: &str) -> String {
+    text.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
 }

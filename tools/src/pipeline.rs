@@ -17,16 +17,16 @@ use trajguide_core::preprocess::{Blur, MAX_GRID_SIDE, Roi};
 #[derive(clap::Args, Clone, Debug)]
 pub struct PreprocessArgs {
     /// Gaussian blur kernel size: 1 (none), 3, 5 or 7.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 5, value_parser = crate::bounds::blur)]
     pub blur: usize,
     /// A grid cell is 1 when its 8-bit area mean is greater than this.
-    #[arg(long, default_value_t = 127)]
+    #[arg(long, default_value_t = 127, allow_hyphen_values = true)]
     pub binarize: u8,
     /// Grid size, WxH.
-    #[arg(long, default_value = "32x32")]
+    #[arg(long, allow_hyphen_values = true, default_value = "32x32", value_parser = crate::bounds::checked(parse_grid))]
     pub grid: String,
     /// Region of interest, x,y,w,h in pixels (default: the whole frame).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::bounds::checked(parse_roi))]
     pub roi: Option<String>,
 }
 
@@ -72,10 +72,10 @@ impl PreprocessArgs {
 /// Refuses a region of interest that does not fit a `width` x `height` frame.
 pub fn check_roi_fits(config: &Config, width: usize, height: usize) -> Result<()> {
     if let Some(r) = config.roi
-        && (r.x + r.width > width || r.y + r.height > height)
+        && (r.x.saturating_add(r.width) > width || r.y.saturating_add(r.height) > height)
     {
         bail!(
-            "region {},{},{},{} does not fit the {width}x{height} camera frame",
+            "--roi {},{},{},{} does not fit the {width}x{height} frame",
             r.x,
             r.y,
             r.width,

@@ -37,26 +37,26 @@ pub fn draw_exposure(sim: &mut SimConfig, r: &mut impl FnMut() -> f32) {
 #[derive(clap::Args, Clone, Debug, Default, PartialEq)]
 pub struct WorldArgs {
     /// Lens vignetting strength, 0 (none) to 1 (black corners).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = crate::bounds::real(0.0, 1.0))]
     pub vignette: f32,
     /// Fraction of the tape removed, 0 to 0.9, in gaps 5-20 cm long.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = crate::bounds::real(0.0, 0.9))]
     pub gaps: f32,
     /// Camera height above the floor, metres (default 0.5, the D415 mount).
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::bounds::real(0.1, 2.0))]
     pub camera_height: Option<f32>,
     /// Camera tilt below the horizon, degrees (default 40).
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::bounds::real(5.0, 85.0))]
     pub camera_tilt: Option<f32>,
     /// Delay from capture until the frame reaches the guide, milliseconds.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = crate::bounds::real(0.0, 1000.0))]
     pub latency: f32,
     /// Exposure time, milliseconds (0 to 100): frames blur with the robot's motion.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = crate::bounds::real(0.0, 100.0))]
     pub motion_blur: f32,
     /// Light gain swinging by ± this fraction (0 to 0.6) over 6 s, as a hunting
     /// auto-exposure does.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = crate::bounds::real(0.0, 0.6))]
     pub exposure_drift: f32,
 }
 

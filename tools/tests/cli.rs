@@ -130,7 +130,7 @@ fn bad_input_gives_one_error_line_and_a_non_zero_exit() {
             &["preprocess", "--tree", tree, "--input", "short.yuyv"],
             "needs --width and --height",
         ),
-        (&["preprocess", "--blur", "4"], "blur size 4"),
+        (&["preprocess", "--blur", "4"], "'4' for '--blur <BLUR>'"),
         (&["preprocess", "--grid", "32"], "not WxH"),
         (
             &["preprocess", "--roi", "0,0,10,10"],
@@ -138,7 +138,7 @@ fn bad_input_gives_one_error_line_and_a_non_zero_exit() {
         ),
         (
             &["preprocess", "--roi", "300,0,100,100"],
-            "outside the 320x240 frame",
+            "--roi 300,0,100,100 does not fit the 320x240 frame",
         ),
         (&["preprocess", "--color", "purple"], "no colour `purple`"),
         (
@@ -621,7 +621,7 @@ fn another_tree_is_a_note_and_a_preprocessing_mismatch_names_the_fix() {
             (&with(&["--grid", "65x65"]), "between 1x1 and 64x64"),
             (
                 &["sim", "--controller", "baseline", "--roi", "0,0,10000,10"],
-                "region 0,0,10000,10 does not fit the 640x480 camera frame",
+                "--roi 0,0,10000,10 does not fit the 640x480 frame",
             ),
             (&with(&["--config", "missing.json"]), "missing.json"),
             (
@@ -829,23 +829,23 @@ fn suite_drives_hard_tracks_and_reports_their_difficulty() {
             ),
             (
                 &["suite", "--camera-height", "5", "--tracks", "1"],
-                "camera height 5 m is not in 0.1..=2",
+                "'--camera-height <CAMERA_HEIGHT>': 5 is not in 0.1..=2",
             ),
             (
                 &["sim", "--camera-tilt", "90", "--seconds", "1"],
-                "camera tilt 90 degrees is not in 5..=85",
+                "'--camera-tilt <CAMERA_TILT>': 90 is not in 5..=85",
             ),
             (
                 &["sim", "--latency", "-5", "--seconds", "1"],
-                "--latency -5 ms is not in 0..=1000",
+                "'--latency <LATENCY>': -5 is not in 0..=1000",
             ),
             (
                 &["sim", "--motion-blur", "1000", "--seconds", "1"],
-                "--motion-blur 1000 ms is not in 0..=100",
+                "'--motion-blur <MOTION_BLUR>': 1000 is not in 0..=100",
             ),
             (
                 &["suite", "--exposure-drift", "0.9", "--tracks", "1"],
-                "exposure drift 0.9 is not in 0..=0.6",
+                "'--exposure-drift <EXPOSURE_DRIFT>': 0.9 is not in 0..=0.6",
             ),
             (
                 &["sim", "--track", "hard:x", "--seconds", "1"],
@@ -884,7 +884,7 @@ fn dagger_refuses_bad_input_with_one_error_line() {
                 &[
                     "dataset", "dagger", "--data", "demo.csv", "--rounds", "0", "--output", "o",
                 ],
-                "--rounds 0 is not 1 to 50",
+                "'--rounds <ROUNDS>': 0 is not in 1..=50",
             ),
             (
                 &["dataset", "dagger", "--data", "demo.csv", "--output", "."],

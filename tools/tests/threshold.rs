@@ -362,11 +362,11 @@ fn inputs_that_cannot_work_give_one_error_line_and_no_output() {
         ),
         (
             with("s", &["--holdout-fraction", "0"]),
-            "not between 0 and 1",
+            "0 is not in (0, 1)",
         ),
         (
             with("s", &["--holdout-fraction", "1"]),
-            "not between 0 and 1",
+            "1 is not in (0, 1)",
         ),
         (with("s", &["--roi", "1,2,3"]), "is not x,y,w,h"),
         (
@@ -411,7 +411,7 @@ fn inputs_that_cannot_work_give_one_error_line_and_no_output() {
                     "--output",
                     out,
                 ][..],
-                "is one of the input files",
+                "is also an input",
             )],
             &d,
         );

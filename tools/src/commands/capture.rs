@@ -8,7 +8,7 @@
 //! Numbering continues after the highest `frame_NNNN.png` already in the directory, so a
 //! second capture adds to a survey and never overwrites it.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -43,10 +43,20 @@ pub fn run(o: &CaptureOptions) -> Result<String> {
     }
     let mut config = CameraConfig::default();
     config.fps = o.fps;
+    crate::paths::output_dir(&o.output)?;
     let mut camera = camera::open(&o.camera, config)?;
-    std::fs::create_dir_all(&o.output)
-        .with_context(|| format!("cannot create {}", o.output.display()))?;
+    crate::paths::input(Path::new(&o.camera));
+    crate::paths::create_output_dir(&o.output)?;
     let first = next_number(&o.output)?;
+    if first
+        .checked_add(o.count)
+        .is_none_or(|end| end > MAX_FRAME_NUMBER)
+    {
+        bail!(
+            "{}: frame numbers would pass frame_{MAX_FRAME_NUMBER}.png; capture into a new directory",
+            o.output.display()
+        );
+    }
     let bar = progress::bar(o.count as u64, "capturing");
     let mut kept = 0;
     let mut last = None;
@@ -60,6 +70,9 @@ pub fn run(o: &CaptureOptions) -> Result<String> {
                 last = Some(c.timestamp);
                 let rgb = crate::stages::to_rgb(&c.frame, &Config::new());
                 let path = o.output.join(format!("frame_{:04}.png", first + kept));
+                if path.exists() {
+                    bail!("{}: exists; nothing was overwritten", path.display());
+                }
                 crate::pictures::save_png(&crate::pictures::stage_image(&rgb, false), &path)?;
                 kept += 1;
                 bar.inc(1);
@@ -79,6 +92,9 @@ pub fn run(o: &CaptureOptions) -> Result<String> {
     ))
 }
 
+/// The highest frame number `capture` writes: numbering never wraps onto existing files.
+pub const MAX_FRAME_NUMBER: usize = 99_999_999;
+
 /// One more than the highest `frame_NNNN.png` in `dir` (0 when there is none).
 fn next_number(dir: &std::path::Path) -> Result<usize> {
     let mut next = 0;
@@ -90,7 +106,7 @@ fn next_number(dir: &std::path::Path) -> Result<usize> {
             .and_then(|n| n.strip_suffix(".png"))
             .and_then(|n| n.parse::<usize>().ok());
         if let Some(n) = n {
-            next = next.max(n + 1);
+            next = next.max(n.saturating_add(1));
         }
     }
     Ok(next)

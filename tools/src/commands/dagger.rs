@@ -23,7 +23,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use trajguide_core::control::{LineRule, RobotConfig};
 use trajguide_core::guide::{Guide, LABEL_SPEEDS};
 use trajguide_core::tree::Follow;
@@ -248,12 +248,14 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
     if o.eval_tracks > 1000 {
         bail!("--eval-tracks {} is more than 1000", o.eval_tracks);
     }
-    let base = std::fs::read_to_string(&o.data)
-        .with_context(|| format!("cannot read {}", o.data.display()))?;
+    let base = crate::paths::read_to_string(&o.data)?;
     // Checks the header and every row before any driving.
     crate::data::read(&o.data, 1024)?;
-    std::fs::create_dir_all(&o.output)
-        .with_context(|| format!("cannot create {}", o.output.display()))?;
+    let mut model_bytes = match Controller::parse(&o.model)? {
+        Controller::Model(b) => b,
+        _ => bail!("--model `{}` is not a network", o.model),
+    };
+    crate::paths::create_output_dir(&o.output)?;
     let data_dir = o.data.canonicalize()?.parent().map(Path::to_path_buf);
     if data_dir == Some(o.output.canonicalize()?) {
         bail!(
@@ -262,10 +264,6 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
         );
     }
     let trees = super::sim::default_tree("yellow")?;
-    let mut model_bytes = match Controller::parse(&o.model)? {
-        Controller::Model(b) => b,
-        _ => bail!("--model `{}` is not a network", o.model),
-    };
     let mut report = String::new();
     let mut rounds_json = Vec::new();
     let score_robot = o.output.join("score_robot.json");
@@ -274,7 +272,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
         let p = o.output.join("model_0.tgm");
         crate::atomic::write(&p, &model_bytes)?;
         let s = score(&p, o.eval_tracks, &score_robot)?;
-        eprintln!("round 0 ({}): {}", o.model, describe(&s));
+        crate::output::stderr(&format!("round 0 ({}): {}\n", o.model, describe(&s)));
         writeln!(report, "round 0 ({}): {}", o.model, describe(&s))?;
         rounds_json.push(serde_json::json!({
             "round": 0, "completed": s.completed, "laps": s.laps, "mean_cte_m": s.mean_cte_m,
@@ -366,7 +364,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
         } else {
             line
         };
-        eprintln!("{line}");
+        crate::output::stderr(&format!("{line}\n"));
         writeln!(report, "{line}")?;
         rounds_json.push(entry);
         crate::atomic::write(

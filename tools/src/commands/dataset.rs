@@ -198,6 +198,7 @@ pub fn synth(o: &SynthOptions) -> Result<String> {
         bail!("light `{}` is not one of mixed, full, low", o.light);
     }
     o.world.apply(SimConfig::default())?;
+    crate::paths::output(&o.output)?;
     let per_track = o.frames.div_ceil(o.tracks);
     let bar = crate::progress::bar(o.tracks as u64, "dataset");
     let workers = std::thread::available_parallelism()
@@ -284,7 +285,7 @@ pub fn survey(o: &SurveyOptions) -> Result<String> {
         decoys: !o.no_decoys,
         ..survey::Survey::new(tape, o.seed)
     };
-    std::fs::create_dir_all(&o.output)?;
+    crate::paths::create_output_dir(&o.output)?;
     let bar = crate::progress::bar(o.count as u64, "survey");
     let mut drawn = Vec::new();
     for i in 0..o.count {

@@ -59,6 +59,31 @@ pub struct DriveOptions {
     pub log: Option<PathBuf>,
 }
 
+/// Opens the drive log for appending, from a fresh line: a run killed mid-line left a partial
+/// line, which stays one (unparsable) line instead of swallowing the first of this run.
+fn open_log(p: &std::path::Path) -> Result<std::fs::File> {
+    crate::paths::output(p)?;
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .read(true)
+        .open(p)
+        .map_err(|e| anyhow!("cannot open log {}: {e}", p.display()))?;
+    let len = f.metadata().map(|m| m.len()).unwrap_or(0);
+    if len > 0 {
+        use std::io::{Read, Seek, SeekFrom};
+        let mut last = [0u8];
+        f.seek(SeekFrom::Start(len - 1))
+            .and_then(|_| f.read_exact(&mut last))
+            .map_err(|e| anyhow!("cannot read log {}: {e}", p.display()))?;
+        if last[0] != b'\n' {
+            f.write_all(b"\n")
+                .map_err(|e| anyhow!("writing the drive log {}: {e}", p.display()))?;
+        }
+    }
+    Ok(f)
+}
+
 /// Runs the command; the live lines go to stdout as they happen, the summary is returned.
 pub fn run(o: &DriveOptions) -> Result<String> {
     let (robot, motor_settings) = settings::read(o.robot.config.as_deref())?;
@@ -69,20 +94,11 @@ pub fn run(o: &DriveOptions) -> Result<String> {
     }
     let config = o.robot.preprocess.config()?;
     if let Some(note) = controller.check(&config, &trees)? {
-        eprintln!("{note}");
+        crate::output::stderr(&format!("{note}\n"));
     }
     let camera = o.robot.open_camera()?;
     let motor = Motor::open(&o.robot.motor, o.dry_run, &motor_settings)?;
-    let log = match &o.log {
-        Some(p) => Some(
-            std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(p)
-                .map_err(|e| anyhow!("cannot open log {}: {e}", p.display()))?,
-        ),
-        None => None,
-    };
+    let log = o.log.as_deref().map(open_log).transpose()?;
     let mut run = Run {
         o,
         robot,
@@ -90,7 +106,6 @@ pub fn run(o: &DriveOptions) -> Result<String> {
         motor,
         interrupt: Interrupt::install()?,
         log,
-        out: std::io::stdout(),
         status: std::io::stderr().is_terminal(),
         last_state_line: None,
     };
@@ -119,7 +134,6 @@ struct Run<'a> {
     motor: Motor,
     interrupt: Interrupt,
     log: Option<std::fs::File>,
-    out: std::io::Stdout,
     status: bool,
     /// The last state change printed, to not repeat it as the final reason.
     last_state_line: Option<String>,
@@ -165,7 +179,7 @@ impl Run<'_> {
             Ok(end) => end,
             // Setup failed before anything moved: that error, and the stop's if it failed too.
             Err(e) => {
-                print!("{s}");
+                let _ = crate::output::stdout(&s);
                 return Err(match stopped {
                     Ok(()) => e,
                     Err(stop) => anyhow!("{e}; stopping the motors: {stop}"),
@@ -199,15 +213,15 @@ impl Run<'_> {
         match (end, stopped) {
             (End::Done(_), Ok(())) => Ok(s),
             (End::Done(r), Err(stop)) => {
-                print!("{s}");
+                let _ = crate::output::stdout(&s);
                 bail!("stopped ({r}), but stopping the motors failed: {stop}")
             }
             (End::Fault(r), Ok(())) => {
-                print!("{s}");
+                let _ = crate::output::stdout(&s);
                 bail!("stopped on a fault: {r}")
             }
             (End::Fault(r), Err(stop)) => {
-                print!("{s}");
+                let _ = crate::output::stdout(&s);
                 bail!("stopped on a fault: {r}; stopping the motors failed too: {stop}")
             }
         }
@@ -374,8 +388,7 @@ impl Run<'_> {
     fn print(&mut self, lines: &str) -> Result<()> {
         if !lines.is_empty() {
             self.status_clear();
-            self.out.write_all(lines.as_bytes())?;
-            self.out.flush()?;
+            crate::output::stdout(lines)?;
         }
         Ok(())
     }
@@ -439,19 +452,19 @@ impl Run<'_> {
         }
         stats.last_status = Some(now);
         let fps = stats.frame_interval_s.map_or(0.0, |dt| 1.0 / dt.max(1e-6));
-        eprint!(
+        crate::output::stderr(&format!(
             "\r\x1b[K{fps:5.1} fps  latency {:6.1} ms  {:<24}  rpm L {:6.1} R {:6.1}{}",
             stats.latency_ms,
             state_text(*state),
             cmd.left_rpm,
             cmd.right_rpm,
             motor::status_text(self.motor.telemetry()),
-        );
+        ));
     }
 
     fn status_clear(&self) {
         if self.status {
-            eprint!("\r\x1b[K");
+            crate::output::stderr("\r\x1b[K");
         }
     }
 }

@@ -37,7 +37,7 @@ pub fn load_model(path: &Path) -> Result<Vec<u8>> {
     if !matches!(ext, Some("tgm" | "safetensors")) {
         bail!("{}: expected a .tgm or .safetensors model", path.display());
     }
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = crate::paths::read(path)?;
     match ext {
         Some("tgm") => Ok(bytes),
         _ => {
@@ -137,6 +137,12 @@ pub fn run(o: &EvalOptions) -> Result<String> {
     let mut rows = data::read(&o.data, model.inputs())?;
     if let Some((split, seed)) = o.test_split {
         rows = rows.split(split, seed)?.1;
+    }
+    if rows.is_empty() {
+        bail!("{}: no rows to evaluate", o.data.display());
+    }
+    if let Some(p) = &o.plot {
+        crate::paths::output(p)?;
     }
     let pred = predict(&model, &rows)?;
     let m = metrics::compute(&pred, &rows.targets);

@@ -31,6 +31,10 @@ fn err(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::anyhow!("{e}")
 }
 
+/// Largest difference `convert` accepts between the fast and the naive engine on its own
+/// output model.
+pub const SELF_CHECK_TOLERANCE: f32 = 1e-4;
+
 /// Converts a source model; returns the report printed to the user.
 pub fn convert(o: &ConvertOptions) -> Result<String> {
     let quantised = match o.precision.as_str() {
@@ -41,8 +45,11 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
     if quantised && o.calibration.is_none() {
         bail!("--precision i8 needs --calibration DATA.csv (rows to measure activation ranges)");
     }
-    let bytes =
-        std::fs::read(&o.input).with_context(|| format!("cannot read {}", o.input.display()))?;
+    let bytes = crate::paths::read(&o.input)?;
+    if let Some(c) = &o.calibration {
+        crate::paths::input(c);
+    }
+    crate::paths::output(&o.output)?;
     let ext = o
         .input
         .extension()
@@ -68,7 +75,7 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
     };
     let tree = match &o.tree {
         Some(p) => {
-            let b = std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
+            let b = crate::paths::read(p)?;
             let set = trajguide_core::TreeSet::from_json(&b)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
             set.trees()[0].name().to_owned()
@@ -111,6 +118,14 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
     };
     let model = Model::parse(&file).map_err(err)?;
     let check = self_check(&model)?;
+    // The engines differ only in summation order: far below this on any sound model.
+    if !(check <= SELF_CHECK_TOLERANCE) {
+        bail!(
+            "{}: the fast and naive engines differ by {check:.2e} (more than \
+             {SELF_CHECK_TOLERANCE:.0e}) on this model; nothing written",
+            o.input.display()
+        );
+    }
     crate::atomic::write(&o.output, &file)?;
     let mut s = String::new();
     writeln!(
@@ -252,8 +267,7 @@ pub fn read_grids_and_frames(
     path: &Path,
     inputs: usize,
 ) -> Result<(Vec<Grid>, Option<Vec<String>>)> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = crate::paths::read_to_string(path)?;
     let mut lines = text.lines();
     let header = lines
         .next()
@@ -333,7 +347,7 @@ pub fn layer_table(model: &Model<'_>) -> String {
 }
 
 fn read_model(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
+    crate::paths::read(path)
 }
 
 /// `trajguide inspect`.
@@ -392,6 +406,7 @@ pub fn infer(model_path: &Path, input: &Path, output: &Path) -> Result<String> {
     let bytes = read_model(model_path)?;
     let m = Model::parse(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
     let (grids, frames) = read_grids_and_frames(input, m.inputs())?;
+    crate::paths::output(output)?;
     let mut scratch = Scratch::for_model(&m)?;
     let mut engine = AnyEngine::new(&m, &mut scratch)?;
     let mut out_csv = String::from(if frames.is_some() {

@@ -103,10 +103,7 @@ pub fn csv_row(grid: &Grid) -> String {
 
 fn load_trees(path: Option<&Path>) -> Result<TreeSet> {
     let (bytes, name) = match path {
-        Some(p) => (
-            std::fs::read(p).with_context(|| format!("cannot read tree file {}", p.display()))?,
-            p.display().to_string(),
-        ),
+        Some(p) => (crate::paths::read(p)?, p.display().to_string()),
         None => (SAMPLE_TREE.to_vec(), "bundled sample tree".into()),
     };
     TreeSet::from_json(&bytes).map_err(|e| anyhow::anyhow!("{name}: {e}"))
@@ -139,6 +136,9 @@ pub fn run(opts: &Options) -> Result<String> {
         .map(|&i| trees.trees()[i].clone())
         .collect();
 
+    if let Some(p) = &opts.input {
+        crate::paths::input(p);
+    }
     let inputs: Vec<(String, Option<PathBuf>)> = match &opts.input {
         None => vec![("sample".into(), None)],
         Some(p) if p.is_dir() => {
@@ -154,6 +154,12 @@ pub fn run(opts: &Options) -> Result<String> {
         Some(p) => vec![(stem(p), Some(p.clone()))],
     };
     let output_kind = opts.output.as_deref().map(output_kind).transpose()?;
+    if let Some(out) = &opts.output {
+        crate::paths::output(out)?;
+    }
+    if let Some(dir) = &opts.stages {
+        crate::paths::output_dir(dir)?;
+    }
     if inputs.len() > 1 && output_kind == Some(OutputKind::Png) {
         bail!("a directory of frames needs a .csv output (one row per frame)");
     }
@@ -173,10 +179,15 @@ pub fn run(opts: &Options) -> Result<String> {
             Some(p) => files::load(p, opts.raw)?,
             None => files::decode(Path::new("sample.png"), SAMPLE_FRAME)?,
         };
-        let view = frame.frame().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+        let shown = path
+            .as_deref()
+            .map_or("sample.png".into(), |p| p.display().to_string());
+        crate::pipeline::check_roi_fits(&opts.config, frame.width, frame.height)
+            .with_context(|| shown.clone())?;
+        let view = frame.frame().map_err(|e| anyhow::anyhow!("{shown}: {e}"))?;
         let processed = pre
             .process(&view, &selected, &opts.config)
-            .map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("{shown}: {e}"))?;
         let counts: Vec<u32> = (0..processed.len())
             .map(|i| processed.line_pixels(i))
             .collect();
@@ -258,7 +269,7 @@ fn write_stages(
     config: &Config,
     fused: &Grid,
 ) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    crate::paths::create_output_dir(dir)?;
     let view = frame.frame().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
     let s = stages::run(&view, tree, config);
     if s.grid != *fused {

@@ -72,6 +72,7 @@ pub fn run(o: &RecordOptions) -> Result<String> {
         None => super::sim::default_tree("yellow")?,
     };
     let part = part_path(&o.output)?;
+    crate::paths::output(&o.output)?;
     for p in [&o.output, &part] {
         if p.exists() {
             bail!(
@@ -101,7 +102,20 @@ pub fn run(o: &RecordOptions) -> Result<String> {
     let stopped = rec.motor.stop(&|| camera.now());
     let kept = rec.writer.finish();
     drop(rec.teleop);
-    let (rows, bad) = kept?;
+    let (rows, bad) = match kept {
+        Ok((0, _)) => {
+            // A header alone is no dataset: nothing is left behind.
+            let _ = std::fs::remove_file(&part);
+            ended?;
+            stopped.map_err(|e| anyhow::anyhow!("stopping the motors: {e}"))?;
+            bail!(
+                "no frames were recorded; {} was not written",
+                o.output.display()
+            );
+        }
+        Ok(k) => k,
+        Err(e) => return Err(e),
+    };
     // Every row written is whole and synced: keep them under the real name even after a
     // fault, and then report the fault.
     std::fs::rename(&part, &o.output)
@@ -278,7 +292,11 @@ impl Rows {
             bad: 0,
             last_sync: 0.0,
         };
-        rows.write(header.as_bytes())?;
+        if let Err(e) = rows.write(header.as_bytes()).and_then(|()| rows.sync()) {
+            // A full disk must not leave an empty `.part` that blocks the next run.
+            let _ = std::fs::remove_file(path);
+            return Err(e);
+        }
         Ok(rows)
     }
 

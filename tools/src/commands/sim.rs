@@ -43,7 +43,7 @@ pub fn default_tree(color: &str) -> Result<TreeSet> {
 
 /// A tree file (one tree or a set).
 pub fn read_tree(p: &std::path::Path) -> Result<TreeSet> {
-    let b = std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
+    let b = crate::paths::read(p)?;
     TreeSet::from_json(&b).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))
 }
 
@@ -158,11 +158,14 @@ pub fn run(o: &SimOptions) -> Result<String> {
     let config = o.preprocess.config()?;
     pipeline::check_roi_fits(&config, sim.image.0, sim.image.1)?;
     if let Some(note) = controller.check(&config, &trees)? {
-        eprintln!("{note}");
+        crate::output::stderr(&format!("{note}\n"));
     }
     let mut world = World::new(track(&o.track)?, sim);
+    for out in o.report.iter().chain(&o.plot) {
+        crate::paths::output(out)?;
+    }
     if let Some(dir) = &o.frames {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        crate::paths::create_output_dir(dir)?;
     }
     let bar = crate::progress::bar(1000, "sim");
     let report = controller.drive(
@@ -274,12 +277,18 @@ impl Controller {
             "expert" => Controller::Expert,
             _ => match SHIPPED.iter().find(|(n, _)| *n == name) {
                 Some((_, bytes)) => Controller::Model(bytes.to_vec()),
-                None => Controller::Model(std::fs::read(name).with_context(|| {
-                    format!(
-                        "controller `{name}` is not baseline, expert, mlp, mlp-f32, cnn, \
-                             cnn-f32 or a readable .tgm file"
-                    )
-                })?),
+                None => {
+                    let path = std::path::Path::new(name);
+                    if !path.exists() {
+                        bail!(
+                            "controller `{name}` is not baseline, expert, mlp, mlp-f32, cnn, \
+                             cnn-f32 or an existing .tgm file"
+                        );
+                    }
+                    let bytes = crate::paths::read(path)?;
+                    Model::parse(&bytes).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+                    Controller::Model(bytes)
+                }
             },
         })
     }

@@ -315,6 +315,9 @@ pub fn world_config(o: &SuiteOptions, c: &Condition, speed: Speed, seed: u64) ->
     o.world.apply(base)
 }
 
+/// Most runs one suite may ask for (each is one simulated drive).
+pub const MAX_RUNS: usize = 1_000_000;
+
 /// Runs every controller on every track in every condition and colour, on all cores; also
 /// returns the notes of [`Controller::check`] (a model driven with another tree).
 pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
@@ -358,14 +361,36 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
         kind_track(k, 0)?;
     }
     let (robot, _) = crate::robot::settings::read(o.config.as_deref())?;
-    let mut jobs = Vec::new();
+    if let Some(p) = &o.report {
+        crate::paths::output(p)?;
+    }
+    let runs = [
+        controllers.len(),
+        colors.len(),
+        o.kinds.len(),
+        o.speeds.len(),
+        conditions.len(),
+        o.tracks,
+    ]
+    .iter()
+    .try_fold(1usize, |n, &k| n.checked_mul(k))
+    .filter(|&n| n <= MAX_RUNS)
+    .with_context(|| format!("more than {MAX_RUNS} runs asked for; lower --tracks"))?;
+    let mut jobs = Vec::with_capacity(runs);
     for (ci, _) in controllers.iter().enumerate() {
         for k in 0..colors.len() {
             for kind in &o.kinds {
                 for &speed in &o.speeds {
                     for c in &conditions {
                         for t in 0..o.tracks {
-                            jobs.push((ci, k, kind.as_str(), speed, *c, o.first_seed + t as u64));
+                            jobs.push((
+                                ci,
+                                k,
+                                kind.as_str(),
+                                speed,
+                                *c,
+                                o.first_seed.wrapping_add(t as u64),
+                            ));
                         }
                     }
                 }
@@ -506,7 +531,7 @@ pub fn table(runs: &[Run]) -> String {
 pub fn run(o: &SuiteOptions) -> Result<String> {
     let (runs, notes) = runs(o)?;
     for note in notes {
-        eprintln!("{note}");
+        crate::output::stderr(&format!("{note}\n"));
     }
     if let Some(p) = &o.report {
         let json: Vec<serde_json::Value> = runs

@@ -757,24 +757,10 @@ pub struct Learned {
 /// Checks that `output` may be written: not one of the input files, and a regular file if it
 /// exists.
 fn check_output(output: &Path, inputs: &[PathBuf]) -> Result<()> {
-    if !output.exists() {
-        return Ok(());
-    }
-    if !output.is_file() {
-        bail!("--output {}: not a regular file", output.display());
-    }
-    let out = output
-        .canonicalize()
-        .with_context(|| format!("cannot resolve {}", output.display()))?;
     for p in inputs {
-        if p.canonicalize().is_ok_and(|p| p == out) {
-            bail!(
-                "--output {} is one of the input files; choose another name",
-                output.display()
-            );
-        }
+        crate::paths::input(p);
     }
-    Ok(())
+    crate::paths::output(output)
 }
 
 /// Learns the tree and scores it; writes nothing.
@@ -939,7 +925,11 @@ pub fn train_scored(o: &TrainOptions) -> Result<(Learned, String)> {
         None => tree_json,
         Some(p) => {
             let mut colors: Vec<Value> = if p.is_file() {
-                let v: Value = serde_json::from_str(&std::fs::read_to_string(p)?)
+                // Not an input in the sense of `paths`: `--append` and `--output` may be one
+                // file, the set updated in place (atomically).
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("cannot read {}", p.display()))?;
+                let v: Value = serde_json::from_str(&text)
                     .with_context(|| format!("{}: not JSON", p.display()))?;
                 v.get("colors")
                     .and_then(|c| c.as_array())

@@ -40,8 +40,15 @@ pub fn run(o: &TransferOptions) -> Result<String> {
     if o.survey < 2 || o.holdout < 1 {
         bail!("--survey needs at least 2 images and --holdout at least 1");
     }
-    std::fs::create_dir_all(&o.output)
-        .with_context(|| format!("cannot create {}", o.output.display()))?;
+    // Everything the suite will need is checked before the surveys are drawn.
+    crate::robot::settings::read(o.suite.config.as_deref())?;
+    for c in &o.suite.controllers {
+        super::sim::Controller::parse(c)?;
+    }
+    for c in &o.suite.conditions {
+        super::suite::condition(c)?;
+    }
+    crate::paths::create_output_dir(&o.output)?;
     let trees = o.output.join("trees.json");
     if trees.exists() {
         std::fs::remove_file(&trees)

@@ -162,6 +162,12 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
                         shape.1
                     );
                 }
+                if let Some(j) = (0..n).find(|&j| !(variance[j] as f64 + *epsilon as f64 > 0.0)) {
+                    bail!(
+                        "{what}: variance {} plus epsilon {epsilon} of feature {j} is not positive",
+                        variance[j]
+                    );
+                }
                 let a: Vec<f64> = (0..n)
                     .map(|j| gamma[j] as f64 / (variance[j] as f64 + *epsilon as f64).sqrt())
                     .collect();
@@ -223,6 +229,12 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
     }
     fuse_consecutive_dense(&mut out);
     fuse_linear_before_flatten(&mut out);
+    // A NaN or infinite weight (in the source, or from folding) makes every output useless.
+    for (i, l) in out.iter().enumerate() {
+        if let Some(x) = l.kernel.iter().chain(&l.bias).find(|x| !x.is_finite()) {
+            bail!("converted layer {i}: weight {x} is not finite");
+        }
+    }
     Ok(out)
 }
 

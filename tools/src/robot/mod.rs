@@ -30,19 +30,19 @@ pub struct RobotArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Frames per second: 6, 15 or 30 for the D415; any rate for a directory.
-    #[arg(long, default_value_t = 15.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 15.0, value_parser = crate::bounds::positive(1000.0))]
     pub fps: f32,
     /// Replay the frames of a directory again after the last one.
     #[arg(long = "loop")]
     pub looping: bool,
     /// Raw frame width in pixels (.yuyv/.rgb/.bgr files).
-    #[arg(long, default_value_t = 640)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 640, value_parser = crate::bounds::count::<usize>(1, 16_384))]
     pub width: usize,
     /// Raw frame height in pixels.
-    #[arg(long, default_value_t = 480)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 480, value_parser = crate::bounds::count::<usize>(1, 16_384))]
     pub height: usize,
     /// Stop after this many frames.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::bounds::count::<u64>(1, 1_000_000_000))]
     pub frames: Option<u64>,
     /// The preprocessing (must match the model's; `inspect` shows a model's).
     #[command(flatten)]
@@ -68,15 +68,15 @@ impl RobotArgs {
     pub fn open_camera(&self) -> Result<Source> {
         let camera = camera::open(&self.camera, self.camera_config())?;
         if let Source::Device(d) = &camera {
-            println!(
-                "camera: {} ({}), 640x480 YUYV at {} fps, {} buffers",
+            crate::output::stdout(&format!(
+                "camera: {} ({}), 640x480 YUYV at {} fps, {} buffers\n",
                 d.path().display(),
                 d.card(),
                 d.config().fps,
                 d.buffers()
-            );
+            ))?;
             for note in d.notes() {
-                println!("camera: {note}");
+                crate::output::stdout(&format!("camera: {note}\n"))?;
             }
         }
         Ok(camera)

@@ -14,7 +14,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Result, anyhow, bail};
 use serde::Deserialize;
 use trajguide_core::control::RobotConfig;
 use trajguide_core::roboteq::{self, Channel, MaxRpm, WheelCommand};
@@ -77,7 +77,7 @@ pub fn read(path: Option<&Path>) -> Result<(RobotConfig, MotorSettings)> {
     let Some(path) = path else {
         return Ok((RobotConfig::default(), MotorSettings::default()));
     };
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = crate::paths::read(path)?;
     parse(&bytes).map_err(|e| anyhow!("{}: {e}", path.display()))
 }
 

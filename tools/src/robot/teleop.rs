@@ -183,8 +183,7 @@ pub struct Script {
 impl Script {
     /// Reads a script (see the module docs).
     pub fn read(path: &Path) -> Result<Script> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read teleop script {}", path.display()))?;
+        let text = crate::paths::read_to_string(path)?;
         Script::parse(&text).with_context(|| format!("teleop script {}", path.display()))
     }
 
@@ -215,6 +214,9 @@ impl Script {
                 bail!("line {}: times must not go backwards", n + 1);
             }
             keys.push_back((t, key));
+        }
+        if keys.is_empty() {
+            bail!("no keys: a script has one `SECONDS KEY` line per key");
         }
         Ok(Script { keys })
     }

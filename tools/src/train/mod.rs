@@ -143,9 +143,14 @@ pub fn fit(
 ) -> Result<Trained> {
     if train.is_empty() || val.is_empty() {
         bail!(
-            "too few rows: {} for training, {} for validation",
+            "too few rows: {} for training, {} for validation (--split {}/{}/{}{})",
             train.len(),
-            val.len()
+            val.len(),
+            o.split[0],
+            o.split[1],
+            o.split[2],
+            o.max_rows
+                .map_or(String::new(), |n| format!(", --max-rows {n}"))
         );
     }
     if o.batch == 0 || o.epochs == 0 {
@@ -302,9 +307,18 @@ pub fn history_png(arch: Arch, h: &[Epoch]) -> image::RgbImage {
 /// the test metrics.
 pub fn run(o: &Options) -> Result<String> {
     if o.output.extension().and_then(|e| e.to_str()) != Some("safetensors") {
-        bail!("--output must end in .safetensors");
+        bail!("--output {}: must end in .safetensors", o.output.display());
     }
     let mut rows = data::read(&o.data, 1024)?;
+    // Every output is checked before the first epoch, not found unwritable after the last.
+    for out in [
+        o.output.clone(),
+        beside(&o.output, "loss.csv"),
+        beside(&o.output, "loss.png"),
+        beside(&o.output, "metrics.json"),
+    ] {
+        crate::paths::output(&out)?;
+    }
     if let Some(n) = o.max_rows {
         rows = rows.select(&(0..n.min(rows.len())).collect::<Vec<_>>());
     }
@@ -339,7 +353,7 @@ pub fn run(o: &Options) -> Result<String> {
             );
             // A hidden bar (no terminal) prints nothing; the epoch lines still belong in logs.
             if bar.is_hidden() {
-                eprintln!("{line}");
+                crate::output::stderr(&format!("{line}\n"));
             } else {
                 bar.println(line);
             }
@@ -430,5 +444,8 @@ pub fn parse_split(s: &str) -> Result<[u32; 3]> {
     let [a, b, c] = parts[..] else {
         bail!("split `{s}` is not three numbers like 72/20/8");
     };
+    if a + b + c != 100 || a == 0 || b == 0 || c == 0 {
+        bail!("split `{s}` must be three parts of at least 1 adding up to 100");
+    }
     Ok([a, b, c])
 }

@@ -1,0 +1,175 @@
+//! What a command reads, and where it may write: an output never replaces an input.
+//!
+//! Every input file or directory is read through [`read`], [`read_to_string`] or announced
+//! with [`input`], which remembers it (its device and inode, and its canonical path). Every
+//! output is checked by [`output`] (files) or [`output_dir`] (directories) before it is
+//! written, and again by [`crate::atomic::write`] as it is written:
+//!
+//! - an output that is one of the command's inputs is refused;
+//! - an output that exists but is not a regular file (a directory, `/dev/null`, a device, a
+//!   fifo) is refused, since the rename that writes it would replace it;
+//! - an output whose directory does not exist is refused; an output directory is created only
+//!   when its parent exists.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use anyhow::{Context, Result, bail};
+
+/// One input: what identifies it on disk.
+struct Input {
+    id: Option<(u64, u64)>,
+    canonical: Option<PathBuf>,
+    shown: PathBuf,
+}
+
+static INPUTS: Mutex<Vec<Input>> = Mutex::new(Vec::new());
+
+#[cfg(unix)]
+fn id(meta: &std::fs::Metadata) -> Option<(u64, u64)> {
+    use std::os::unix::fs::MetadataExt;
+    Some((meta.dev(), meta.ino()))
+}
+
+#[cfg(not(unix))]
+fn id(_: &std::fs::Metadata) -> Option<(u64, u64)> {
+    None
+}
+
+/// Remembers `path` as an input of this command (a file or a directory of inputs).
+pub fn input(path: &Path) {
+    let meta = std::fs::metadata(path).ok();
+    let entry = Input {
+        id: meta.as_ref().and_then(id),
+        canonical: std::fs::canonicalize(path).ok(),
+        shown: path.to_owned(),
+    };
+    INPUTS.lock().unwrap_or_else(|e| e.into_inner()).push(entry);
+}
+
+/// Reads an input file whole; the error names it.
+pub fn read(path: &Path) -> Result<Vec<u8>> {
+    input(path);
+    if path.is_dir() {
+        bail!("{}: is a directory, not a file", path.display());
+    }
+    std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
+/// Reads an input text file whole; the error names it.
+pub fn read_to_string(path: &Path) -> Result<String> {
+    let bytes = read(path)?;
+    String::from_utf8(bytes).map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", path.display()))
+}
+
+/// The input that `path` is, if any.
+fn input_at(path: &Path) -> Option<PathBuf> {
+    let meta = std::fs::metadata(path).ok();
+    let (at, canonical) = (meta.as_ref().and_then(id), std::fs::canonicalize(path).ok());
+    let inputs = INPUTS.lock().unwrap_or_else(|e| e.into_inner());
+    inputs
+        .iter()
+        .find(|i| (at.is_some() && i.id == at) || (canonical.is_some() && i.canonical == canonical))
+        .map(|i| i.shown.clone())
+}
+
+/// Checks that the file `path` may be written (see the module docs).
+pub fn output(path: &Path) -> Result<()> {
+    let dir = crate::atomic::parent_dir(path);
+    if !dir.is_dir() {
+        bail!(
+            "cannot write {}: directory {} does not exist",
+            path.display(),
+            dir.display()
+        );
+    }
+    if let Some(input) = input_at(path) {
+        bail!(
+            "{}: is also an input ({}); write the output under another name",
+            path.display(),
+            input.display()
+        );
+    }
+    match std::fs::symlink_metadata(path) {
+        Ok(m) if m.file_type().is_symlink() => match std::fs::metadata(path) {
+            Ok(t) if !t.is_file() => bail!("{}: not a regular file", path.display()),
+            _ => Ok(()),
+        },
+        Ok(m) if !m.is_file() => bail!(
+            "{}: exists and is not a regular file; write to a file path",
+            path.display()
+        ),
+        _ => Ok(()),
+    }
+}
+
+/// Checks that the directory `path` may receive outputs: an existing directory that is no
+/// input, or a new one whose parent exists. Creates nothing.
+pub fn output_dir(path: &Path) -> Result<()> {
+    if let Some(input) = input_at(path) {
+        bail!(
+            "{}: is also an input ({}); write the outputs to another directory",
+            path.display(),
+            input.display()
+        );
+    }
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_dir() => Ok(()),
+        Ok(_) => bail!("{}: exists and is not a directory", path.display()),
+        Err(_) => {
+            let parent = crate::atomic::parent_dir(path);
+            if parent.is_dir() {
+                Ok(())
+            } else {
+                bail!(
+                    "cannot create {}: directory {} does not exist",
+                    path.display(),
+                    parent.display()
+                )
+            }
+        }
+    }
+}
+
+/// [`output_dir`], then creates the directory if needed (not its parents).
+pub fn create_output_dir(path: &Path) -> Result<()> {
+    output_dir(path)?;
+    match std::fs::create_dir(path) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && path.is_dir() => Ok(()),
+        Err(e) => Err(e).with_context(|| format!("cannot create {}", path.display())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn outputs_never_replace_inputs_or_non_files() {
+        let dir = std::env::temp_dir().join(format!("tg-paths-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let a = dir.join("a.csv");
+        std::fs::write(&a, "x").unwrap();
+        assert!(output(&a).is_ok(), "not an input yet");
+        read(&a).unwrap();
+        let e = output(&a).unwrap_err().to_string();
+        assert!(e.contains("is also an input"), "{e}");
+        // The same file by another spelling.
+        let other = dir.join(".").join("a.csv");
+        assert!(output(&other).is_err());
+        assert!(
+            output(&dir)
+                .unwrap_err()
+                .to_string()
+                .contains("not a regular file")
+        );
+        assert!(output(Path::new("/dev/null")).is_err());
+        assert!(output(&dir.join("missing/b.csv")).is_err());
+        assert!(output(&dir.join("b.csv")).is_ok());
+        assert!(output_dir(&dir.join("new")).is_ok());
+        assert!(output_dir(&dir.join("missing/new")).is_err());
+        assert!(output_dir(&a).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
