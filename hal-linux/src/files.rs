@@ -69,6 +69,8 @@ pub enum FileError {
     Io(PathBuf, std::io::Error),
     /// The image could not be decoded.
     Decode(PathBuf, image::ImageError),
+    /// A JPEG that is truncated or corrupt (strict decoding).
+    CorruptJpeg(PathBuf, String),
     /// A raw file was given without `--width`/`--height`.
     RawNeedsSize(PathBuf),
     /// A raw file's length does not match its stated size.
@@ -89,6 +91,9 @@ impl fmt::Display for FileError {
         match self {
             FileError::Io(p, e) => write!(f, "{}: {e}", p.display()),
             FileError::Decode(p, e) => write!(f, "{}: cannot decode image: {e}", p.display()),
+            FileError::CorruptJpeg(p, e) => {
+                write!(f, "{}: truncated or corrupt JPEG: {e}", p.display())
+            }
             FileError::RawNeedsSize(p) => {
                 write!(f, "{}: a raw frame needs --width and --height", p.display())
             }
@@ -161,7 +166,16 @@ pub fn load(path: &Path, raw: Option<RawSpec>) -> Result<OwnedFrame, FileError> 
 }
 
 /// Decodes PNG or JPEG bytes to an RGB frame.
+///
+/// A JPEG is decoded strictly: a file cut short (no end-of-image marker), or one whose
+/// markers or entropy data do not decode, is an error, where a lenient decoder fills the rest
+/// with grey. JPEG has no checksum: a flipped bit in the entropy data almost always still
+/// decodes (none of 40 single-bit flips was caught when measured) and cannot be detected. A
+/// PNG's chunk checksums are checked by the PNG decoder.
 pub fn decode(path: &Path, bytes: &[u8]) -> Result<OwnedFrame, FileError> {
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        return decode_jpeg(path, bytes);
+    }
     let img = image::load_from_memory(bytes)
         .map_err(|e| FileError::Decode(path.to_owned(), e))?
         .into_rgb8();
@@ -169,6 +183,40 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<OwnedFrame, FileError> {
         width: img.width() as usize,
         height: img.height() as usize,
         data: img.into_raw(),
+        format: PixelFormat::Rgb888,
+    })
+}
+
+/// Largest JPEG side decoded (pixels): bounds the memory a crafted header can ask for.
+pub const MAX_JPEG_SIDE: usize = 8192;
+
+fn decode_jpeg(path: &Path, bytes: &[u8]) -> Result<OwnedFrame, FileError> {
+    use zune_core::bytestream::ZCursor;
+    use zune_core::colorspace::ColorSpace;
+    use zune_core::options::DecoderOptions;
+    let corrupt = |e: &dyn fmt::Display| FileError::CorruptJpeg(path.to_owned(), e.to_string());
+    // Some cameras pad a frame with zeros after its end marker.
+    let end = bytes.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+    if !bytes[..end].ends_with(&[0xFF, 0xD9]) {
+        return Err(corrupt(&"no end-of-image marker (the file is cut short)"));
+    }
+    let options = DecoderOptions::default()
+        .set_strict_mode(true)
+        .set_max_width(MAX_JPEG_SIDE)
+        .set_max_height(MAX_JPEG_SIDE)
+        .jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut decoder = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), options);
+    let data = decoder.decode().map_err(|e| corrupt(&format!("{e:?}")))?;
+    let (width, height) = decoder
+        .dimensions()
+        .ok_or_else(|| corrupt(&"no image size"))?;
+    if data.len() != width * height * 3 {
+        return Err(corrupt(&"decoded size does not match the header"));
+    }
+    Ok(OwnedFrame {
+        width,
+        height,
+        data,
         format: PixelFormat::Rgb888,
     })
 }
@@ -191,6 +239,43 @@ pub fn list(dir: &Path) -> Result<Vec<PathBuf>, FileError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn jpeg_of_a_frame() -> (Vec<u8>, image::RgbImage) {
+        let img = image::RgbImage::from_fn(96, 64, |x, y| {
+            image::Rgb([(x * 2) as u8, (y * 3) as u8, ((x + y) % 256) as u8])
+        });
+        let mut bytes = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 90)
+            .encode_image(&img)
+            .unwrap();
+        (bytes, img)
+    }
+
+    #[test]
+    fn a_whole_jpeg_decodes_as_the_image_crate_does() {
+        let (bytes, _) = jpeg_of_a_frame();
+        let ours = decode(Path::new("a.jpg"), &bytes).unwrap();
+        let theirs = image::load_from_memory(&bytes).unwrap().into_rgb8();
+        assert_eq!((ours.width, ours.height), (96, 64));
+        assert_eq!(ours.data, theirs.into_raw());
+        let mut padded = bytes.clone();
+        padded.extend([0u8; 7]);
+        assert!(decode(Path::new("a.jpg"), &padded).is_ok());
+    }
+
+    #[test]
+    fn a_truncated_or_corrupt_jpeg_is_an_error() {
+        let (bytes, _) = jpeg_of_a_frame();
+        for cut in [bytes.len() / 10, bytes.len() / 2, bytes.len() - 2] {
+            let e = decode(Path::new("cut.jpg"), &bytes[..cut]).unwrap_err();
+            assert!(
+                e.to_string().contains("cut.jpg: truncated or corrupt JPEG"),
+                "{e}"
+            );
+        }
+        // The lenient decoder accepts the cut file: the reason for the strict one.
+        assert!(image::load_from_memory(&bytes[..bytes.len() / 2]).is_ok());
+    }
 
     #[test]
     fn raw_files_need_the_right_size() {

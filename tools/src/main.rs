@@ -989,6 +989,8 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => return usage_error(e),
     };
+    // One process, one command: an output may never be one of its inputs.
+    trajguide_tools::paths::track_inputs();
     if matches!(
         cli.command,
         Command::Train { .. } | Command::Dataset(DatasetCommand::Dagger { .. })

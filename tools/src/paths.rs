@@ -23,7 +23,13 @@ struct Input {
     shown: PathBuf,
 }
 
-static INPUTS: Mutex<Vec<Input>> = Mutex::new(Vec::new());
+static INPUTS: Mutex<Option<Vec<Input>>> = Mutex::new(None);
+
+/// Starts remembering inputs (see the module docs).
+pub fn track_inputs() {
+    let mut inputs = INPUTS.lock().unwrap_or_else(|e| e.into_inner());
+    inputs.get_or_insert_with(Vec::new);
+}
 
 #[cfg(unix)]
 fn id(meta: &std::fs::Metadata) -> Option<(u64, u64)> {
@@ -38,13 +44,17 @@ fn id(_: &std::fs::Metadata) -> Option<(u64, u64)> {
 
 /// Remembers `path` as an input of this command (a file or a directory of inputs).
 pub fn input(path: &Path) {
+    let mut inputs = INPUTS.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(inputs) = inputs.as_mut() else {
+        return;
+    };
     let meta = std::fs::metadata(path).ok();
     let entry = Input {
         id: meta.as_ref().and_then(id),
         canonical: std::fs::canonicalize(path).ok(),
         shown: path.to_owned(),
     };
-    INPUTS.lock().unwrap_or_else(|e| e.into_inner()).push(entry);
+    inputs.push(entry);
 }
 
 /// Reads an input file whole; the error names it.
@@ -68,6 +78,7 @@ fn input_at(path: &Path) -> Option<PathBuf> {
     let (at, canonical) = (meta.as_ref().and_then(id), std::fs::canonicalize(path).ok());
     let inputs = INPUTS.lock().unwrap_or_else(|e| e.into_inner());
     inputs
+        .as_ref()?
         .iter()
         .find(|i| (at.is_some() && i.id == at) || (canonical.is_some() && i.canonical == canonical))
         .map(|i| i.shown.clone())
@@ -147,6 +158,7 @@ mod tests {
 
     #[test]
     fn outputs_never_replace_inputs_or_non_files() {
+        track_inputs();
         let dir = std::env::temp_dir().join(format!("tg-paths-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let a = dir.join("a.csv");
