@@ -304,6 +304,19 @@ fn bad_files(dir: &Path, name: &str) -> Vec<String> {
     if matches!(ext, "json" | "csv" | "txt") {
         put(format!("wrong.{ext}"), b"[1, \"two\", {\"x\": null}]\n");
     }
+    if name == "r.json" {
+        // robot.json is strict at every level: unknown fields and wrong types are named.
+        for (file, text) in [
+            ("vmax.json", r#"{"vmax": 0.8}"#),
+            ("motr.json", r#"{"motr": {"left_channel": 2}}"#),
+            ("string.json", r#"{"v_max": "1"}"#),
+            ("linefield.json", r#"{"line": {"max_fil": 0.5}}"#),
+            ("negative.json", r#"{"w_max": -1}"#),
+            ("motorfield.json", r#"{"motor": {"watchdog": 300}}"#),
+        ] {
+            put(file.to_owned(), text.as_bytes());
+        }
+    }
     std::fs::create_dir_all(dir.join(format!("adir.{ext}"))).unwrap();
     out.push(format!("adir.{ext}"));
     out.push(format!("nowhere/none.{ext}"));

@@ -5,6 +5,7 @@
 pub mod interrupt;
 pub mod motor;
 pub mod settings;
+pub mod strict;
 pub mod teleop;
 
 use std::path::PathBuf;

@@ -88,6 +88,7 @@ pub fn parse(bytes: &[u8]) -> Result<(RobotConfig, MotorSettings)> {
         bail!("expected a JSON object");
     };
     let motor = object.remove("motor");
+    super::strict::check(object)?;
     // The core parses the rest (its own defaults and range checks).
     let robot = RobotConfig::from_json(&serde_json::to_vec(object)?).map_err(|e| anyhow!("{e}"))?;
     let motor = match motor {
