@@ -334,6 +334,10 @@ enum Command {
         /// Output model (.safetensors).
         #[arg(long)]
         output: PathBuf,
+        /// Continue a stopped run from OUTPUT.checkpoint (saved after every epoch), with the
+        /// same data and options; it ends with the same model as a run never stopped.
+        #[arg(long)]
+        resume: bool,
     },
     /// Datasets for training.
     #[command(subcommand)]
@@ -739,6 +743,7 @@ fn run(cli: Cli) -> Result<String> {
             patience,
             max_rows,
             output,
+            resume,
         } => train::run(&train::Options {
             arch: train::parse_arch(&arch)?,
             data,
@@ -751,6 +756,7 @@ fn run(cli: Cli) -> Result<String> {
             patience,
             max_rows,
             output,
+            resume,
         }),
         Command::Transfer {
             colors,

@@ -38,6 +38,7 @@ fn options(arch: Arch, epochs: usize, seed: u64) -> train::Options {
         patience: 100,
         max_rows: None,
         output: PathBuf::new(),
+        resume: false,
     }
 }
 
@@ -150,4 +151,102 @@ fn bad_options_are_errors() {
     assert!(e.unwrap().to_string().contains("too few rows"));
     assert!(train::parse_split("72/20").is_err());
     assert_eq!(train::parse_split("80/10/10").unwrap(), [80, 10, 10]);
+}
+
+/// The tensors of a safetensors file, by name.
+fn tensors(path: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let bytes = std::fs::read(path).unwrap();
+    let st = ::safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut v: Vec<(String, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, t)| (n, t.data().to_vec()))
+        .collect();
+    v.sort();
+    v
+}
+
+/// `train` killed after an epoch and run again with `--resume` ends with the same model, bit
+/// for bit, as a run that was never stopped.
+#[test]
+fn a_killed_run_resumes_to_the_same_model() {
+    use std::process::{Command, Stdio};
+    let dir = std::env::temp_dir().join(format!("tg-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let data =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/nn/data_small.csv");
+    let train = |out: &str, extra: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_trajguide"));
+        c.args(["train", "--data"])
+            .arg(&data)
+            .args([
+                "--epochs",
+                "8",
+                "--patience",
+                "100",
+                "--batch",
+                "4",
+                "--lr",
+                "3e-4",
+            ])
+            .args(["--seed", "3"])
+            .args(["--output", out])
+            .args(extra)
+            .current_dir(&dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null());
+        c
+    };
+    let whole = train("whole.safetensors", &[]).status().unwrap();
+    assert!(whole.success());
+    assert!(
+        !dir.join("whole.checkpoint").exists(),
+        "a finished run keeps its checkpoint"
+    );
+    // The model kept is the best epoch's: it must come after the kill for the test to mean
+    // anything (here the last).
+    let metrics = std::fs::read_to_string(dir.join("whole.metrics.json")).unwrap();
+    assert!(metrics.contains("\"best_epoch\": 8"), "{metrics}");
+
+    let mut child = train("cut.safetensors", &[]).spawn().unwrap();
+    let checkpoint = dir.join("cut.checkpoint");
+    let start = std::time::Instant::now();
+    while !checkpoint.exists() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "finished before the first checkpoint"
+        );
+        assert!(start.elapsed().as_secs() < 60, "no checkpoint after 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(
+        !dir.join("cut.safetensors").exists(),
+        "killed after it finished: no test"
+    );
+    let again = train("cut.safetensors", &[]).output().unwrap();
+    assert!(
+        !again.status.success(),
+        "a second run over a checkpoint must ask for --resume"
+    );
+    let resumed = train("cut.safetensors", &["--resume"]).status().unwrap();
+    assert!(resumed.success());
+    let (cut, whole) = (
+        tensors(&dir.join("cut.safetensors")),
+        tensors(&dir.join("whole.safetensors")),
+    );
+    let differ: Vec<&str> = cut
+        .iter()
+        .zip(&whole)
+        .filter(|(a, b)| a != b)
+        .map(|(a, _)| a.0.as_str())
+        .collect();
+    assert!(
+        differ.is_empty() && cut.len() == whole.len(),
+        "tensors differ: {differ:?}"
+    );
+    assert!(!checkpoint.exists());
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -329,6 +329,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             patience: o.patience,
             max_rows: None,
             output: safetensors.clone(),
+            resume: false,
         })?;
         let mut paths = Vec::new();
         for (precision, suffix) in [("f32", "f32"), ("i8", "i8")] {

@@ -40,6 +40,26 @@ impl Adam {
         }
     }
 
+    /// The moments and the step count, to save them.
+    pub fn state(&self) -> (&[Vec<f32>], &[Vec<f32>], i32) {
+        (&self.m, &self.v, self.step)
+    }
+
+    /// Resumes from a saved [`Adam::state`]; the moments must match the variables.
+    pub fn restore(&mut self, m: Vec<Vec<f32>>, v: Vec<Vec<f32>>, step: i32) -> Result<()> {
+        let fits = |x: &[Vec<f32>]| {
+            x.len() == self.vars.len()
+                && x.iter()
+                    .zip(&self.vars)
+                    .all(|(x, var)| x.len() == var.elem_count())
+        };
+        if !(fits(&m) && fits(&v)) {
+            candle_core::bail!("the saved optimiser state does not fit this network");
+        }
+        (self.m, self.v, self.step) = (m, v, step);
+        Ok(())
+    }
+
     /// One update from the gradients of `loss`.
     pub fn backward_step(&mut self, loss: &Tensor) -> Result<()> {
         let grads = loss.backward()?;

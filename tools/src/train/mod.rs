@@ -16,6 +16,7 @@
 
 pub mod adam;
 pub mod binary;
+pub mod checkpoint;
 pub mod net;
 pub mod pool;
 
@@ -83,8 +84,21 @@ pub struct Options {
     /// Use at most this many rows of the file (all when `None`).
     pub max_rows: Option<usize>,
     /// Model output (`.safetensors`); the loss curves (`.loss.csv`, `.loss.png`) and the test
-    /// metrics (`.metrics.json`) are written beside it.
+    /// metrics (`.metrics.json`) are written beside it, and during training the checkpoint
+    /// (`.checkpoint`, removed at the end).
     pub output: PathBuf,
+    /// Continue from the checkpoint a stopped run left (see [`checkpoint`]).
+    pub resume: bool,
+}
+
+/// Where [`fit_with`] saves a checkpoint after each epoch, and whether it starts from one.
+pub struct Plan {
+    /// The checkpoint file.
+    pub path: PathBuf,
+    /// What the run is trained with ([`checkpoint::fingerprint`]).
+    pub fingerprint: String,
+    /// Start from the checkpoint at `path`.
+    pub resume: bool,
 }
 
 /// One epoch's numbers.
@@ -138,6 +152,19 @@ pub fn fit(
     train: &Rows,
     val: &Rows,
     test: &Rows,
+    on_batch: impl FnMut(usize, usize, f64),
+    on_epoch: impl FnMut(usize, &Epoch),
+) -> Result<Trained> {
+    fit_with(o, None, train, val, test, on_batch, on_epoch)
+}
+
+/// [`fit`], saving a checkpoint after each epoch and perhaps starting from one (`plan`).
+pub fn fit_with(
+    o: &Options,
+    plan: Option<&Plan>,
+    train: &Rows,
+    val: &Rows,
+    test: &Rows,
     mut on_batch: impl FnMut(usize, usize, f64),
     mut on_epoch: impl FnMut(usize, &Epoch),
 ) -> Result<Trained> {
@@ -169,9 +196,34 @@ pub fn fit(
     );
     let mut history = Vec::new();
     let (mut best, mut best_loss, mut snapshot) = (0, f64::INFINITY, net.snapshot()?);
+    let mut first = 0;
+    if let Some(plan) = plan.filter(|p| p.resume) {
+        let saved = checkpoint::load(&plan.path, &plan.fingerprint, &dev)?;
+        net.restore(&saved.now)?;
+        net.set_rng_state(saved.rng);
+        let (m, v, step) = saved.adam;
+        opt.restore(m, v, step)?;
+        (best, best_loss, snapshot) = (saved.best.0, saved.best.1, saved.best_weights);
+        for (i, e) in saved.history.iter().enumerate() {
+            on_epoch(i, e);
+        }
+        history = saved.history;
+        first = saved.epochs;
+        if first > best + o.patience || first >= o.epochs {
+            bail!(
+                "{}: the run had already ended after {first} epochs; nothing to resume",
+                plan.path.display()
+            );
+        }
+    }
     let mut order: Vec<usize> = (0..train.len()).collect();
+    // Each epoch shuffles the order the last one left: a resumed run replays the shuffles of
+    // the epochs it skips.
+    for epoch in 0..first {
+        data::shuffle(&mut order, o.seed.wrapping_add(epoch as u64 + 1));
+    }
     let batches = train.len().div_ceil(o.batch);
-    for epoch in 0..o.epochs {
+    for epoch in first..o.epochs {
         let started = Instant::now();
         data::shuffle(&mut order, o.seed.wrapping_add(epoch as u64 + 1));
         let mut total = 0f64;
@@ -206,6 +258,19 @@ pub fn fit(
             (best, best_loss, snapshot) = (epoch, e.val_loss, net.snapshot()?);
         } else if epoch - best >= o.patience {
             break;
+        }
+        if let Some(plan) = plan {
+            let (m, v, step) = opt.state();
+            let state = checkpoint::State {
+                epochs: epoch + 1,
+                best: (best, best_loss),
+                history: history.clone(),
+                now: net.snapshot()?,
+                best_weights: snapshot.clone(),
+                adam: (m.to_vec(), v.to_vec(), step),
+                rng: net.rng_state(),
+            };
+            checkpoint::save(&plan.path, &state, &plan.fingerprint)?;
         }
     }
     net.restore(&snapshot)?;
@@ -311,14 +376,30 @@ pub fn run(o: &Options) -> Result<String> {
     }
     let mut rows = data::read(&o.data, 1024)?;
     // Every output is checked before the first epoch, not found unwritable after the last.
+    let saved = beside(&o.output, "checkpoint");
     for out in [
         o.output.clone(),
         beside(&o.output, "loss.csv"),
         beside(&o.output, "loss.png"),
         beside(&o.output, "metrics.json"),
+        saved.clone(),
     ] {
         crate::paths::output(&out)?;
     }
+    if o.resume && !saved.is_file() {
+        bail!("--resume: no checkpoint {} to resume from", saved.display());
+    }
+    if !o.resume && saved.exists() {
+        bail!(
+            "{} is left from a stopped run: add --resume to continue it, or remove it",
+            saved.display()
+        );
+    }
+    let plan = Plan {
+        path: saved,
+        fingerprint: checkpoint::fingerprint(o, &std::fs::read(&o.data)?),
+        resume: o.resume,
+    };
     if let Some(n) = o.max_rows {
         rows = rows.select(&(0..n.min(rows.len())).collect::<Vec<_>>());
     }
@@ -331,8 +412,9 @@ pub fn run(o: &Options) -> Result<String> {
     let bar = crate::progress::bar(train.len().div_ceil(o.batch.max(1)) as u64, "epoch 1");
     let started = Instant::now();
     let epochs = o.epochs;
-    let t = fit(
+    let t = fit_with(
         o,
+        Some(&plan),
         &train,
         &val,
         &test,
@@ -401,6 +483,8 @@ pub fn run(o: &Options) -> Result<String> {
         &beside(&o.output, "metrics.json"),
         serde_json::to_string_pretty(&metrics)?.as_bytes(),
     )?;
+    // Finished: the checkpoint has done its job.
+    let _ = std::fs::remove_file(&plan.path);
     let mut s = String::new();
     writeln!(
         s,

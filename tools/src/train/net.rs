@@ -285,6 +285,16 @@ impl Net {
         Ok(v)
     }
 
+    /// The dropout generator's state (see [`Net::set_rng_state`]).
+    pub fn rng_state(&self) -> u64 {
+        self.rng.state()
+    }
+
+    /// Resumes the dropout generator from [`Net::rng_state`].
+    pub fn set_rng_state(&mut self, state: u64) {
+        self.rng = Rng::from_state(state);
+    }
+
     /// Restores a [`Net::snapshot`].
     pub fn restore(&mut self, snap: &[Tensor]) -> Result<()> {
         let vars = self.vars();
