@@ -907,3 +907,21 @@ fn dagger_refuses_bad_input_with_one_error_line() {
         &d,
     );
 }
+
+/// A very tall frame gives stage pictures of bounded size: the overview is capped in height
+/// (it used to scale the square grid picture to the frame's height, quadratic in memory).
+#[test]
+fn stage_pictures_of_a_tall_frame_stay_small() {
+    let d = scratch("tall");
+    let frame = image::RgbImage::from_fn(32, 8000, |x, y| {
+        image::Rgb([(x * 7 + y * 3) as u8, 200, (y % 256) as u8])
+    });
+    frame.save(d.join("tall.png")).unwrap();
+    let o = trajguide(
+        &["preprocess", "--input", "tall.png", "--stages", "st"],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let overview = image::open(d.join("st/tall_overview.png")).unwrap();
+    assert!(overview.height() <= 960 + 16, "overview {}x{}", overview.width(), overview.height());
+}

@@ -288,7 +288,9 @@ fn write_stages(
     save(&pictures::stage_image(&s.hsv, true), "3_hsv")?;
     save(&mask, "4_mask")?;
     save(&grid, "5_grid")?;
-    let height = (s.rgb.height as u32).max(240);
+    // The square grid picture is scaled to this height too: capped, so a tall frame cannot make
+    // the overview quadratically large.
+    let height = (s.rgb.height as u32).clamp(240, 960);
     save(
         &pictures::side_by_side(&[rgb, mask, grid], height),
         "overview",
