@@ -917,11 +917,65 @@ fn stage_pictures_of_a_tall_frame_stay_small() {
         image::Rgb([(x * 7 + y * 3) as u8, 200, (y % 256) as u8])
     });
     frame.save(d.join("tall.png")).unwrap();
-    let o = trajguide(
-        &["preprocess", "--input", "tall.png", "--stages", "st"],
-        &d,
-    );
+    let o = trajguide(&["preprocess", "--input", "tall.png", "--stages", "st"], &d);
     assert!(o.status.success(), "{}", stderr(&o));
     let overview = image::open(d.join("st/tall_overview.png")).unwrap();
-    assert!(overview.height() <= 960 + 16, "overview {}x{}", overview.width(), overview.height());
+    assert!(
+        overview.height() <= 960 + 16,
+        "overview {}x{}",
+        overview.width(),
+        overview.height()
+    );
+}
+
+/// `convert` refuses a source model nothing could use, and writes nothing: a NaN weight, a
+/// negative BatchNorm variance.
+#[test]
+fn convert_refuses_models_with_unusable_weights() {
+    let d = scratch("convert-bad");
+    let source = std::fs::read(fixtures().join("nn/mlp.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&source).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&source).unwrap();
+    let with = |name: &str, value: f32, file: &str| {
+        let mut tensors: Vec<(String, Vec<usize>, Vec<u8>)> = st
+            .tensors()
+            .into_iter()
+            .map(|(n, t)| (n, t.shape().to_vec(), t.data().to_vec()))
+            .collect();
+        let t = tensors.iter_mut().find(|t| t.0 == name).unwrap();
+        t.2[..4].copy_from_slice(&value.to_le_bytes());
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
+            .iter()
+            .map(|(n, s, b)| {
+                let v = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b);
+                (n.clone(), v.unwrap())
+            })
+            .collect();
+        let bytes = safetensors::serialize(views, meta.metadata().clone()).unwrap();
+        std::fs::write(d.join(file), bytes).unwrap();
+    };
+    with("dense_1.kernel", f32::NAN, "nan.safetensors");
+    with("bn_0.moving_variance", -1.0, "negvar.safetensors");
+    let nan = [
+        "convert",
+        "--input",
+        "nan.safetensors",
+        "--output",
+        "out.tgm",
+    ];
+    let negvar = [
+        "convert",
+        "--input",
+        "negvar.safetensors",
+        "--output",
+        "out.tgm",
+    ];
+    assert_one_error_line(
+        &[
+            (&nan[..], "is not finite"),
+            (&negvar[..], "is not positive"),
+        ],
+        &d,
+    );
+    assert!(!d.join("out.tgm").exists());
 }
