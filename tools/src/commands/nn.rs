@@ -119,7 +119,7 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
     let model = Model::parse(&file).map_err(err)?;
     let check = self_check(&model)?;
     // The engines differ only in summation order: far below this on any sound model.
-    if !(check <= SELF_CHECK_TOLERANCE) {
+    if check.is_nan() || check > SELF_CHECK_TOLERANCE {
         bail!(
             "{}: the fast and naive engines differ by {check:.2e} (more than \
              {SELF_CHECK_TOLERANCE:.0e}) on this model; nothing written",

@@ -162,7 +162,10 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
                         shape.1
                     );
                 }
-                if let Some(j) = (0..n).find(|&j| !(variance[j] as f64 + *epsilon as f64 > 0.0)) {
+                if let Some(j) = (0..n).find(|&j| {
+                    let v = variance[j] as f64 + *epsilon as f64;
+                    v.is_nan() || v <= 0.0
+                }) {
                     bail!(
                         "{what}: variance {} plus epsilon {epsilon} of feature {j} is not positive",
                         variance[j]
