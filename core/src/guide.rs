@@ -112,6 +112,13 @@ pub struct Guide<S, const MAX_W: usize = 640, const MAX_COLORS: usize = 1, const
     safety: Safety,
     last_frame: Option<Instant>,
     last_step: Option<Instant>,
+    /// When the shaper's output last went to the wheels; `None` while they stand (after a
+    /// stop, a fault, a freeze, or before the first command), so the next command ramps up
+    /// from zero as at start-up.
+    last_command: Option<Instant>,
+    /// A step later than this after the previous one (s) is a freeze: the drive's watchdog
+    /// has stopped the motors meanwhile.
+    watchdog_s: Option<f32>,
     line_visible: bool,
     /// +1 when the line was last steered towards on the left, -1 on the right.
     last_side: f32,
@@ -141,6 +148,8 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             safety: Safety::new(robot.hold_s, robot.stale_s).with_search(robot.search_duration_s()),
             last_frame: None,
             last_step: None,
+            last_command: None,
+            watchdog_s: None,
             line_visible: false,
             last_side: 1.0,
             target: WheelSpeeds::ZERO,
@@ -154,6 +163,22 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         self
     }
 
+    /// The drive's own watchdog, seconds (the Roboteq's `^RWD`): a step that comes more than
+    /// this after the previous one finds the motors stopped by it, so the wheels restart from
+    /// zero, ramped, rather than at the speed they had before the freeze. Default: none.
+    pub fn with_drive_watchdog(mut self, period_s: f32) -> Self {
+        self.watchdog_s = (period_s.is_finite() && period_s > 0.0).then_some(period_s);
+        self
+    }
+
+    /// Forgets the wheels' speed: the next command ramps up from zero, as at start-up. For a
+    /// caller that knows the motors were stopped behind the guide's back (a controller set up
+    /// again); stops, faults and freezes the guide sees itself do this already.
+    pub fn restart_from_standstill(&mut self) {
+        self.shaper.halt();
+        self.last_command = None;
+    }
+
     /// The steering policy.
     pub fn steering(&mut self) -> &mut S {
         &mut self.steer
@@ -164,9 +189,11 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         self.safety.state()
     }
 
-    /// Clears a latched drive or camera fault; the guide resumes when the line is seen.
+    /// Clears a latched drive or camera fault; the guide resumes when the line is seen, from
+    /// standstill ([`Guide::restart_from_standstill`]).
     pub fn clear_fault(&mut self) {
         self.safety.clear_fault();
+        self.restart_from_standstill();
     }
 
     /// One iteration of the loop at time `now`.
@@ -229,8 +256,17 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             Err(nb::Error::WouldBlock) => {}
             Err(nb::Error::Other(e)) => fault = Some(Reason::Camera(e.kind())),
         }
-        let dt = self.last_step.map_or(0.0, |t| now.seconds_since(t));
+        let frozen = match (self.last_step, self.watchdog_s) {
+            (Some(t), Some(limit)) => now.seconds_since(t) > limit,
+            _ => false,
+        };
+        if frozen {
+            self.restart_from_standstill();
+        }
         self.last_step = Some(now);
+        // The acceleration limit counts from the last command the wheels got: from a
+        // standstill the first command is the shaper's start (zero), as at start-up.
+        let dt = self.last_command.map_or(0.0, |t| now.seconds_since(t));
         let inputs = Inputs {
             last_frame: self.last_frame,
             line_visible: self.line_visible,
@@ -242,8 +278,10 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         let (mut action, mut transition) = self.safety.update(now, inputs);
         let mut command = self.command(action, direction, dt);
         let result = if action == Action::Stop {
+            self.last_command = None;
             drive.stop()
         } else {
+            self.last_command = Some(now);
             drive.set_wheels(command)
         };
         if let Err(e) = result {
@@ -254,7 +292,8 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             let (a, t) = self.safety.update(now, inputs);
             action = a;
             transition = t.or(transition);
-            command = self.shaper.halt();
+            self.restart_from_standstill();
+            command = WheelSpeeds::ZERO;
             // Best effort: the drive just failed, but try to stop it anyway.
             let _ = drive.stop();
         }

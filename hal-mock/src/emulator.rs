@@ -15,8 +15,15 @@
 //!   `!M a b`, `!MS ch`; `!EX` forces both to 0 (commands are still accepted, and remembered)
 //!   until `!MG`;
 //! - `^RWD ms`: when no `!` command arrived for `ms`, both speeds drop to 0;
-//! - queries `?S`, `?A`, `?V`, `?T`, `?FF` (with or without a channel) and `~MXRPM`; the
-//!   encoders report the commanded speed exactly.
+//! - queries `?S`, `?A`, `?V`, `?T`, `?FF` (with or without a channel), `~MXRPM` and `~RWD`;
+//!   the encoders report the commanded speed exactly.
+//!
+//! A noisy line, for tests of the driver's resynchronisation: [`Emulator::garble_next`] and
+//! [`Emulator::garble_every`] spoil whole reply lines (a noise byte and `#` before the
+//! answer, so no parser takes it), counted in [`Emulator::garbled_replies`];
+//! [`Emulator::inject_noise`] puts given bytes before the next answer.
+//! [`Emulator::commands_received`] counts the lines received by command, to check what the
+//! driver asked and how often.
 //!
 //! It never panics on input: an overlong line is dropped whole and counted as garbage.
 
@@ -55,8 +62,16 @@ pub struct Emulator {
     garbage: usize,
     accepted: usize,
     noise: Vec<u8>,
+    garble_next: usize,
+    garble_every: usize,
+    replies: usize,
+    garbled: usize,
+    received: Vec<(String, usize)>,
     history: Vec<[i32; 2]>,
 }
+
+/// What a garbled reply line starts with (then the answer itself).
+pub const GARBLE: &[u8] = b"\x7f#";
 
 /// Most entries [`Emulator::history`] keeps (the oldest are dropped beyond).
 pub const HISTORY: usize = 100_000;
@@ -89,6 +104,11 @@ impl Emulator {
             garbage: 0,
             accepted: 0,
             noise: Vec::new(),
+            garble_next: 0,
+            garble_every: 0,
+            replies: 0,
+            garbled: 0,
+            received: Vec::new(),
             history: Vec::new(),
         }
     }
@@ -138,6 +158,36 @@ impl Emulator {
     /// Bytes put before the next answer (noise on the line, for tests of garbled replies).
     pub fn inject_noise(&mut self, bytes: &[u8]) {
         self.noise.extend_from_slice(bytes);
+    }
+
+    /// The next `n` reply lines arrive garbled ([`GARBLE`] before each).
+    pub fn garble_next(&mut self, n: usize) {
+        self.garble_next = n;
+    }
+
+    /// From now on every `n`th reply line (counted since power-up) arrives garbled; 0 stops.
+    pub fn garble_every(&mut self, n: usize) {
+        self.garble_every = n;
+    }
+
+    /// Reply lines sent garbled so far.
+    pub fn garbled_replies(&self) -> usize {
+        self.garbled
+    }
+
+    /// Lines received whose command (the text before the first space, any case) is `head`,
+    /// e.g. `"?FF"`, `"^RWD"`, `"!S"`; malformed lines are counted by their first word too.
+    pub fn commands_received(&self, head: &str) -> usize {
+        let head = head.to_ascii_uppercase();
+        self.received
+            .iter()
+            .find(|(h, _)| *h == head)
+            .map_or(0, |&(_, n)| n)
+    }
+
+    /// The clock, as last moved by [`Emulator::tick`].
+    pub fn now(&self) -> Instant {
+        self.now
     }
 
     /// The effective speeds, RPM, of channels 1 and 2 (0 during an emergency stop).
@@ -214,11 +264,33 @@ impl Emulator {
 
     fn answer(&mut self, out: &mut Vec<u8>, text: &[u8]) {
         out.append(&mut self.noise);
+        self.replies += 1;
+        let periodic = self.garble_every > 0 && self.replies.is_multiple_of(self.garble_every);
+        if self.garble_next > 0 || periodic {
+            self.garble_next = self.garble_next.saturating_sub(1);
+            self.garbled += 1;
+            out.extend_from_slice(GARBLE);
+        }
         out.extend_from_slice(text);
         out.push(b'\r');
     }
 
+    fn count_received(&mut self, line: &[u8]) {
+        let text = String::from_utf8_lossy(line);
+        let head = text
+            .trim()
+            .split(' ')
+            .next()
+            .unwrap_or("")
+            .to_ascii_uppercase();
+        match self.received.iter_mut().find(|(h, _)| *h == head) {
+            Some((_, n)) => *n += 1,
+            None => self.received.push((head, 1)),
+        }
+    }
+
     fn execute(&mut self, line: &[u8], out: &mut Vec<u8>) {
+        self.count_received(line);
         let reply = std::str::from_utf8(line)
             .ok()
             .and_then(|text| self.interpret(text.trim()));
@@ -323,6 +395,7 @@ impl Emulator {
             ("?", "T") => self.temperatures.iter().map(|&v| v.into()).collect(),
             ("?", "FF") => vec![self.faults.into()],
             ("~", "MXRPM") => self.max_rpm.iter().map(|&v| v.into()).collect(),
+            ("~", "RWD") => vec![self.watchdog_ms.into()],
             _ => return None,
         };
         let values = match args {
@@ -549,5 +622,24 @@ mod tests {
         });
         e.inject_noise(b"#~");
         assert_eq!(e.feed(b"?FF\r"), b"#~FF=9\r");
+        e.feed(b"^RWD 300\r");
+        assert_eq!(e.feed(b"~RWD\r"), b"RWD=300\r");
+    }
+
+    #[test]
+    fn garbles_replies_on_request_and_counts_commands() {
+        let mut e = Emulator::new();
+        e.feed(b"^ECHOF 1\r");
+        e.garble_next(2);
+        assert_eq!(e.feed(b"!S 1 5\r?FF\r?ff\r"), b"\x7f#+\r\x7f#FF=0\rFF=0\r");
+        assert_eq!(e.garbled_replies(), 2);
+        // Replies so far: 4 (with ^ECHOF's); every 3rd from now: the 6th.
+        e.garble_every(3);
+        assert_eq!(e.feed(b"?FF\r?FF\r?FF\r"), b"FF=0\r\x7f#FF=0\rFF=0\r");
+        assert_eq!(e.garbled_replies(), 3);
+        assert_eq!(e.commands_received("?FF"), 5);
+        assert_eq!(e.commands_received("!s"), 1);
+        assert_eq!(e.commands_received("^ECHOF"), 1);
+        assert_eq!(e.commands_received("!G"), 0);
     }
 }

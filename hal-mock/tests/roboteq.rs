@@ -5,8 +5,8 @@ use embedded_hal_nb::serial::ErrorKind as SerialKind;
 use proptest::prelude::*;
 use trajguide_core::hal::{Drive, Error as _, ErrorKind, Instant, WheelSpeeds};
 use trajguide_core::roboteq::{
-    Channel, Command, Config, Error, FaultFlags, MaxRpm, MotorAmps, Query, ReplyError, Response,
-    Roboteq, Voltages, WheelCommand, parse_line,
+    BadReply, Channel, Command, Config, Error, FaultFlags, MaxRpm, MotorAmps, Query, ReplyError,
+    Response, Roboteq, Voltages, WheelCommand, parse_line,
 };
 use trajguide_hal_mock::ScriptedSerial;
 
@@ -274,6 +274,7 @@ fn query_bytes() {
         (Query::Temperatures, b"?T\r"),
         (Query::Faults, b"?FF\r"),
         (Query::MaxRpm, b"~MXRPM\r"),
+        (Query::Watchdog, b"~RWD\r"),
     ];
     for (query, bytes) in cases {
         assert_eq!(Command::Query(query).encode().as_bytes(), bytes);
@@ -361,7 +362,9 @@ fn answers_that_do_not_fit_the_query_are_unexpected() {
             Err(Error::Unexpected(Command::Query(query))),
             "{reply:?}"
         );
-        assert!(d.is_idle());
+        // Out of step: the driver resynchronises with `~RWD`.
+        assert_eq!(d.outstanding(), 1);
+        assert!(d.serial().written().ends_with(b"~RWD\r"));
     }
     // Values to a command, an echo of another command.
     let mut port = ScriptedSerial::new();
@@ -371,8 +374,9 @@ fn answers_that_do_not_fit_the_query_are_unexpected() {
     let e = one(&mut d, at(1)).unwrap_err();
     assert_eq!(e, Error::Unexpected(Command::Stop(Channel::One)));
     assert_eq!(e.kind(), ErrorKind::Protocol);
-    // After a lost sync the second reply is not waited for.
-    assert!(d.is_idle());
+    // After a lost sync the second reply is not waited for: `~RWD` is.
+    assert_eq!(d.outstanding(), 1);
+    assert!(d.serial().written().ends_with(b"!MS 2\r~RWD\r"));
     let (r, _) = ask(Config::default(), Query::Speeds, b"!G 1 5\rS=1:2\r");
     assert_eq!(r, Err(Error::Unexpected(speeds)));
 }
@@ -467,7 +471,8 @@ fn cut_off_reply_is_truncated_at_the_deadline() {
     let e = one(&mut d, at(50)).unwrap_err();
     assert_eq!(e, Error::Truncated(q));
     assert_eq!(e.kind(), ErrorKind::Timeout);
-    assert!(d.is_idle());
+    assert_eq!(d.outstanding(), 1, "resynchronising");
+    assert_eq!(d.serial().written(), b"?S\r~RWD\r");
 }
 
 #[test]
@@ -479,6 +484,8 @@ fn missing_reply_times_out_and_a_late_one_is_dropped() {
     port.after_write(b"?FF\r")
         .would_block(3)
         .bytes(b"FF=0\r")
+        .after_write(b"~RWD\r")
+        .bytes(b"RWD=500\r")
         .after_write(b"?S\r")
         .bytes(b"S=4:5\r");
     let mut d = driver(port, config);
@@ -494,10 +501,49 @@ fn missing_reply_times_out_and_a_late_one_is_dropped() {
         e.to_string(),
         "motor controller did not answer `?FF` in time"
     );
-    // The late `FF=0` is in the port when ?S is sent; it is not taken as the answer to ?S.
+    // The driver resynchronises: `~RWD`, and ?S queued behind it. The late `FF=0` arrives
+    // before `RWD=500`, so it is dropped, not taken as the answer to ?S.
     d.query(Query::Speeds, at(30)).unwrap();
-    assert_eq!(one(&mut d, at(31)), Ok(Response::Speeds(wheels(4.0, 5.0))));
+    assert_eq!(d.serial().written(), b"?FF\r~RWD\r?S\r");
+    assert_eq!(
+        drain(&mut d, at(31)),
+        vec![
+            Ok(Response::Watchdog(500)),
+            Ok(Response::Speeds(wheels(4.0, 5.0)))
+        ]
+    );
     assert_eq!(d.telemetry().faults, None);
+    assert!(d.is_idle());
+}
+
+#[test]
+fn a_resynchronisation_drops_every_line_before_its_answer() {
+    let mut port = ScriptedSerial::new();
+    // `-` to a query is out of step; the replies to the two `!S` that follow, and noise, come
+    // before the answer to `~RWD`.
+    port.after_write(b"?FF\r")
+        .bytes(b"+\r")
+        .after_write(b"~RWD\r")
+        .bytes(b"+\r+\r\x7f#junk\rFF=0\r")
+        .would_block(1)
+        .bytes(b"RWD=500\r+\r");
+    let mut d = driver(port, Config::default());
+    d.query(Query::Faults, T0).unwrap();
+    assert_eq!(
+        drain(&mut d, at(1)),
+        vec![Err(Error::Unexpected(Command::Query(Query::Faults)))]
+    );
+    // Queued while resynchronising: it goes out behind `~RWD`, and its `+` is matched.
+    d.send(Command::Stop(Channel::One), at(2)).unwrap();
+    assert_eq!(d.serial().written(), b"?FF\r~RWD\r!MS 1\r");
+    assert_eq!(
+        drain(&mut d, at(3)),
+        vec![
+            Ok(Response::Watchdog(500)),
+            Ok(Response::Accepted(Command::Stop(Channel::One)))
+        ]
+    );
+    assert!(d.is_idle());
 }
 
 // --- serial port errors, back-pressure, capacity ---------------------------------------------
@@ -555,9 +601,15 @@ fn busy_when_replies_pile_up_but_stop_always_goes_out() {
     assert_eq!(d.set_wheels(wheels(1.0, 1.0), T0), Err(Error::Busy));
     assert_eq!(d.query(Query::Faults, T0), Err(Error::Busy));
     assert_eq!(d.serial().written().len(), before);
+    // The stop gives up on the outstanding replies, which are still coming: it goes out
+    // behind a resynchronisation.
     d.stop_all(T0).unwrap();
-    assert!(d.serial().written().ends_with(b"!S 2 1\r!MS 1\r!MS 2\r"));
-    assert_eq!(d.outstanding(), 2);
+    assert!(
+        d.serial()
+            .written()
+            .ends_with(b"!S 2 1\r~RWD\r!MS 1\r!MS 2\r")
+    );
+    assert_eq!(d.outstanding(), 3);
 }
 
 // --- as the guide's Drive --------------------------------------------------------------------
@@ -585,16 +637,107 @@ fn drive_collects_the_previous_cycles_replies() {
 }
 
 #[test]
-fn drive_reports_a_timeout_then_still_stops() {
+fn a_silent_controller_is_unreliable_after_three_timeouts_then_still_stops() {
     let mut d = driver(ScriptedSerial::new(), Config::default());
-    d.at(T0).set_wheels(wheels(5.0, 5.0)).unwrap();
-    // Within the 50 ms timeout the missing replies are not an error yet.
-    d.at(at(33)).set_wheels(wheels(5.0, 5.0)).unwrap();
-    let e = d.at(at(66)).set_wheels(wheels(5.0, 5.0)).unwrap_err();
-    assert_eq!(e, Error::Timeout(speed(Channel::One, 5)));
-    assert_eq!(e.kind(), ErrorKind::Timeout);
-    assert_eq!(d.at(at(66)).stop(), Ok(()));
-    assert!(d.serial().written().ends_with(b"!S 2 5\r!MS 1\r!MS 2\r"));
+    // One cycle every 33 ms. The first timeout (the first `!S`, sent at 0) is seen at 66 and
+    // survived: the driver resynchronises with `~RWD`, which times out at 116 (seen at 132)
+    // and again at 182 (seen at 198): three bad replies within 1 s.
+    let mut failed = None;
+    for k in 0..10 {
+        if let Err(e) = d.at(at(33 * k)).set_wheels(wheels(5.0, 5.0)) {
+            failed = Some((33 * k, e));
+            break;
+        }
+    }
+    let (t, e) = failed.expect("never failed");
+    assert_eq!(t, 198);
+    let sync = Command::Query(Query::Watchdog);
+    assert_eq!(
+        e,
+        Error::Unreliable {
+            count: 3,
+            window_ms: 1000,
+            last: BadReply::Timeout(sync)
+        }
+    );
+    assert_eq!(e.kind(), ErrorKind::Protocol);
+    assert_eq!(
+        e.to_string(),
+        "3 bad replies from the motor controller within 1000 ms, the last: motor controller \
+         did not answer `~RWD` in time"
+    );
+    assert_eq!(d.bad_replies(), 3);
+    assert_eq!(d.at(at(198)).stop(), Ok(()));
+    assert!(d.serial().written().ends_with(b"!MS 1\r!MS 2\r"));
+}
+
+#[test]
+fn drive_survives_a_garbled_reply_and_stays_in_step() {
+    let mut port = ScriptedSerial::new();
+    port.after_write(b"!S 2 20\r")
+        .bytes(b"\x7f#+\r+\r")
+        .after_write(b"!S 2 21\r")
+        .bytes(b"+\r+\r");
+    let mut d = driver(port, Config::default());
+    d.at(T0).set_wheels(wheels(10.0, 20.0)).unwrap();
+    d.at(at(33)).set_wheels(wheels(10.0, 21.0)).unwrap();
+    assert_eq!(d.bad_replies(), 1);
+    assert_eq!(
+        d.last_bad_reply(),
+        Some(BadReply::Reply(
+            speed(Channel::One, 10),
+            ReplyError::Unrecognised
+        ))
+    );
+    // The garbled line answered its own command: the second reply still matched, and no
+    // resynchronisation was needed.
+    d.at(at(66)).set_wheels(wheels(10.0, 22.0)).unwrap();
+    assert_eq!(d.bad_replies(), 1);
+    assert_eq!(d.outstanding(), 2);
+    assert!(!d.serial().written().windows(4).any(|w| w == b"~RWD"));
+}
+
+#[test]
+fn three_garbled_replies_in_a_row_are_unreliable() {
+    let mut port = ScriptedSerial::new();
+    port.after_write(b"!S 2 20\r")
+        .bytes(b"\x7f#+\r\x7f#+\r")
+        .after_write(b"!S 2 21\r")
+        .bytes(b"\x7f#+\r+\r");
+    let mut config = Config::default();
+    config.bad_reply_window_ms = 100;
+    let mut d = driver(port, config);
+    d.at(T0).set_wheels(wheels(10.0, 20.0)).unwrap();
+    d.at(at(33)).set_wheels(wheels(10.0, 21.0)).unwrap();
+    assert_eq!(d.bad_replies(), 2);
+    let e = d.at(at(66)).set_wheels(wheels(10.0, 22.0)).unwrap_err();
+    assert_eq!(
+        e,
+        Error::Unreliable {
+            count: 3,
+            window_ms: 100,
+            last: BadReply::Reply(speed(Channel::One, 10), ReplyError::Unrecognised)
+        }
+    );
+}
+
+#[test]
+fn bad_replies_further_apart_than_the_window_are_survived() {
+    let mut config = Config::default();
+    config.bad_reply_window_ms = 100;
+    let mut port = ScriptedSerial::new();
+    for k in 0..6 {
+        // Cycle k sends `!S 2 <k>`: its first reply garbled, the second fine.
+        let trigger = format!("!S 2 {k}\r");
+        port.after_write(trigger.as_bytes()).bytes(b"\x7f#+\r+\r");
+    }
+    let mut d = driver(port, config);
+    // One bad reply every 60 ms: at most two within any 100 ms.
+    for k in 0..7u64 {
+        let r = d.at(at(60 * k)).set_wheels(wheels(1.0, k as f32));
+        assert_eq!(r, Ok(()), "cycle {k}");
+    }
+    assert_eq!(d.bad_replies(), 6);
 }
 
 #[test]
@@ -726,14 +869,23 @@ proptest! {
         let mut d = driver(port, Config::default());
         d.send(command, T0).unwrap();
         let mut outcomes = Vec::new();
-        for t in 0..60 {
+        for t in 0..=50 {
             match d.poll(at(t)) {
                 Ok(r) => outcomes.push(Ok(r)),
                 Err(nb::Error::Other(e)) => outcomes.push(Err(e)),
                 Err(nb::Error::WouldBlock) => {}
             }
         }
-        prop_assert!(d.is_idle());
+        // Settled: idle, or resynchronising (only `~RWD` outstanding, perhaps timed out too).
+        prop_assert!(d.outstanding() <= 1);
+        if !d.is_idle() {
+            prop_assert!(d.serial().written().ends_with(b"~RWD\r"));
+        }
+        // A resynchronisation's own `~RWD` may time out (or be cut off) by then too.
+        let sync = Command::Query(Query::Watchdog);
+        outcomes.retain(|o| {
+            !matches!(o, Err(Error::Timeout(c) | Error::Truncated(c)) if *c == sync)
+        });
         prop_assert_eq!(outcomes.len(), 1, "{:?}", outcomes);
         if let Ok(r) = outcomes[0] {
             // Success needs the bytes of a complete line.

@@ -275,3 +275,50 @@ fn lost_line_search_turns_towards_the_last_side_and_is_bounded() {
     // Off by default: the robot holds, then slows down, and never turns on its own.
     assert_eq!(RobotConfig::default().search_duration_s(), 0.0);
 }
+
+/// The first non-zero left-wheel command of `commands`.
+fn first_moving(commands: &[f32]) -> f32 {
+    commands.iter().copied().find(|&c| c != 0.0).unwrap_or(0.0)
+}
+
+#[test]
+fn after_a_fault_and_a_long_wait_the_wheels_ramp_up_from_zero() {
+    let mut r = Rig::new();
+    let start: Vec<f32> = (0..20).map(|_| r.step(Some(28)).command.left_rpm).collect();
+    let ramp_step = first_moving(&start);
+    assert!(ramp_step > 0.0 && ramp_step <= 12.0 + 1e-3, "{start:?}");
+    assert!(start[19] > 30.0, "up to speed: {start:?}");
+    // The drive fails (a port that went away); the caller waits 3 s for it, sets the
+    // controller up again and clears the fault.
+    r.drive.fail_on = vec![(r.drive.calls.len(), ErrorKind::Disconnected)];
+    assert_eq!(r.step(Some(28)).command.left_rpm, 0.0);
+    r.clock.advance_ms(3000);
+    r.guide.clear_fault();
+    let again: Vec<f32> = (0..5).map(|_| r.step(Some(28)).command.left_rpm).collect();
+    assert!(
+        first_moving(&again) <= ramp_step + 1e-3,
+        "{again:?} vs {ramp_step}"
+    );
+    assert_eq!(again[0], 0.0, "{again:?}");
+}
+
+#[test]
+fn a_step_later_than_the_drive_watchdog_restarts_from_zero() {
+    let mut r = Rig::new();
+    r.guide = guide().with_drive_watchdog(0.5);
+    let start: Vec<f32> = (0..20).map(|_| r.step(Some(28)).command.left_rpm).collect();
+    let ramp_step = first_moving(&start);
+    assert!(start[19] > 30.0, "up to speed: {start:?}");
+    // A step 0.7 s after the last (SIGSTOP): the controller's watchdog stopped the motors meanwhile.
+    r.clock.advance_ms(600);
+    let again: Vec<f32> = (0..3).map(|_| r.step(Some(28)).command.left_rpm).collect();
+    assert_eq!(again[0], 0.0, "{again:?}");
+    assert!(
+        first_moving(&again) <= ramp_step + 1e-3,
+        "{again:?} vs {ramp_step}"
+    );
+    // A step 0.4 s later, within the watchdog period, is no freeze: the speed carries on up.
+    r.clock.advance_ms(300);
+    let later = r.step(Some(28)).command.left_rpm;
+    assert!(later > again[2], "{later} after {again:?}");
+}

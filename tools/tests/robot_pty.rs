@@ -222,9 +222,12 @@ fn controller_faults_and_garbled_replies_stop_the_run_and_say_why() {
             &["motor controller fault", "overheat"],
         ),
         (
-            "noise",
-            |e| e.inject_noise(b"\x7f#garbage"),
-            &["motor controller's reply to"],
+            "three garbled replies in a row",
+            |e| e.garble_next(3),
+            &[
+                "3 bad replies from the motor controller within 1000 ms",
+                "motor controller's reply to",
+            ],
         ),
     ];
     for (name, inject, want) in cases {
@@ -246,5 +249,209 @@ fn controller_faults_and_garbled_replies_stop_the_run_and_say_why() {
         );
         assert_eq!(emu.with(|e| e.speeds()), [0, 0], "{name}: motors stopped");
     }
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// The robot's own acceleration limit (the default 120 RPM/s), not the others' 100000.
+fn ramped(name: &str) -> (PathBuf, PathBuf, PathBuf) {
+    let (d, left, _, _) = setup(name);
+    let config = d.join("ramped.json");
+    std::fs::write(&config, b"{}").unwrap();
+    (d, left, config)
+}
+
+/// The largest channel speed of the first command from `from` (a history index) on that
+/// moves a wheel.
+fn first_moving(e: &Emulator, from: usize) -> Option<i32> {
+    let history = e.history();
+    // Every command sets both channels: whole commands start at even indices.
+    let start = (from.min(history.len()) + 1) & !1;
+    history[start..]
+        .iter()
+        .skip(1)
+        .step_by(2)
+        .find(|c| c.iter().any(|&s| s != 0))
+        .map(|c| c[0].abs().max(c[1].abs()))
+}
+
+/// One RPM of slack: the ramp's step is 120 RPM/s times the time since the last step,
+/// rounded, and two loops' steps differ by a few milliseconds.
+const ROUNDING_RPM: i32 = 1;
+
+#[test]
+fn after_a_reconnect_the_wheels_ramp_up_as_at_start_up_and_setup_runs_once() {
+    let (d, left, config) = ramped("pty-reconnect-ramp");
+    let link = d.join("ttyROBOT");
+    let (first, pts) = emulate();
+    relink(&pts, &link);
+    let drive = long_run(&left, &link, &config, &d);
+    // Up to speed: well past the first ramp steps.
+    wait_until(30, "the wheels to reach 20 RPM", || {
+        first.with(|e| e.speeds().iter().all(|&s| s > 20))
+    });
+    let start_step = first.with(|e| first_moving(e, 0)).expect("moved");
+    drop(first.stop().expect("emulator thread"));
+    let (second, pts) = emulate();
+    relink(&pts, &link);
+    wait_until(30, "the wheels to move again on the new port", || {
+        second.with(moving)
+    });
+    // Let it drive a while: a second setup would come now.
+    std::thread::sleep(Duration::from_millis(500));
+    drive.signal(Signal::INT);
+    let o = drive.finish(20);
+    let out = text(&o.stdout);
+    assert!(o.status.success(), "{out}{}", text(&o.stderr));
+    second.with(|e| {
+        let after = first_moving(e, 0).expect("moved");
+        assert!(
+            after <= start_step + ROUNDING_RPM,
+            "first command after the reconnect {after} RPM, at start-up {start_step} RPM: {:?}",
+            &e.history()[..e.history().len().min(20)]
+        );
+        assert_eq!(e.commands_received("^ECHOF"), 1, "set up once");
+        assert_eq!(e.commands_received("^RWD"), 1, "set up once");
+    });
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn after_a_freeze_the_wheels_ramp_up_as_at_start_up() {
+    let (d, left, config) = ramped("pty-freeze-ramp");
+    let (emu, port) = emulate();
+    let drive = long_run(&left, &port, &config, &d);
+    wait_until(30, "the wheels to reach 20 RPM", || {
+        emu.with(|e| e.speeds().iter().all(|&s| s > 20))
+    });
+    let start_step = emu.with(|e| first_moving(e, 0)).expect("moved");
+    drive.signal(Signal::STOP);
+    wait_until(10, "the watchdog to stop the motors", || {
+        emu.with(|e| e.speeds() == [0, 0])
+    });
+    // Thawed at once: within `stale_s` (0.6 s) of the last frame, so only the freeze itself
+    // can tell the guide the wheels stopped.
+    let frozen_at = emu.with(|e| e.history().len());
+    drive.signal(Signal::CONT);
+    wait_until(30, "the wheels to move after the thaw", || emu.with(moving));
+    drive.signal(Signal::INT);
+    let o = drive.finish(20);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    emu.with(|e| {
+        let after = first_moving(e, frozen_at).expect("moved");
+        assert!(
+            after <= start_step + ROUNDING_RPM,
+            "first command after the freeze {after} RPM, at start-up {start_step} RPM: {:?}",
+            &e.history()[frozen_at..(frozen_at + 20).min(e.history().len())]
+        );
+        assert_eq!(e.watchdog_trips(), 1);
+    });
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// The number before " bad motor controller replies" in the summary.
+fn bad_replies_in(out: &str) -> usize {
+    let at = out.find(" bad motor controller replies").expect(out);
+    let digits: String = out[..at]
+        .chars()
+        .rev()
+        .take_while(char::is_ascii_digit)
+        .collect();
+    digits.chars().rev().collect::<String>().parse().expect(out)
+}
+
+#[test]
+fn one_garbled_reply_in_fifty_is_survived() {
+    let (d, left, _, config) = setup("pty-noisy");
+    let (emu, port) = emulate();
+    emu.with(|e| e.garble_every(50));
+    let mut args = drive_args(&left, &port, &config);
+    args.extend(["--loop", "--fps", "10", "--frames", "30"].map(String::from));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let o = trajguide(&args, &d);
+    let (out, err) = (text(&o.stdout), text(&o.stderr));
+    assert!(o.status.success(), "{out}{err}");
+    assert!(out.contains("stopped: --frames 30 reached"), "{out}");
+    let garbled = emu.with(|e| e.garbled_replies());
+    assert!(garbled >= 2, "only {garbled} garbled in a 3 s run");
+    // Each garbled reply was counted and told (one may have hit the final stop, which is
+    // retried rather than counted).
+    let counted = bad_replies_in(&out);
+    assert!(
+        counted + 1 >= garbled && counted <= garbled,
+        "{counted} of {garbled}: {out}"
+    );
+    assert_eq!(
+        out.matches(": counted, driving on").count(),
+        counted,
+        "{out}"
+    );
+    emu.with(|e| {
+        assert_eq!(e.speeds(), [0, 0], "stopped at the end");
+        assert!(
+            commands(e)
+                .iter()
+                .filter(|c| c.iter().all(|&s| s > 0))
+                .count()
+                >= 20
+        );
+    });
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn a_controller_fault_stops_the_motors_within_300_ms() {
+    let (d, left, _, config) = setup("pty-fault-latency");
+    let (emu, port) = emulate();
+    let log = d.join("run.jsonl");
+    let mut args = drive_args(&left, &port, &config);
+    args.extend(["--loop", "--fps", "10", "--log", log.to_str().unwrap()].map(String::from));
+    let drive = Drive::spawn(&args, &d);
+    wait_until(30, "the wheels to move and ?T to be asked", || {
+        emu.with(|e| moving(e) && e.commands_received("?T") >= 1)
+    });
+    // Just after a `?FF` was answered: the worst moment, the whole polling period ahead.
+    let asked = emu.with(|e| e.commands_received("?FF"));
+    let give_up = Instant::now() + Duration::from_secs(5);
+    let set_at = loop {
+        let now = emu.with(|e| {
+            (e.commands_received("?FF") > asked).then(|| {
+                e.set_faults(1);
+                Instant::now()
+            })
+        });
+        if let Some(t) = now {
+            break t;
+        }
+        assert!(Instant::now() < give_up, "no further ?FF");
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let stopped_after = loop {
+        if emu.with(|e| e.speeds() == [0, 0]) {
+            break set_at.elapsed();
+        }
+        assert!(set_at.elapsed() < Duration::from_secs(5), "never stopped");
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let o = drive.finish(20);
+    let err = text(&o.stderr);
+    assert!(
+        err.contains("stopped on a fault") && err.contains("overheat"),
+        "{err}"
+    );
+    assert!(
+        stopped_after <= Duration::from_millis(300),
+        "stopped {stopped_after:?} after the fault"
+    );
+    eprintln!("fault to stopped motors: {stopped_after:?}");
+    // ?A and ?T are asked and logged.
+    emu.with(|e| assert!(e.commands_received("?A") >= 1 && e.commands_received("?T") >= 1));
+    let logged = std::fs::read_to_string(&log).unwrap();
+    let last: serde_json::Value = serde_json::from_str(logged.lines().last().unwrap()).unwrap();
+    assert_eq!(
+        last["temperatures_c"],
+        serde_json::json!([31, 28, 29]),
+        "{last}"
+    );
+    assert_eq!(last["amps_left"], serde_json::json!(0.0), "{last}");
     std::fs::remove_dir_all(&d).unwrap();
 }

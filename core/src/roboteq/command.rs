@@ -51,6 +51,10 @@ pub enum Query {
     Faults,
     /// `~MXRPM`: the configured maximum RPM of both channels (`MXRPM=3000:3000`).
     MaxRpm,
+    /// `~RWD`: the configured serial watchdog, ms (`RWD=500`). The driver never asks it in
+    /// normal operation, so its answer marks the end of a resynchronisation
+    /// ([`Roboteq`](super::Roboteq) module docs).
+    Watchdog,
 }
 
 impl Query {
@@ -63,6 +67,7 @@ impl Query {
             Query::Temperatures => "T",
             Query::Faults => "FF",
             Query::MaxRpm => "MXRPM",
+            Query::Watchdog => "RWD",
         }
     }
 
@@ -75,6 +80,7 @@ impl Query {
             Query::Temperatures => "?T",
             Query::Faults => "?FF",
             Query::MaxRpm => "~MXRPM",
+            Query::Watchdog => "~RWD",
         }
     }
 }
@@ -127,7 +133,7 @@ pub enum Command {
     Release,
     /// `!MS ch`: stop one channel (it runs again on its next motor command).
     Stop(Channel),
-    /// A query (`?S`, `?A`, `?V`, `?T`, `?FF`, `~MXRPM`).
+    /// A query (`?S`, `?A`, `?V`, `?T`, `?FF`, `~MXRPM`, `~RWD`).
     Query(Query),
 }
 
@@ -251,7 +257,7 @@ mod tests {
 
     #[test]
     fn exact_bytes() {
-        let cases: [(Command, &[u8]); 12] = [
+        let cases: [(Command, &[u8]); 13] = [
             (Command::EchoOff, b"^ECHOF 1\r"),
             (Command::Watchdog { ms: 500 }, b"^RWD 500\r"),
             (
@@ -276,6 +282,7 @@ mod tests {
             (Command::Query(Query::Faults), b"?FF\r"),
             (Command::Query(Query::MaxRpm), b"~MXRPM\r"),
             (Command::Query(Query::Volts), b"?V\r"),
+            (Command::Query(Query::Watchdog), b"~RWD\r"),
         ];
         for (command, bytes) in cases {
             assert_eq!(command.encode().as_bytes(), bytes, "{command:?}");

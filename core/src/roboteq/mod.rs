@@ -23,9 +23,9 @@
 //!
 //! [`Roboteq::at`] lends the driver, with the loop's `now`, as a [`Drive`] for
 //! [`Guide::step`](crate::guide::Guide::step): each `set_wheels` / `stop` first collects the
-//! replies to the previous cycle's commands — so a rejection, a garbled reply, a timeout or a
-//! fault flag reported by the latest `?FF` surfaces one cycle later as the drive's error, and the
-//! guide stops — then queues the new commands. The controller's own serial watchdog
+//! replies to the previous cycle's commands — so a rejection, too many bad replies, or a
+//! fault flag reported by the latest `?FF` surfaces one cycle later as the drive's error, and
+//! the guide stops — then queues the new commands. The controller's own serial watchdog
 //! (`^RWD`, armed by [`Roboteq::setup`]) stops the motors if the commands stop coming.
 //!
 //! # Replies
@@ -35,8 +35,28 @@
 //! `KEY=a:b` answer is checked against the query (key, number of values, range) and decoded.
 //! Bytes that arrive while no reply is awaited are stray and dropped before the next command
 //! is sent. A line that cannot be parsed (stray bytes before a reply on the same line, noise,
-//! a cut-off value) is [`Error::Reply`]. After any error except a rejection the driver forgets
-//! the replies still outstanding (they would be misattributed) and starts afresh.
+//! a cut-off value) is [`Error::Reply`].
+//!
+//! # Bad replies and resynchronisation
+//!
+//! A noisy line garbles a reply now and then, and a busy controller answers late; neither
+//! should end a run. The controller answers every command line with one line, in order, so:
+//!
+//! - a garbled line ([`Error::Reply`]) still answers its command: that exchange fails, the
+//!   ones behind it stay in step;
+//! - a missing, cut-off or misplaced answer ([`Error::Timeout`], [`Error::Truncated`],
+//!   [`Error::Unexpected`]) means the driver no longer knows which line answers which
+//!   command. It forgets what is outstanding and **resynchronises**: it sends `~RWD`, which it
+//!   never asks otherwise, drops every line until the `RWD=` answer, and matches replies to
+//!   commands again from there. Commands queued meanwhile go out behind `~RWD`, so nothing
+//!   waits. A resynchronisation that itself gets no answer is one more timeout, and starts
+//!   another.
+//!
+//! [`Roboteq::poll`] returns each of these as it happens. [`Roboteq::service`] (and so the
+//! guide's [`Drive`]) counts them instead ([`Roboteq::bad_replies`]): only
+//! [`Config::bad_replies`] of them within [`Config::bad_reply_window_ms`] are an error,
+//! [`Error::Unreliable`], naming the last. A rejection (`-`, a complete answer in step) and a
+//! serial port error are errors at once.
 //!
 //! # Wheels
 //!
@@ -66,6 +86,12 @@ pub const MAX_PENDING: usize = 8;
 
 /// Most bytes one [`Roboteq::poll`] reads, so a babbling line cannot hold the caller.
 pub const MAX_READ_PER_POLL: usize = 256;
+
+/// Largest [`Config::bad_replies`]: the driver remembers this many bad replies' times.
+pub const MAX_BAD_REPLIES: usize = 16;
+
+/// The command whose answer ends a resynchronisation.
+const SYNC: Command = Command::Query(Query::Watchdog);
 
 const TX_CAPACITY: usize = MAX_PENDING * MAX_COMMAND_LEN;
 
@@ -114,6 +140,13 @@ pub struct Config {
     pub read_max_rpm: bool,
     /// How long a reply may take, ms. Default 50.
     pub reply_timeout_ms: u16,
+    /// This many bad replies (garbled, cut off, late, misplaced) within
+    /// [`Config::bad_reply_window_ms`] are [`Error::Unreliable`]; fewer are counted and
+    /// survived. 1 makes the first one an error; at most [`MAX_BAD_REPLIES`] (larger counts
+    /// as that). Default 3.
+    pub bad_replies: u8,
+    /// The window of [`Config::bad_replies`], ms. Default 1000.
+    pub bad_reply_window_ms: u16,
 }
 
 impl Default for Config {
@@ -130,6 +163,8 @@ impl Default for Config {
             watchdog_ms: 500,
             read_max_rpm: false,
             reply_timeout_ms: 50,
+            bad_replies: 3,
+            bad_reply_window_ms: 1000,
         }
     }
 }
@@ -185,6 +220,34 @@ fn round(x: f32) -> i32 {
     (if x < 0.0 { x - 0.5 } else { x + 0.5 }) as i32
 }
 
+/// A reply that went wrong, without the serial port's error type: what
+/// [`Roboteq::service`] counts, and [`Error::Unreliable`] names.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum BadReply {
+    /// As [`Error::Timeout`].
+    Timeout(Command),
+    /// As [`Error::Truncated`].
+    Truncated(Command),
+    /// As [`Error::Reply`].
+    Reply(Command, ReplyError),
+    /// As [`Error::Unexpected`].
+    Unexpected(Command),
+}
+
+impl fmt::Display for BadReply {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            BadReply::Timeout(c) => write!(f, "motor controller did not answer `{c}` in time"),
+            BadReply::Truncated(c) => write!(f, "motor controller's reply to `{c}` was cut off"),
+            BadReply::Reply(c, e) => write!(f, "motor controller's reply to `{c}`: {e}"),
+            BadReply::Unexpected(c) => {
+                write!(f, "motor controller's reply does not answer `{c}`")
+            }
+        }
+    }
+}
+
 /// What went wrong talking to the controller. `E` is the serial port's error.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -209,6 +272,29 @@ pub enum Error<E> {
     Busy,
     /// A wheel speed was NaN; nothing was sent.
     InvalidSpeed,
+    /// [`Config::bad_replies`] bad replies within [`Config::bad_reply_window_ms`]: the link is
+    /// too noisy or the controller too slow to drive on. `last` is the one that tipped it.
+    Unreliable {
+        /// How many, within `window_ms`.
+        count: u8,
+        /// The window, ms.
+        window_ms: u16,
+        /// The latest.
+        last: BadReply,
+    },
+}
+
+impl<E> Error<E> {
+    /// The reply that went wrong, for the errors [`Roboteq::service`] counts.
+    pub fn bad_reply(&self) -> Option<BadReply> {
+        match *self {
+            Error::Timeout(c) => Some(BadReply::Timeout(c)),
+            Error::Truncated(c) => Some(BadReply::Truncated(c)),
+            Error::Reply(c, e) => Some(BadReply::Reply(c, e)),
+            Error::Unexpected(c) => Some(BadReply::Unexpected(c)),
+            _ => None,
+        }
+    }
 }
 
 impl<E: fmt::Debug> fmt::Display for Error<E> {
@@ -216,13 +302,24 @@ impl<E: fmt::Debug> fmt::Display for Error<E> {
         match self {
             Error::Serial(e) => write!(f, "motor controller serial port: {e:?}"),
             Error::Rejected(c) => write!(f, "motor controller rejected `{c}`"),
-            Error::Timeout(c) => write!(f, "motor controller did not answer `{c}` in time"),
-            Error::Truncated(c) => write!(f, "motor controller's reply to `{c}` was cut off"),
-            Error::Reply(c, e) => write!(f, "motor controller's reply to `{c}`: {e}"),
-            Error::Unexpected(c) => write!(f, "motor controller's reply does not answer `{c}`"),
+            Error::Timeout(_) | Error::Truncated(_) | Error::Reply(..) | Error::Unexpected(_) => {
+                match self.bad_reply() {
+                    Some(bad) => bad.fmt(f),
+                    None => Ok(()),
+                }
+            }
             Error::Fault(flags) => write!(f, "motor controller fault: {flags}"),
             Error::Busy => write!(f, "too many motor controller replies outstanding"),
             Error::InvalidSpeed => write!(f, "wheel speed is NaN"),
+            Error::Unreliable {
+                count,
+                window_ms,
+                last,
+            } => write!(
+                f,
+                "{count} bad replies from the motor controller within {window_ms} ms, the \
+                 last: {last}"
+            ),
         }
     }
 }
@@ -241,6 +338,7 @@ impl<E: serial::Error> hal::Error for Error<E> {
             },
             Error::Rejected(_) | Error::Reply(..) | Error::Unexpected(_) => ErrorKind::Protocol,
             Error::Timeout(_) | Error::Truncated(_) => ErrorKind::Timeout,
+            Error::Unreliable { .. } => ErrorKind::Protocol,
             Error::Fault(_) => ErrorKind::Fault,
             Error::Busy | Error::InvalidSpeed => ErrorKind::Other,
         }
@@ -252,6 +350,8 @@ impl<E: serial::Error> hal::Error for Error<E> {
 struct Pending {
     command: Command,
     deadline: Instant,
+    /// The `~RWD` of a resynchronisation: lines before its answer are dropped.
+    sync: bool,
 }
 
 /// A Roboteq controller on serial port `S`.
@@ -262,6 +362,10 @@ pub struct Roboteq<S> {
     pending: Deque<Pending, MAX_PENDING>,
     rx: LineBuffer,
     telemetry: Telemetry,
+    /// When the recent bad replies came (within the window), oldest first.
+    recent_bad: Deque<Instant, MAX_BAD_REPLIES>,
+    bad_total: usize,
+    last_bad: Option<BadReply>,
 }
 
 impl<S, E> Roboteq<S>
@@ -278,7 +382,20 @@ where
             pending: Deque::new(),
             rx: LineBuffer::new(),
             telemetry: Telemetry::default(),
+            recent_bad: Deque::new(),
+            bad_total: 0,
+            last_bad: None,
         }
+    }
+
+    /// How many bad replies [`Roboteq::service`] has counted and survived since the start.
+    pub fn bad_replies(&self) -> usize {
+        self.bad_total
+    }
+
+    /// The latest bad reply [`Roboteq::service`] counted.
+    pub fn last_bad_reply(&self) -> Option<BadReply> {
+        self.last_bad
     }
 
     /// The settings (with [`Config::max_rpm`] as read by `~MXRPM`, if it was).
@@ -318,7 +435,11 @@ where
 
     /// Queues the start-up sequence: `^ECHOF 1`, `^RWD <watchdog_ms>`, and `~MXRPM` if
     /// [`Config::read_max_rpm`]. Poll until idle: its answer updates [`Config::max_rpm`].
+    /// Whatever was outstanding is forgotten and waiting input dropped first: the controller
+    /// (or the port) starts afresh.
     pub fn setup(&mut self, now: Instant) -> Result<(), Error<E>> {
+        self.forget();
+        self.discard_input();
         let watchdog = Command::Watchdog {
             ms: self.config.watchdog_ms,
         };
@@ -423,13 +544,13 @@ where
         for _ in 0..MAX_READ_PER_POLL {
             match self.serial.read() {
                 Ok(byte) => {
-                    if let Some(done) = self.on_byte(byte) {
+                    if let Some(done) = self.on_byte(byte, now) {
                         return done.map_err(nb::Error::Other);
                     }
                 }
                 Err(nb::Error::WouldBlock) => break,
                 Err(nb::Error::Other(e)) => {
-                    self.resync();
+                    self.forget();
                     return Err(nb::Error::Other(Error::Serial(e)));
                 }
             }
@@ -442,17 +563,20 @@ where
                 } else {
                     Error::Truncated(command)
                 };
-                self.resync();
+                self.resync(now).map_err(nb::Error::Other)?;
                 Err(nb::Error::Other(error))
             }
             _ => Err(nb::Error::WouldBlock),
         }
     }
 
-    /// Completes every exchange that can complete now; the first error, or
-    /// [`Error::Fault`] if a `?FF` answer reported any fault.
+    /// Completes every exchange that can complete now. Bad replies are counted (module docs):
+    /// the error is the first other one, [`Error::Unreliable`] once there are too many bad
+    /// replies, or [`Error::Fault`] if a `?FF` answer reported any fault.
     pub fn service(&mut self, now: Instant) -> Result<(), Error<E>> {
-        // Each `Ok` retires one outstanding reply, so this ends.
+        // Each `Ok` or bad reply retires at least one outstanding exchange and a
+        // resynchronisation queues at most one, whose deadline is later than `now`; so this
+        // ends.
         loop {
             match self.poll(now) {
                 Ok(Response::Faults(flags)) if !flags.is_empty() => {
@@ -460,9 +584,41 @@ where
                 }
                 Ok(_) => {}
                 Err(nb::Error::WouldBlock) => return Ok(()),
-                Err(nb::Error::Other(e)) => return Err(e),
+                Err(nb::Error::Other(e)) => match e.bad_reply() {
+                    Some(bad) => self.count_bad_reply(bad, now)?,
+                    None => return Err(e),
+                },
             }
         }
+    }
+
+    /// Notes a bad reply at `now`; [`Error::Unreliable`] when it makes
+    /// [`Config::bad_replies`] within the window.
+    fn count_bad_reply(&mut self, bad: BadReply, now: Instant) -> Result<(), Error<E>> {
+        let window_us = u64::from(self.config.bad_reply_window_ms) * 1000;
+        while let Some(&t) = self.recent_bad.front() {
+            if now.0.saturating_sub(t.0) < window_us {
+                break;
+            }
+            self.recent_bad.pop_front();
+        }
+        if self.recent_bad.is_full() {
+            self.recent_bad.pop_front();
+        }
+        // Room was made above.
+        let _ = self.recent_bad.push_back(now);
+        self.bad_total += 1;
+        self.last_bad = Some(bad);
+        let limit = usize::from(self.config.bad_replies).clamp(1, MAX_BAD_REPLIES);
+        if self.recent_bad.len() >= limit {
+            self.recent_bad.clear();
+            return Err(Error::Unreliable {
+                count: limit as u8,
+                window_ms: self.config.bad_reply_window_ms,
+                last: bad,
+            });
+        }
+        Ok(())
     }
 
     /// The driver as a [`Drive`] at time `now`, for one [`Guide::step`](crate::guide::Guide::step).
@@ -489,23 +645,38 @@ where
             if !urgent {
                 return Err(Error::Busy);
             }
-            self.resync();
+            // The forgotten replies are still coming: resynchronise (one `~RWD` ahead of
+            // `commands`, which leaves room for the two commands of a stop).
+            self.forget();
+            self.push(SYNC, now, true);
         }
+        for command in commands {
+            // Room was checked above.
+            self.push(*command, now, false);
+        }
+        self.transmit()
+    }
+
+    /// Queues one command (room was checked by the caller; without room it is dropped and its
+    /// reply will time out).
+    fn push(&mut self, command: Command, now: Instant, sync: bool) {
         let deadline = Instant(
             now.0
                 .saturating_add(u64::from(self.config.reply_timeout_ms) * 1000),
         );
-        for (command, e) in commands.iter().zip(encoded) {
-            // Room was checked above, so neither push can fail.
-            let _ = self.pending.push_back(Pending {
-                command: *command,
-                deadline,
-            });
-            for &b in e.as_bytes() {
-                let _ = self.tx.push_back(b);
-            }
+        let encoded = command.encode();
+        let bytes = encoded.as_bytes();
+        if self.pending.is_full() || self.tx.capacity() - self.tx.len() < bytes.len() {
+            return;
         }
-        self.transmit()
+        let _ = self.pending.push_back(Pending {
+            command,
+            deadline,
+            sync,
+        });
+        for &b in bytes {
+            let _ = self.tx.push_back(b);
+        }
     }
 
     /// Writes queued bytes until the port would block.
@@ -519,7 +690,7 @@ where
                 }
                 Err(nb::Error::WouldBlock) => return Ok(()),
                 Err(nb::Error::Other(e)) => {
-                    self.resync();
+                    self.forget();
                     return Err(Error::Serial(e));
                 }
             }
@@ -527,7 +698,7 @@ where
         if wrote {
             // Only asks the port to push its buffer out; `WouldBlock` is "still draining".
             if let Err(nb::Error::Other(e)) = self.serial.flush() {
-                self.resync();
+                self.forget();
                 return Err(Error::Serial(e));
             }
         }
@@ -546,11 +717,12 @@ where
     }
 
     /// Handles one received byte; `Some` when it completed the oldest exchange.
-    fn on_byte(&mut self, byte: u8) -> Option<Result<Response, Error<E>>> {
+    fn on_byte(&mut self, byte: u8, now: Instant) -> Option<Result<Response, Error<E>>> {
         if !self.rx.push(byte) {
             return None;
         }
-        let command = self.pending.front()?.command;
+        let front = *self.pending.front()?;
+        let command = front.command;
         let parsed = match self.rx.line() {
             Ok(line) if line == command.encode().text() => {
                 self.rx.clear();
@@ -560,6 +732,12 @@ where
             Err(e) => Err(e),
         };
         self.rx.clear();
+        if front.sync
+            && !matches!(&parsed, Ok(Reply::Values(v)) if v.key() == Query::Watchdog.key())
+        {
+            // A reply to a forgotten command: dropped until the `RWD=` answer.
+            return None;
+        }
         self.pending.pop_front();
         let result = match parsed {
             Ok(Reply::Accepted) if !command.is_query() => Ok(Response::Accepted(command)),
@@ -580,15 +758,28 @@ where
                     self.config.max_rpm = *max;
                 }
             }
-            // A rejection is a complete, in-order answer; anything else may have lost sync.
-            Err(Error::Rejected(_)) => {}
-            Err(_) => self.resync(),
+            // A rejection and a garbled line are whole lines in their place: the exchanges
+            // behind them are still in step. A misplaced answer is not.
+            Err(Error::Rejected(_) | Error::Reply(..)) => {}
+            Err(_) => {
+                if let Err(e) = self.resync(now) {
+                    return Some(Err(e));
+                }
+            }
         }
         Some(result)
     }
 
+    /// Forgets everything in flight and resynchronises: queues `~RWD` and drops every line
+    /// until its answer (module docs).
+    fn resync(&mut self, now: Instant) -> Result<(), Error<E>> {
+        self.forget();
+        self.push(SYNC, now, true);
+        self.transmit()
+    }
+
     /// Forgets everything in flight.
-    fn resync(&mut self) {
+    fn forget(&mut self) {
         self.tx.clear();
         self.pending.clear();
         self.rx.clear();

@@ -162,6 +162,8 @@ pub enum Response {
     Faults(FaultFlags),
     /// `~MXRPM`; the driver also takes it into its [`Config::max_rpm`].
     MaxRpm(MaxRpm),
+    /// `~RWD`, ms: the answer that ends a resynchronisation.
+    Watchdog(u16),
 }
 
 /// The latest answer to each query, kept by the driver as replies complete.
@@ -188,7 +190,7 @@ impl Telemetry {
             Response::Volts(v) => self.volts = Some(v),
             Response::Temperatures(t) => self.temperatures = Some(t),
             Response::Faults(f) => self.faults = Some(f),
-            Response::Accepted(_) | Response::MaxRpm(_) => {}
+            Response::Accepted(_) | Response::MaxRpm(_) | Response::Watchdog(_) => {}
         }
     }
 }
@@ -255,6 +257,10 @@ pub(super) fn decode(query: Query, values: &Values, config: &Config) -> Option<R
                 right: rpm(r)?,
             })
         }
+        Query::Watchdog => match *v {
+            [ms] => Response::Watchdog(u16::try_from(ms).ok()?),
+            _ => return None,
+        },
     })
 }
 

@@ -140,13 +140,10 @@ struct Stats {
 impl Run<'_> {
     fn drive<S: Steer>(&mut self, steer: S, pipeline: (&Config, &TreeSet)) -> Result<String> {
         let (config, trees) = pipeline;
-        let mut guide: Box<Guide<S, 640, 1, 5>> = Box::new(Guide::new(
-            *config,
-            trees.clone(),
-            Follow::Index(0),
-            steer,
-            self.robot,
-        ));
+        let mut guide: Box<Guide<S, 640, 1, 5>> = Box::new(
+            Guide::new(*config, trees.clone(), Follow::Index(0), steer, self.robot)
+                .with_drive_watchdog(self.motor.watchdog_s()),
+        );
         let mut stats = Stats::default();
         let ended = self
             .start()
@@ -195,6 +192,11 @@ impl Run<'_> {
         if self.motor.is_serial() {
             write!(s, "; motor port reopened {} times", self.motor.reconnects())?;
         }
+        write!(
+            s,
+            "; {} bad motor controller replies",
+            self.motor.bad_replies()
+        )?;
         s.push('\n');
         match (end, stopped) {
             (End::Done(_), Ok(())) => Ok(s),
@@ -251,6 +253,9 @@ impl Run<'_> {
                 _ => None,
             };
             let mut lines = String::new();
+            for notice in self.motor.take_notices() {
+                writeln!(lines, "{} {notice}", secs(now))?;
+            }
             if let Some(e) = &r.frame_error {
                 writeln!(lines, "{} frame skipped: {e}", secs(now))?;
             }
@@ -417,12 +422,11 @@ impl Run<'_> {
             "latency_ms": latency_ms,
             "new_frame": r.new_frame,
             "sight": r.sight.map(|s| s.to_string()),
-            "enc_left": t.speeds.map(|s| s.left_rpm),
-            "enc_right": t.speeds.map(|s| s.right_rpm),
-            "battery_v": t.volts.map(|v| v.battery),
-            "faults": t.faults.map(|f| f.to_string()),
-        })
-        .to_string();
+        });
+        if let Some(fields) = line.as_object_mut() {
+            fields.extend(motor::log_fields(t));
+        }
+        let mut line = line.to_string();
         line.push('\n');
         // One write per line: a crash loses at most the line being written.
         log.write_all(line.as_bytes())

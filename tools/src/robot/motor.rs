@@ -7,9 +7,11 @@
 //! a serial port path, opened with [`SerialDevice`] (reopened with backoff when it goes
 //! away; [`Motor::setup`] sets the controller up again after that).
 //!
-//! Status: [`Motor::poll_status`] keeps asking `?S` (4 times a second) and `?V` / `?FF`
-//! (once a second) while the driver has room; the answers land in [`Motor::telemetry`], and
-//! a fault flag in `?FF` makes the next wheel command fail, which stops the guide.
+//! Status: [`Motor::poll_status`] keeps asking `?FF` (8 times a second), `?S` (4 times) and
+//! `?V`, `?A`, `?T` (once each) while the driver has room, at most two queries at a time
+//! (`docs/roboteq.md` has the byte budget); the answers land in [`Motor::telemetry`], and a
+//! fault flag in `?FF` makes the next wheel command fail, which stops the guide. Bad replies
+//! the driver survived are told once each by [`Motor::take_notices`].
 
 use std::collections::VecDeque;
 use std::fmt::Write as _;
@@ -22,10 +24,20 @@ use trajguide_hal_mock::emulator::Emulator;
 
 use super::settings::MotorSettings;
 
-/// Seconds between two `?S` queries.
-const SPEED_QUERY_S: f32 = 0.25;
-/// Every this many `?S`, `?V` and `?FF` follow.
-const SLOW_QUERY_EVERY: u32 = 4;
+/// Seconds between two status ticks: each asks `?FF`, and one more query in turn.
+const STATUS_TICK_S: f32 = 0.125;
+/// What a tick asks besides `?FF`, by the tick's number modulo 8: `?S` on even ticks (4 Hz),
+/// `?V`, `?A`, `?T` once a second each.
+const TICK_QUERIES: [Option<Query>; 8] = [
+    Some(Query::Speeds),
+    Some(Query::Volts),
+    Some(Query::Speeds),
+    Some(Query::MotorAmps),
+    Some(Query::Speeds),
+    Some(Query::Temperatures),
+    Some(Query::Speeds),
+    None,
+];
 /// Queries are only queued while at most this many replies are outstanding, so wheel
 /// commands always find room.
 const QUERY_ROOM: usize = 2;
@@ -93,6 +105,9 @@ pub struct Motor {
     queries: u32,
     /// [`Motor::reconnects`] when the controller was last set up.
     set_up_at: Option<usize>,
+    /// The driver's bad replies already told in [`Motor::take_notices`].
+    bad_told: usize,
+    notices: Vec<String>,
 }
 
 impl Motor {
@@ -116,6 +131,8 @@ impl Motor {
             next_query: None,
             queries: 0,
             set_up_at: None,
+            bad_told: 0,
+            notices: Vec::new(),
         })
     }
 
@@ -189,11 +206,45 @@ impl Motor {
     /// Sets the controller up (`^ECHOF 1`, `^RWD`, optionally `~MXRPM`) and waits for every
     /// answer; the error in words.
     pub fn setup(&mut self, clock: &dyn Fn() -> Instant) -> Result<(), String> {
-        let reconnects = self.reconnects();
         self.driver.setup(clock()).map_err(|e| self.note(&e))?;
         self.settle(clock)?;
-        self.set_up_at = Some(reconnects);
+        // Counted after the answers: a closed port reopens when setup first writes to it, and
+        // every answer came through the port opened then.
+        self.set_up_at = Some(self.reconnects());
         Ok(())
+    }
+
+    /// The controller's serial watchdog, seconds (`^RWD`, armed at setup).
+    pub fn watchdog_s(&self) -> f32 {
+        f32::from(self.driver.config().watchdog_ms) / 1000.0
+    }
+
+    /// Bad replies the driver survived since the start (garbled, late, out of step).
+    pub fn bad_replies(&self) -> usize {
+        self.driver.bad_replies()
+    }
+
+    /// Lines to print since the last call: each bad reply survived, in words.
+    pub fn take_notices(&mut self) -> Vec<String> {
+        let total = self.driver.bad_replies();
+        if total > self.bad_told
+            && let Some(last) = self.driver.last_bad_reply()
+        {
+            let c = self.driver.config();
+            let more = total - self.bad_told;
+            let what = if more == 1 {
+                String::new()
+            } else {
+                format!(" ({more} since the last notice)")
+            };
+            self.notices.push(format!(
+                "{last}{what}: counted, driving on ({total} bad replies so far; {} within {} ms \
+                 stop the run)",
+                c.bad_replies, c.bad_reply_window_ms
+            ));
+        }
+        self.bad_told = total;
+        std::mem::take(&mut self.notices)
     }
 
     /// Stops both motors (`!MS 1`, `!MS 2`) and waits for the answers. A failure (which may
@@ -230,13 +281,10 @@ impl Motor {
         if self.next_query.is_some_and(|t| now < t) || self.driver.outstanding() > QUERY_ROOM {
             return;
         }
-        self.next_query = Some(Instant(now.0 + (SPEED_QUERY_S * 1e6) as u64));
-        let mut ask = vec![Query::Speeds];
-        if self.queries.is_multiple_of(SLOW_QUERY_EVERY) {
-            ask.extend([Query::Volts, Query::Faults]);
-        }
-        self.queries += 1;
-        for q in ask {
+        self.next_query = Some(Instant(now.0 + (STATUS_TICK_S * 1e6) as u64));
+        let other = TICK_QUERIES[self.queries as usize % TICK_QUERIES.len()];
+        self.queries = self.queries.wrapping_add(1);
+        for q in std::iter::once(Query::Faults).chain(other) {
             // Busy or a port error: the next wheel command reports it.
             let _ = self.driver.query(q, now);
         }
@@ -272,7 +320,8 @@ pub fn describe(e: &roboteq::Error<SerialError>) -> String {
     }
 }
 
-/// The telemetry as a status-line fragment: measured RPM, battery volts, faults.
+/// The telemetry as a status-line fragment: measured RPM, battery volts, motor amps,
+/// temperatures, faults.
 pub fn status_text(t: &Telemetry) -> String {
     let mut s = String::new();
     if let Some(rpm) = t.speeds {
@@ -280,6 +329,13 @@ pub fn status_text(t: &Telemetry) -> String {
     }
     if let Some(v) = t.volts {
         let _ = write!(s, "  {:.1} V", v.battery);
+    }
+    if let Some(a) = t.motor_amps {
+        let _ = write!(s, "  L {:.1} R {:.1} A", a.left, a.right);
+    }
+    if let Some(temps) = t.temperatures {
+        let list: Vec<String> = temps.celsius().iter().map(i32::to_string).collect();
+        let _ = write!(s, "  {} °C", list.join("/"));
     }
     match t.faults {
         Some(f) if !f.is_empty() => {
@@ -289,6 +345,28 @@ pub fn status_text(t: &Telemetry) -> String {
         None => {}
     }
     s
+}
+
+/// The telemetry as fields of a drive log line: `enc_left`, `enc_right` (RPM), `battery_v`,
+/// `amps_left`, `amps_right` (A), `temperatures_c` (the controller's order), `faults` (in
+/// words); `null` until first answered.
+pub fn log_fields(t: &Telemetry) -> serde_json::Map<String, serde_json::Value> {
+    use serde_json::json;
+    [
+        ("enc_left", json!(t.speeds.map(|s| s.left_rpm))),
+        ("enc_right", json!(t.speeds.map(|s| s.right_rpm))),
+        ("battery_v", json!(t.volts.map(|v| v.battery))),
+        ("amps_left", json!(t.motor_amps.map(|a| a.left))),
+        ("amps_right", json!(t.motor_amps.map(|a| a.right))),
+        (
+            "temperatures_c",
+            json!(t.temperatures.map(|c| c.celsius().to_vec())),
+        ),
+        ("faults", json!(t.faults.map(|f| f.to_string()))),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect()
 }
 
 /// A [`Motor`] at a time, as the guide's [`Drive`].

@@ -6,8 +6,13 @@
 //! { "v_max": 0.5, "track_width": 0.40, "wheel_diameter": 0.25, "max_rpm": 120,
 //!   "motor": { "baud": 115200, "left_channel": 1, "invert_left": false, "invert_right": true,
 //!              "command": "speed", "max_rpm": [3000, 3000], "read_max_rpm": false,
-//!              "watchdog_ms": 500, "reply_timeout_ms": 50 } }
+//!              "watchdog_ms": 500, "reply_timeout_ms": 50,
+//!              "bad_replies": 3, "bad_reply_window_ms": 1000 } }
 //! ```
+//!
+//! `motor.bad_replies` bad replies (garbled, cut off, later than `reply_timeout_ms`) within
+//! `motor.bad_reply_window_ms` stop the run; fewer are counted and the driver resynchronises
+//! (`docs/roboteq.md`).
 //!
 //! `motor.max_rpm` is the controller's own `MXRPM` (what `!G 1000` means, and the driver's
 //! last clamp); the top-level `max_rpm` is the robot's speed limit the guide keeps to.
@@ -53,6 +58,8 @@ struct MotorJson {
     read_max_rpm: bool,
     watchdog_ms: u16,
     reply_timeout_ms: u16,
+    bad_replies: u8,
+    bad_reply_window_ms: u16,
 }
 
 impl Default for MotorJson {
@@ -68,6 +75,8 @@ impl Default for MotorJson {
             read_max_rpm: c.read_max_rpm,
             watchdog_ms: c.watchdog_ms,
             reply_timeout_ms: c.reply_timeout_ms,
+            bad_replies: c.bad_replies,
+            bad_reply_window_ms: c.bad_reply_window_ms,
         }
     }
 }
@@ -134,6 +143,23 @@ fn motor_settings(m: MotorJson) -> Result<MotorSettings> {
         bail!("motor.reply_timeout_ms must be positive");
     }
     c.reply_timeout_ms = m.reply_timeout_ms;
+    if !(1..=roboteq::MAX_BAD_REPLIES).contains(&usize::from(m.bad_replies)) {
+        bail!(
+            "motor.bad_replies: {} is not 1 to {} (1: the first bad reply stops the run)",
+            m.bad_replies,
+            roboteq::MAX_BAD_REPLIES
+        );
+    }
+    c.bad_replies = m.bad_replies;
+    // A window shorter than a reply's timeout could never hold two timeouts.
+    if m.bad_reply_window_ms < m.reply_timeout_ms {
+        bail!(
+            "motor.bad_reply_window_ms: {} is below reply_timeout_ms ({})",
+            m.bad_reply_window_ms,
+            m.reply_timeout_ms
+        );
+    }
+    c.bad_reply_window_ms = m.bad_reply_window_ms;
     if m.baud == 0 {
         bail!("motor.baud must be positive");
     }
@@ -151,7 +177,8 @@ mod tests {
     fn motor_section_overrides_defaults_and_names_bad_fields() {
         let (robot, motor) = parse(
             br#"{"v_max": 0.8, "motor": {"left_channel": 2, "invert_right": true,
-                "command": "go", "max_rpm": [1000, 2000], "watchdog_ms": 300}}"#,
+                "command": "go", "max_rpm": [1000, 2000], "watchdog_ms": 300,
+                "bad_replies": 5, "bad_reply_window_ms": 2000}}"#,
         )
         .unwrap();
         assert_eq!(robot.v_max, 0.8);
@@ -165,7 +192,11 @@ mod tests {
             (c.max_rpm.left, c.max_rpm.right, c.watchdog_ms),
             (1000, 2000, 300)
         );
+        assert_eq!((c.bad_replies, c.bad_reply_window_ms), (5, 2000));
         assert_eq!(motor.baud, 115_200);
+        // The defaults: 3 bad replies within 1 s.
+        let c = parse(b"{}").unwrap().1.roboteq;
+        assert_eq!((c.bad_replies, c.bad_reply_window_ms), (3, 1000));
         // No motor section: the driver's defaults.
         assert_eq!(parse(b"{}").unwrap().1, MotorSettings::default());
         for (json, want) in [
@@ -174,6 +205,13 @@ mod tests {
             (br#"{"motor": {"command": "fast"}}"#, "`fast`"),
             (br#"{"motor": {"max_rpm": [0, 10]}}"#, "max_rpm"),
             (br#"{"motor": {"watchdog_ms": 0}}"#, "watchdog off"),
+            (br#"{"motor": {"bad_replies": 0}}"#, "bad_replies: 0"),
+            (br#"{"motor": {"bad_replies": 17}}"#, "bad_replies: 17"),
+            (
+                br#"{"motor": {"bad_reply_window_ms": 10}}"#,
+                "bad_reply_window_ms",
+            ),
+            (br#"{"motor": {"bad_replys": 3}}"#, "bad_replys"),
             (br#"{"v_max": -1}"#, "v_max"),
             (b"[1]", "object"),
         ] {
