@@ -274,9 +274,12 @@ fn first_moving(e: &Emulator, from: usize) -> Option<i32> {
         .map(|c| c[0].abs().max(c[1].abs()))
 }
 
-/// One RPM of slack: the ramp's step is 120 RPM/s times the time since the last step,
-/// rounded, and two loops' steps differ by a few milliseconds.
-const ROUNDING_RPM: i32 = 1;
+/// The largest first step of a ramp from standstill: 120 RPM/s times the longest time
+/// between two steps of a 10 fps loop (a frame period, 0.1 s), plus 1 RPM for rounding and
+/// scheduling. The first step itself depends on when the loop's next step falls (9 to 12 RPM
+/// at start-up, measured), so the tests hold start-up and restart to this same bound rather
+/// than to each other.
+const FIRST_RAMP_STEP_RPM: i32 = 13;
 
 #[test]
 fn after_a_reconnect_the_wheels_ramp_up_as_at_start_up_and_setup_runs_once() {
@@ -291,6 +294,8 @@ fn after_a_reconnect_the_wheels_ramp_up_as_at_start_up_and_setup_runs_once() {
     });
     let start_step = first.with(|e| first_moving(e, 0)).expect("moved");
     drop(first.stop().expect("emulator thread"));
+    // Unplugged for half a second.
+    std::thread::sleep(Duration::from_millis(500));
     let (second, pts) = emulate();
     relink(&pts, &link);
     wait_until(30, "the wheels to move again on the new port", || {
@@ -305,9 +310,16 @@ fn after_a_reconnect_the_wheels_ramp_up_as_at_start_up_and_setup_runs_once() {
     second.with(|e| {
         let after = first_moving(e, 0).expect("moved");
         assert!(
-            after <= start_step + ROUNDING_RPM,
+            start_step <= FIRST_RAMP_STEP_RPM,
+            "at start-up {start_step} RPM"
+        );
+        assert!(
+            after <= FIRST_RAMP_STEP_RPM,
             "first command after the reconnect {after} RPM, at start-up {start_step} RPM: {:?}",
             &e.history()[..e.history().len().min(20)]
+        );
+        eprintln!(
+            "first moving command: {start_step} RPM at start-up, {after} after the reconnect"
         );
         assert_eq!(e.commands_received("^ECHOF"), 1, "set up once");
         assert_eq!(e.commands_received("^RWD"), 1, "set up once");
@@ -339,10 +351,15 @@ fn after_a_freeze_the_wheels_ramp_up_as_at_start_up() {
     emu.with(|e| {
         let after = first_moving(e, frozen_at).expect("moved");
         assert!(
-            after <= start_step + ROUNDING_RPM,
+            start_step <= FIRST_RAMP_STEP_RPM,
+            "at start-up {start_step} RPM"
+        );
+        assert!(
+            after <= FIRST_RAMP_STEP_RPM,
             "first command after the freeze {after} RPM, at start-up {start_step} RPM: {:?}",
             &e.history()[frozen_at..(frozen_at + 20).min(e.history().len())]
         );
+        eprintln!("first moving command: {start_step} RPM at start-up, {after} after the freeze");
         assert_eq!(e.watchdog_trips(), 1);
     });
     std::fs::remove_dir_all(&d).unwrap();
@@ -373,6 +390,7 @@ fn one_garbled_reply_in_fifty_is_survived() {
     assert!(out.contains("stopped: --frames 30 reached"), "{out}");
     let garbled = emu.with(|e| e.garbled_replies());
     assert!(garbled >= 2, "only {garbled} garbled in a 3 s run");
+    eprintln!("garbled replies survived: {garbled} in a 3 s run");
     // Each garbled reply was counted and told (one may have hit the final stop, which is
     // retried rather than counted).
     let counted = bad_replies_in(&out);

@@ -7,7 +7,7 @@
 //! a serial port path, opened with [`SerialDevice`] (reopened with backoff when it goes
 //! away; [`Motor::setup`] sets the controller up again after that).
 //!
-//! Status: [`Motor::poll_status`] keeps asking `?FF` (8 times a second), `?S` (4 times) and
+//! Status: [`Motor::poll_status`] keeps asking `?FF` (10 times a second), `?S` (5 times) and
 //! `?V`, `?A`, `?T` (once each) while the driver has room, at most two queries at a time
 //! (`docs/roboteq.md` has the byte budget); the answers land in [`Motor::telemetry`], and a
 //! fault flag in `?FF` makes the next wheel command fail, which stops the guide. Bad replies
@@ -25,16 +25,18 @@ use trajguide_hal_mock::emulator::Emulator;
 use super::settings::MotorSettings;
 
 /// Seconds between two status ticks: each asks `?FF`, and one more query in turn.
-const STATUS_TICK_S: f32 = 0.125;
-/// What a tick asks besides `?FF`, by the tick's number modulo 8: `?S` on even ticks (4 Hz),
+const STATUS_TICK_S: f32 = 0.1;
+/// What a tick asks besides `?FF`, by the tick's number modulo 10: `?S` on even ticks (5 Hz),
 /// `?V`, `?A`, `?T` once a second each.
-const TICK_QUERIES: [Option<Query>; 8] = [
+const TICK_QUERIES: [Option<Query>; 10] = [
     Some(Query::Speeds),
     Some(Query::Volts),
     Some(Query::Speeds),
     Some(Query::MotorAmps),
     Some(Query::Speeds),
     Some(Query::Temperatures),
+    Some(Query::Speeds),
+    None,
     Some(Query::Speeds),
     None,
 ];
@@ -271,9 +273,15 @@ impl Motor {
         drive.set_wheels(speeds).map_err(|e| e.0)
     }
 
-    /// The driver as the guide's [`Drive`] at `now`, noting errors in words.
+    /// The driver as the guide's [`Drive`] at `now`, noting errors in words. Lend it just
+    /// before the step: a wheel command it is given more than the controller's watchdog
+    /// period later (the process was frozen mid-step) is stale, and a stop goes out instead.
     pub fn drive(&mut self, now: Instant) -> MotorAt<'_> {
-        MotorAt { motor: self, now }
+        MotorAt {
+            motor: self,
+            now,
+            lent: std::time::Instant::now(),
+        }
     }
 
     /// Queues the status queries that are due, if the driver has room.
@@ -373,6 +381,8 @@ pub fn log_fields(t: &Telemetry) -> serde_json::Map<String, serde_json::Value> {
 pub struct MotorAt<'a> {
     motor: &'a mut Motor,
     now: Instant,
+    /// When [`Motor::drive`] lent it, by the wall clock.
+    lent: std::time::Instant,
 }
 
 /// A driver error in words.
@@ -404,6 +414,14 @@ impl Drive for MotorAt<'_> {
     type Error = MotorError;
 
     fn set_wheels(&mut self, speeds: WheelSpeeds) -> Result<(), MotorError> {
+        let watchdog =
+            std::time::Duration::from_millis(self.motor.driver.config().watchdog_ms.into());
+        if self.lent.elapsed() > watchdog {
+            // Computed before a freeze (SIGSTOP, a stalled machine) that outlasted the
+            // controller's watchdog: the motors stand, and the guide's next step, seeing the
+            // gap, ramps up from zero. Sending this speed now would jump to it.
+            return self.stop();
+        }
         let r = self.motor.driver.at(self.now).set_wheels(speeds);
         self.wrap(r)
     }
