@@ -21,7 +21,8 @@
 //! A noisy line, for tests of the driver's resynchronisation: [`Emulator::garble_next`] and
 //! [`Emulator::garble_every`] spoil whole reply lines (a noise byte and `#` before the
 //! answer, so no parser takes it), counted in [`Emulator::garbled_replies`];
-//! [`Emulator::inject_noise`] puts given bytes before the next answer.
+//! [`Emulator::inject_noise`] puts given bytes before the next answer;
+//! [`Emulator::delay_next_reply`] makes a reply (and all after it) late.
 //! [`Emulator::commands_received`] counts the lines received by command, to check what the
 //! driver asked and how often.
 //!
@@ -67,6 +68,11 @@ pub struct Emulator {
     replies: usize,
     garbled: usize,
     received: Vec<(String, usize)>,
+    delay_next_ms: Option<u64>,
+    /// Replies held back until this time, from `hold_from` in the current feed's output.
+    held_until: Option<Instant>,
+    hold_from: Option<usize>,
+    held: Vec<u8>,
     history: Vec<[i32; 2]>,
 }
 
@@ -109,6 +115,10 @@ impl Emulator {
             replies: 0,
             garbled: 0,
             received: Vec::new(),
+            delay_next_ms: None,
+            held_until: None,
+            hold_from: None,
+            held: Vec::new(),
             history: Vec::new(),
         }
     }
@@ -140,7 +150,39 @@ impl Emulator {
                 self.line.clear();
             }
         }
+        match self.held_until {
+            Some(until) if self.now < until => {
+                let from = self.hold_from.take().unwrap_or(0).min(out.len());
+                self.held.extend(out.drain(from..));
+            }
+            // Due: what was held goes first, in order.
+            Some(_) => {
+                let mut due = self.release_due();
+                due.append(&mut out);
+                out = due;
+            }
+            None => {}
+        }
         out
+    }
+
+    /// The next reply line, and every byte after it, comes `ms` milliseconds late (by the
+    /// clock [`Emulator::tick`] moves), as from a busy controller: [`Emulator::feed`] holds
+    /// them back, and [`Emulator::release_due`] gives them once their time has come (the
+    /// [`spawn_realtime`] thread sends them).
+    pub fn delay_next_reply(&mut self, ms: u64) {
+        self.delay_next_ms = Some(ms);
+    }
+
+    /// Reply bytes held back by [`Emulator::delay_next_reply`] whose time has come.
+    pub fn release_due(&mut self) -> Vec<u8> {
+        match self.held_until {
+            Some(until) if self.now >= until => {
+                self.held_until = None;
+                std::mem::take(&mut self.held)
+            }
+            _ => Vec::new(),
+        }
     }
 
     /// Moves the clock to `now`; the watchdog may stop the motors.
@@ -263,6 +305,10 @@ impl Emulator {
     }
 
     fn answer(&mut self, out: &mut Vec<u8>, text: &[u8]) {
+        if let Some(ms) = self.delay_next_ms.take() {
+            self.held_until = Some(Instant(self.now.0 + ms * 1000));
+            self.hold_from = Some(out.len());
+        }
         out.append(&mut self.noise);
         self.replies += 1;
         let periodic = self.garble_every > 0 && self.replies.is_multiple_of(self.garble_every);
@@ -508,10 +554,12 @@ fn run<T: Read + Write>(
     while !stop.load(Ordering::Relaxed) {
         if realtime {
             let now = Instant(u64::try_from(origin.elapsed().as_micros()).unwrap_or(u64::MAX));
-            emulator
-                .lock()
-                .unwrap_or_else(PoisonError::into_inner)
-                .tick(now);
+            let due = {
+                let mut e = emulator.lock().unwrap_or_else(PoisonError::into_inner);
+                e.tick(now);
+                e.release_due()
+            };
+            write_all(&mut stream, &due, stop)?;
         }
         let n = match stream.read(&mut buf) {
             Ok(0) => 0,
@@ -624,6 +672,21 @@ mod tests {
         assert_eq!(e.feed(b"?FF\r"), b"#~FF=9\r");
         e.feed(b"^RWD 300\r");
         assert_eq!(e.feed(b"~RWD\r"), b"RWD=300\r");
+    }
+
+    #[test]
+    fn delays_a_reply_and_everything_after_it() {
+        let mut e = Emulator::new();
+        e.feed(b"^ECHOF 1\r");
+        e.tick(Instant::from_millis(10));
+        e.delay_next_reply(80);
+        assert_eq!(e.feed(b"!S 1 5\r"), b"");
+        e.tick(Instant::from_millis(50));
+        assert_eq!(e.feed(b"?FF\r"), b"");
+        assert_eq!(e.release_due(), b"");
+        e.tick(Instant::from_millis(90));
+        assert_eq!(e.release_due(), b"+\rFF=0\r");
+        assert_eq!(e.feed(b"?FF\r"), b"FF=0\r");
     }
 
     #[test]

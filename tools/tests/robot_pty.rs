@@ -473,3 +473,25 @@ fn a_controller_fault_stops_the_motors_within_300_ms() {
     assert_eq!(last["amps_left"], serde_json::json!(0.0), "{last}");
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+#[test]
+fn a_late_reply_is_survived() {
+    let (d, left, _, config) = setup("pty-late");
+    let (emu, port) = emulate();
+    let mut args = drive_args(&left, &port, &config);
+    args.extend(["--loop", "--fps", "10", "--frames", "20"].map(String::from));
+    let drive = Drive::spawn(&args, &d);
+    wait_until(30, "the wheels to move", || emu.with(moving));
+    // 80 ms late, past the 50 ms reply timeout; everything after it waits too.
+    emu.with(|e| e.delay_next_reply(80));
+    let o = drive.finish(20);
+    let (out, err) = (text(&o.stdout), text(&o.stderr));
+    assert!(o.status.success(), "{out}{err}");
+    assert!(out.contains("stopped: --frames 20 reached"), "{out}");
+    assert!(out.contains("in time: counted, driving on"), "{out}");
+    let counted = bad_replies_in(&out);
+    assert!((1..=2).contains(&counted), "{counted}: {out}");
+    eprintln!("an 80 ms late reply: {counted} bad replies counted");
+    assert_eq!(emu.with(|e| e.speeds()), [0, 0]);
+    std::fs::remove_dir_all(&d).unwrap();
+}
