@@ -388,7 +388,8 @@ where
         }
     }
 
-    /// How many bad replies [`Roboteq::service`] has counted and survived since the start.
+    /// How many bad replies [`Roboteq::service`] has counted since the start (the one that
+    /// made an [`Error::Unreliable`], if any, included).
     pub fn bad_replies(&self) -> usize {
         self.bad_total
     }
@@ -657,8 +658,7 @@ where
         self.transmit()
     }
 
-    /// Queues one command (room was checked by the caller; without room it is dropped and its
-    /// reply will time out).
+    /// Queues one command. The caller checks for room; without it nothing is queued.
     fn push(&mut self, command: Command, now: Instant, sync: bool) {
         let deadline = Instant(
             now.0
