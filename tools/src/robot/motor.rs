@@ -431,3 +431,39 @@ impl Drive for MotorAt<'_> {
         self.wrap(r)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_polling_asks_faults_at_10_hz_and_amps_and_temperatures_once_a_second() {
+        // Dry run: the emulated controller answers, and every byte sent is kept.
+        let mut motor = Motor::open("/dev/null", true, &MotorSettings::default()).unwrap();
+        motor.setup(&|| Instant(0)).unwrap();
+        motor.take_written();
+        // One loop step every 50 ms for a second.
+        for k in 0..20u64 {
+            let now = Instant(k * 50_000);
+            motor.set_wheels(WheelSpeeds::ZERO, now).unwrap();
+            motor.poll_status(now);
+        }
+        let sent = String::from_utf8(motor.take_written()).unwrap();
+        let count = |q: &str| sent.split('\r').filter(|&l| l == q).count();
+        assert_eq!(count("?FF"), 10, "{sent}");
+        assert_eq!(count("?S"), 5, "{sent}");
+        for q in ["?V", "?A", "?T"] {
+            assert_eq!(count(q), 1, "{q}: {sent}");
+        }
+        motor
+            .set_wheels(WheelSpeeds::ZERO, Instant(1_000_000))
+            .unwrap();
+        let status = status_text(motor.telemetry());
+        assert!(status.contains("L 0.0 R 0.0 A"), "{status}");
+        assert!(status.contains("31/28/29 °C"), "{status}");
+        assert!(status.contains("no faults"), "{status}");
+        let log = log_fields(motor.telemetry());
+        assert_eq!(log["temperatures_c"], serde_json::json!([31, 28, 29]));
+        assert_eq!(log["amps_right"], serde_json::json!(0.0));
+    }
+}
