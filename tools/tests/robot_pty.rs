@@ -147,8 +147,13 @@ fn drive_args(frames: &Path, port: &Path, config: &Path) -> Vec<String> {
 
 /// A drive looping `frames` at 10 fps until stopped.
 fn long_run(frames: &Path, port: &Path, config: &Path, dir: &Path) -> Drive {
+    long_run_at("10", frames, port, config, dir)
+}
+
+/// A drive looping `frames` at `fps` until stopped.
+fn long_run_at(fps: &str, frames: &Path, port: &Path, config: &Path, dir: &Path) -> Drive {
     let mut args = drive_args(frames, port, config);
-    args.extend(["--loop", "--fps", "10"].map(String::from));
+    args.extend(["--loop", "--fps", fps].map(String::from));
     Drive::spawn(&args, dir)
 }
 
@@ -274,11 +279,17 @@ fn first_moving(e: &Emulator, from: usize) -> Option<i32> {
         .map(|c| c[0].abs().max(c[1].abs()))
 }
 
-/// The largest first step of a ramp from standstill: 120 RPM/s times the longest time
-/// between two steps of a 10 fps loop (a frame period, 0.1 s), plus 1 RPM for rounding and
-/// scheduling. The first step itself depends on when the loop's next step falls (9 to 12 RPM
-/// at start-up, measured), so the tests hold start-up and restart to this same bound rather
-/// than to each other.
+/// The frame rate of the ramp tests: a frame every 50 ms, the loop's longest idle wait, so
+/// every step has a new frame and the first step after a restart follows the line at once
+/// (at 10 fps it may first stop for want of a frame, which would hide a jump).
+const RAMP_FPS: &str = "20";
+
+/// The largest first step of a ramp from standstill: 120 RPM/s times twice the 50 ms step
+/// period (slack for a loaded test machine), rounded up. The first step itself depends on
+/// when the loop's next step falls (4 to 12 RPM measured at start-up), so the tests hold
+/// start-up and restart to this same bound rather than to each other. A jump is far above
+/// it: the targets of these frames are about 30 and 43 RPM, and the tests freeze or unplug
+/// above 25.
 const FIRST_RAMP_STEP_RPM: i32 = 13;
 
 #[test]
@@ -287,15 +298,16 @@ fn after_a_reconnect_the_wheels_ramp_up_as_at_start_up_and_setup_runs_once() {
     let link = d.join("ttyROBOT");
     let (first, pts) = emulate();
     relink(&pts, &link);
-    let drive = long_run(&left, &link, &config, &d);
+    let drive = long_run_at(RAMP_FPS, &left, &link, &config, &d);
     // Up to speed: well past the first ramp steps.
-    wait_until(30, "the wheels to reach 20 RPM", || {
-        first.with(|e| e.speeds().iter().all(|&s| s > 20))
+    wait_until(30, "the wheels to pass 25 RPM", || {
+        first.with(|e| e.speeds().iter().all(|&s| s > 25))
     });
     let start_step = first.with(|e| first_moving(e, 0)).expect("moved");
     drop(first.stop().expect("emulator thread"));
-    // Unplugged for half a second.
-    std::thread::sleep(Duration::from_millis(500));
+    // Unplugged for 0.2 s; the port reopens within `stale_s` (0.6 s) of the last frame, so
+    // the guide resumes following at once rather than after a stale-frame stop.
+    std::thread::sleep(Duration::from_millis(200));
     let (second, pts) = emulate();
     relink(&pts, &link);
     wait_until(30, "the wheels to move again on the new port", || {
@@ -331,9 +343,9 @@ fn after_a_reconnect_the_wheels_ramp_up_as_at_start_up_and_setup_runs_once() {
 fn after_a_freeze_the_wheels_ramp_up_as_at_start_up() {
     let (d, left, config) = ramped("pty-freeze-ramp");
     let (emu, port) = emulate();
-    let drive = long_run(&left, &port, &config, &d);
-    wait_until(30, "the wheels to reach 20 RPM", || {
-        emu.with(|e| e.speeds().iter().all(|&s| s > 20))
+    let drive = long_run_at(RAMP_FPS, &left, &port, &config, &d);
+    wait_until(30, "the wheels to pass 25 RPM", || {
+        emu.with(|e| e.speeds().iter().all(|&s| s > 25))
     });
     let start_step = emu.with(|e| first_moving(e, 0)).expect("moved");
     drive.signal(Signal::STOP);
@@ -476,22 +488,30 @@ fn a_controller_fault_stops_the_motors_within_300_ms() {
 
 #[test]
 fn a_late_reply_is_survived() {
-    let (d, left, _, config) = setup("pty-late");
+    let (d, left, _, _) = setup("pty-late");
+    // A reply 200 ms late costs one to four bad replies (its own timeout, and those of the
+    // resynchronisations until it comes, depending on when the loop steps): allow five.
+    let config = d.join("late.json");
+    std::fs::write(
+        &config,
+        br#"{"max_accel_rpm_s": 100000, "motor": {"bad_replies": 5}}"#,
+    )
+    .unwrap();
     let (emu, port) = emulate();
     let mut args = drive_args(&left, &port, &config);
     args.extend(["--loop", "--fps", "10", "--frames", "20"].map(String::from));
     let drive = Drive::spawn(&args, &d);
     wait_until(30, "the wheels to move", || emu.with(moving));
-    // 80 ms late, past the 50 ms reply timeout; everything after it waits too.
-    emu.with(|e| e.delay_next_reply(80));
+    // 200 ms late, four times the 50 ms reply timeout; everything after it waits too.
+    emu.with(|e| e.delay_next_reply(200));
     let o = drive.finish(20);
     let (out, err) = (text(&o.stdout), text(&o.stderr));
     assert!(o.status.success(), "{out}{err}");
     assert!(out.contains("stopped: --frames 20 reached"), "{out}");
     assert!(out.contains("in time: counted, driving on"), "{out}");
     let counted = bad_replies_in(&out);
-    assert!((1..=2).contains(&counted), "{counted}: {out}");
-    eprintln!("an 80 ms late reply: {counted} bad replies counted");
+    assert!((1..5).contains(&counted), "{counted}: {out}");
+    eprintln!("a 200 ms late reply: {counted} bad replies counted");
     assert_eq!(emu.with(|e| e.speeds()), [0, 0]);
     std::fs::remove_dir_all(&d).unwrap();
 }
