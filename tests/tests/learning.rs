@@ -126,6 +126,7 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
         patience: 15,
         max_rows: None,
         output: model.clone(),
+        resume: false,
     })
     .unwrap();
     for side in ["loss.csv", "loss.png", "metrics.json"] {
