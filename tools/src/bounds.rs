@@ -28,60 +28,54 @@ where
     }
 }
 
+/// `f32` or `f64`.
+pub trait Real: std::str::FromStr + PartialOrd + Copy + std::fmt::Display {
+    /// Neither NaN nor infinite.
+    fn finite(self) -> bool;
+}
+
+impl Real for f32 {
+    fn finite(self) -> bool {
+        self.is_finite()
+    }
+}
+
+impl Real for f64 {
+    fn finite(self) -> bool {
+        self.is_finite()
+    }
+}
+
+/// A finite number accepted by `ok`, described as `range` in the error.
+fn number<T: Real>(s: &str, range: &str, ok: impl Fn(T) -> bool) -> Result<T, String> {
+    let x: T = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number in {range}"))?;
+    if !(x.finite() && ok(x)) {
+        return Err(format!("{x} is not in {range}"));
+    }
+    Ok(x)
+}
+
 /// A finite real in `lo..=hi`.
 pub fn real(lo: f32, hi: f32) -> impl Parser<f32> {
-    move |s: &str| {
-        let x: f32 = s
-            .trim()
-            .parse()
-            .map_err(|_| format!("`{s}` is not a number in {lo}..={hi}"))?;
-        if !(x.is_finite() && (lo..=hi).contains(&x)) {
-            return Err(format!("{x} is not in {lo}..={hi}"));
-        }
-        Ok(x)
-    }
+    move |s: &str| number(s, &format!("{lo}..={hi}"), |x| lo <= x && x <= hi)
 }
 
 /// A finite real above 0 and at most `hi`.
 pub fn positive(hi: f32) -> impl Parser<f32> {
-    move |s: &str| {
-        let x: f32 = s
-            .trim()
-            .parse()
-            .map_err(|_| format!("`{s}` is not a number in (0, {hi}]"))?;
-        if !(x.is_finite() && x > 0.0 && x <= hi) {
-            return Err(format!("{x} is not in (0, {hi}]"));
-        }
-        Ok(x)
-    }
+    move |s: &str| number(s, &format!("(0, {hi}]"), |x| 0.0 < x && x <= hi)
 }
 
-/// A finite real above 0 and at most `hi`, as `f64`.
+/// [`positive`] for an `f64` option.
 pub fn positive64(hi: f64) -> impl Parser<f64> {
-    move |s: &str| {
-        let x: f64 = s
-            .trim()
-            .parse()
-            .map_err(|_| format!("`{s}` is not a number in (0, {hi}]"))?;
-        if !(x.is_finite() && x > 0.0 && x <= hi) {
-            return Err(format!("{x} is not in (0, {hi}]"));
-        }
-        Ok(x)
-    }
+    move |s: &str| number(s, &format!("(0, {hi}]"), |x| 0.0 < x && x <= hi)
 }
 
 /// A fraction strictly between 0 and 1.
 pub fn open64() -> impl Parser<f64> {
-    |s: &str| {
-        let x: f64 = s
-            .trim()
-            .parse()
-            .map_err(|_| format!("`{s}` is not a number in (0, 1)"))?;
-        if !(x > 0.0 && x < 1.0) {
-            return Err(format!("{x} is not in (0, 1)"));
-        }
-        Ok(x)
-    }
+    |s: &str| number(s, "(0, 1)", |x: f64| 0.0 < x && x < 1.0)
 }
 
 /// A Gaussian blur kernel size: 1 (none), 3, 5 or 7.

@@ -97,16 +97,7 @@ pub fn save(path: &Path, state: &State, fingerprint: &str) -> Result<()> {
         ("adam_step".to_owned(), state.adam.2.to_string()),
         ("rng".to_owned(), state.rng.to_string()),
     ]);
-    let views = tensors
-        .iter()
-        .map(|(n, s, b)| {
-            Ok((
-                n.clone(),
-                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)?,
-            ))
-        })
-        .collect::<Result<Vec<_>>>()?;
-    crate::atomic::write(path, &safetensors::serialize(views, Some(meta))?)
+    crate::atomic::write(path, &super::f32_safetensors(&tensors, meta)?)
 }
 
 /// Reads the checkpoint at `path`, refusing one trained with another `fingerprint`.

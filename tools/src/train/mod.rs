@@ -291,7 +291,21 @@ pub fn safetensors_bytes(net: &Net, provenance: &str) -> Result<Vec<u8>> {
         .into_iter()
         .map(|(n, s, v)| (n, s, v.iter().flat_map(|x| x.to_le_bytes()).collect()))
         .collect();
-    let views = bytes
+    let meta = std::collections::HashMap::from([
+        ("trajguide.format".to_owned(), "1".to_owned()),
+        ("trajguide.arch".to_owned(), net.arch.name().to_owned()),
+        ("trajguide.layers".to_owned(), layers),
+        ("trajguide.provenance".to_owned(), provenance.to_owned()),
+    ]);
+    f32_safetensors(&bytes, meta)
+}
+
+/// A safetensors file of f32 tensors `(name, shape, little-endian bytes)` and `meta`.
+pub fn f32_safetensors(
+    tensors: &[(String, Vec<usize>, Vec<u8>)],
+    meta: std::collections::HashMap<String, String>,
+) -> Result<Vec<u8>> {
+    let views = tensors
         .iter()
         .map(|(n, s, b)| {
             Ok((
@@ -300,12 +314,6 @@ pub fn safetensors_bytes(net: &Net, provenance: &str) -> Result<Vec<u8>> {
             ))
         })
         .collect::<Result<Vec<_>>>()?;
-    let meta = std::collections::HashMap::from([
-        ("trajguide.format".to_owned(), "1".to_owned()),
-        ("trajguide.arch".to_owned(), net.arch.name().to_owned()),
-        ("trajguide.layers".to_owned(), layers),
-        ("trajguide.provenance".to_owned(), provenance.to_owned()),
-    ]);
     Ok(safetensors::serialize(views, Some(meta))?)
 }
 
