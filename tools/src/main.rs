@@ -28,7 +28,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Converts a trained model (trajguide safetensors; Keras and ONNX readers are pending) into a
+    /// Converts a trained model (trajguide .safetensors, Keras .keras or .h5, or ONNX) into a
     /// `.tgm` model file, recording the preprocessing it was trained with.
     Convert {
         /// Source model file.
@@ -344,8 +344,12 @@ enum Command {
     Dataset(DatasetCommand),
     /// Prints a model file's header, layers, parameters, sizes and preprocessing settings.
     Inspect {
-        /// Model file (.tgm).
-        model: PathBuf,
+        /// Model file (.tgm), as the other commands take it.
+        #[arg(long, required_unless_present = "path", conflicts_with = "path")]
+        model: Option<PathBuf>,
+        /// The model file, given without --model (as earlier versions took it).
+        #[arg(value_name = "MODEL")]
+        path: Option<PathBuf>,
     },
     /// Runs a model over a dataset CSV (p0..p1023 columns; extra columns ignored) and writes
     /// `linear,angular` per row, through the same core engine the firmware uses.
@@ -605,7 +609,10 @@ fn run(cli: Cli) -> Result<String> {
             tree,
             preprocess: preprocess.settings()?,
         }),
-        Command::Inspect { model } => nn::inspect(&model),
+        Command::Inspect { model, path } => match model.or(path) {
+            Some(m) => nn::inspect(&m),
+            None => anyhow::bail!("inspect needs --model FILE"),
+        },
         Command::Drive {
             robot,
             model,

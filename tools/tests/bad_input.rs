@@ -66,6 +66,7 @@ const TEMPLATES: &[(&str, &[(&str, Kind)])] = &[
         &[("--grid", Kind::Grid)],
     ),
     ("inspect @model", &[]),
+    ("inspect --model @model", &[]),
     ("infer --model @model --input @csv --output @out.csv", &[]),
     (
         "eval --model @model --data @csv --plot @out.png",
