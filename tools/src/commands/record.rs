@@ -239,6 +239,10 @@ impl Recorder<'_> {
             }
             // `?FF` among them: a controller fault ends the recording at the next command.
             self.motor.poll_status(now);
+            // Bad replies the driver survived, each told once (as `drive` does).
+            for notice in self.motor.take_notices() {
+                self.say(&format!("{seconds:.3} s {notice}{nl}"));
+            }
             self.writer.sync_if_due(seconds)?;
             if let Some(end) = self.o.robot.frame_limit(self.camera.delivered()) {
                 return Ok(end);
