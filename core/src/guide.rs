@@ -81,6 +81,7 @@ impl Steer for Network<'_, '_> {
 
 /// What one step did, for logging and tests.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct StepReport {
     /// The safety state after the step.
     pub state: State,

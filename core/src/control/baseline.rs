@@ -7,6 +7,7 @@ use crate::preprocess::Grid;
 /// A PID line follower on the grid's lower rows.
 #[derive(Clone, Copy, Debug)]
 #[non_exhaustive]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Baseline {
     /// Proportional gain on the offset (offset in -1..1, output in -1..1).
     pub kp: f32,

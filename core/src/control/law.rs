@@ -73,6 +73,7 @@ pub fn rate_limit(current: WheelSpeeds, target: WheelSpeeds, max_step: f32) -> W
 
 /// The stateful part of the law: smoothing and acceleration limits between commands.
 #[derive(Clone, Copy, Debug, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Shaper {
     smoothed: WheelSpeeds,
     output: WheelSpeeds,

@@ -109,6 +109,7 @@ pub struct Inputs {
 
 /// The safety state machine.
 #[derive(Clone, Copy, Debug)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Safety {
     state: State,
     hold_s: f32,

@@ -94,6 +94,7 @@ impl core::fmt::Display for Sight {
 
 /// Shape of one connected group of cells.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Group {
     /// Cells.
     pub cells: u16,

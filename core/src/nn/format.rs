@@ -182,6 +182,7 @@ impl Setting {
 
 /// One validated layer, with its weights borrowed from the file.
 #[derive(Clone, Copy, Debug)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Layer<'a> {
     /// What the layer computes.
     pub kind: LayerKind,
@@ -199,6 +200,7 @@ pub struct Layer<'a> {
 
 /// The int8 parameters of a Dense or Conv1d layer, borrowed from the file.
 #[derive(Clone, Copy, Debug)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Quant<'a> {
     /// Zero point of the layer's input.
     pub input_zero_point: i32,
@@ -675,6 +677,7 @@ pub fn crc32(bytes: &[u8]) -> u32 {
 
 /// One layer to encode: kind, activation, and its kernel and bias values.
 #[derive(Clone, Copy, Debug)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct LayerSpec<'w> {
     /// What the layer computes.
     pub kind: LayerKind,
@@ -690,6 +693,7 @@ pub struct LayerSpec<'w> {
 
 /// The int8 form of a Dense or Conv1d layer.
 #[derive(Clone, Copy, Debug)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct QuantSpec<'w> {
     /// Input zero point.
     pub input_zero_point: i32,
@@ -722,6 +726,7 @@ fn spec_bytes(l: &LayerSpec<'_>) -> usize {
 
 /// Everything a model file holds besides its layers.
 #[derive(Clone, Copy, Debug)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Header<'t> {
     /// Input shape (rows, cols).
     pub input: (u16, u16),

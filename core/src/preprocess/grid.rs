@@ -6,6 +6,7 @@ const WORDS: usize = MAX_GRID_SIDE * MAX_GRID_SIDE / 64;
 
 /// A binarised grid, row-major, row 0 at the top of the image, bit 1 = line.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Grid {
     width: u8,
     height: u8,

@@ -192,6 +192,7 @@ impl fmt::Display for Command {
 
 /// The bytes of one command, in a fixed buffer of [`MAX_COMMAND_LEN`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Encoded {
     buf: [u8; MAX_COMMAND_LEN],
     len: usize,

@@ -17,6 +17,7 @@ pub enum Follow {
 
 /// Applies a [`Follow`] policy frame after frame.
 #[derive(Clone, Debug)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct ColorSelector {
     follow: Follow,
     current: Option<usize>,
