@@ -133,7 +133,8 @@ fn replayed_curves_turn_the_right_way_and_the_run_ends_stopped() {
     assert!(out.contains(" stopped: --frames 7 reached"), "{out}");
     assert!(out.contains("drove 7 frames"), "{out}");
     let last_tx = out.lines().rfind(|l| l.contains(" tx ")).unwrap();
-    assert!(last_tx.ends_with("tx !MS 1\\r!MS 2\\r"), "{out}");
+    // The stop is the last thing written (status queries may share its line).
+    assert!(last_tx.ends_with("!MS 1\\r!MS 2\\r"), "{out}");
     std::fs::remove_dir_all(&d).unwrap();
 }
 
