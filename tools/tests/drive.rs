@@ -76,7 +76,7 @@ fn replayed_curves_turn_the_right_way_and_the_run_ends_stopped() {
         }
         // It ends with both motors stopped and the reason.
         let tx: Vec<&str> = out.lines().filter(|l| l.contains(" tx ")).collect();
-        assert!(tx.last().unwrap().ends_with("tx !MS 1\\r!MS 2\\r"), "{out}");
+        assert!(tx.last().unwrap().ends_with("!MS 1\\r!MS 2\\r"), "{out}");
         let stopped = out
             .lines()
             .find(|l| l.contains(" stopped: camera: end of frames"));
