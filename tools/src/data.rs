@@ -146,8 +146,12 @@ pub fn shuffle<T>(items: &mut [T], seed: u64) {
 
 /// Reads a dataset CSV with `inputs` pixel columns. Errors name the row and the column.
 pub fn read(path: &Path, inputs: usize) -> Result<Rows> {
-    let text = crate::paths::read_to_string(path)?;
-    parse(&text, inputs).with_context(|| path.display().to_string())
+    parse_at(path, &crate::paths::read_to_string(path)?, inputs)
+}
+
+/// Parses the `text` already read from `path`; errors name the file, the row and the column.
+pub fn parse_at(path: &Path, text: &str, inputs: usize) -> Result<Rows> {
+    parse(text, inputs).with_context(|| path.display().to_string())
 }
 
 /// Parses dataset CSV text (see [`read`]).

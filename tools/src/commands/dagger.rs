@@ -250,7 +250,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
     }
     let base = crate::paths::read_to_string(&o.data)?;
     // Checks the header and every row before any driving.
-    crate::data::read(&o.data, 1024)?;
+    crate::data::parse_at(&o.data, &base, 1024)?;
     let mut model_bytes = match Controller::parse(&o.model)? {
         Controller::Model(b) => b,
         _ => bail!("--model `{}` is not a network", o.model),

@@ -251,10 +251,9 @@ impl Recorder<'_> {
         }
     }
 
+    /// A live line; a closed stdout must not end a recording, so its error is dropped.
     fn say(&self, text: &str) {
-        let mut out = std::io::stdout();
-        let _ = out.write_all(text.as_bytes());
-        let _ = out.flush();
+        let _ = crate::output::stdout(text);
     }
 }
 

@@ -382,7 +382,9 @@ pub fn run(o: &Options) -> Result<String> {
     if o.output.extension().and_then(|e| e.to_str()) != Some("safetensors") {
         bail!("--output {}: must end in .safetensors", o.output.display());
     }
-    let mut rows = data::read(&o.data, 1024)?;
+    // Read once: parsed into rows, and fingerprinted for the checkpoint.
+    let text = crate::paths::read_to_string(&o.data)?;
+    let mut rows = data::parse_at(&o.data, &text, 1024)?;
     // Every output is checked before the first epoch, not found unwritable after the last.
     let saved = beside(&o.output, "checkpoint");
     for out in [
@@ -405,7 +407,7 @@ pub fn run(o: &Options) -> Result<String> {
     }
     let plan = Plan {
         path: saved,
-        fingerprint: checkpoint::fingerprint(o, &std::fs::read(&o.data)?),
+        fingerprint: checkpoint::fingerprint(o, text.as_bytes()),
         resume: o.resume,
     };
     if let Some(n) = o.max_rows {
