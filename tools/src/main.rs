@@ -165,7 +165,7 @@ enum Command {
         #[arg(long)]
         tree: Option<PathBuf>,
         /// How far back the `b` key marks rows bad, seconds.
-        #[arg(long, allow_hyphen_values = true, default_value_t = 3.0, value_parser = bounds::real(0.0, 60.0))]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 3.0, value_parser = bounds::positive(60.0))]
         bad_seconds: f32,
     },
     /// The main job: the shipped int8 MLP drives the simulator on a track it was not trained

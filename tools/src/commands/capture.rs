@@ -35,12 +35,7 @@ pub struct CaptureOptions {
 
 /// Runs the command; returns the summary.
 pub fn run(o: &CaptureOptions) -> Result<String> {
-    if !(o.every.is_finite() && o.every >= 0.0) {
-        bail!("--every {} must be zero or more seconds", o.every);
-    }
-    if o.count == 0 {
-        bail!("--count must be at least 1");
-    }
+    // --every and --count are bounded as the command line is parsed (docs/cli.md).
     let mut config = CameraConfig::default();
     config.fps = o.fps;
     crate::paths::output_dir(&o.output)?;

@@ -236,18 +236,8 @@ fn describe(s: &Score) -> String {
 
 /// Runs the command.
 pub fn run(o: &DaggerOptions) -> Result<String> {
-    if o.rounds == 0 || o.rounds > 50 {
-        bail!("--rounds {} is not 1 to 50", o.rounds);
-    }
-    if o.tracks == 0 || o.tracks > 10_000 {
-        bail!("--tracks {} is not 1 to 10000", o.tracks);
-    }
-    if o.rows == 0 || o.rows > 10_000_000 {
-        bail!("--rows {} is not 1 to 10000000", o.rows);
-    }
-    if o.eval_tracks > 1000 {
-        bail!("--eval-tracks {} is more than 1000", o.eval_tracks);
-    }
+    // --rounds, --tracks, --rows and --eval-tracks are bounded as the command line is parsed
+    // (`bounds`, docs/cli.md).
     let base = crate::paths::read_to_string(&o.data)?;
     // Checks the header and every row before any driving.
     crate::data::parse_at(&o.data, &base, 1024)?;

@@ -62,9 +62,7 @@ pub struct RecordOptions {
 
 /// Runs the command; returns the summary.
 pub fn run(o: &RecordOptions) -> Result<String> {
-    if !(o.bad_seconds.is_finite() && o.bad_seconds > 0.0) {
-        bail!("--bad-seconds {} must be positive", o.bad_seconds);
-    }
+    // --bad-seconds is bounded as the command line is parsed (docs/cli.md).
     o.robot.preprocess.config()?;
     let (robot, motor_settings) = settings::read(o.robot.config.as_deref())?;
     let trees = match &o.tree {
