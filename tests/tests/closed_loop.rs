@@ -10,7 +10,7 @@ use trajguide_hal_mock::sim::track::Track;
 use trajguide_hal_mock::sim::{Expert, SimConfig, World};
 
 fn trees() -> TreeSet {
-    trajguide_tools::commands::sim::sim_tree("yellow").unwrap()
+    trajguide_tools::assets::sim_tree("yellow").unwrap()
 }
 
 fn sim() -> SimConfig {

@@ -10,7 +10,12 @@ use std::path::{Path, PathBuf};
 use trajguide_core::{Config, Frame, PixelFormat};
 use trajguide_hal_mock::sim::track::Track;
 use trajguide_hal_mock::sim::{SimConfig, World};
-use trajguide_tools::commands::{dataset, eval, nn, sim, threshold};
+use trajguide_tools::colour_tree as threshold;
+use trajguide_tools::commands::model;
+use trajguide_tools::convert::{self, Precision};
+use trajguide_tools::synth as dataset;
+use trajguide_tools::world::{Lighting, Tape};
+use trajguide_tools::{assets, controller, network};
 use trajguide_tools::{data, metrics, train};
 
 fn tmp(name: &str) -> PathBuf {
@@ -22,11 +27,11 @@ fn tmp(name: &str) -> PathBuf {
 
 fn survey(dir: &Path, count: usize, seed: u64) {
     dataset::survey(&dataset::SurveyOptions {
-        color: "yellow".into(),
+        color: Tape::Yellow,
         count,
         seed,
         plain: true,
-        light: "mixed".into(),
+        light: Lighting::Mixed,
         no_decoys: false,
         output: dir.to_path_buf(),
     })
@@ -37,10 +42,10 @@ fn synth(out: &Path, tree: &Path, tracks: usize, frames: usize, seed: u64) {
     dataset::synth(&dataset::SynthOptions {
         tracks,
         frames,
-        light: "mixed".into(),
+        light: Lighting::Mixed,
         seed,
         mirror: false,
-        colors: vec!["yellow".into()],
+        colors: vec![Tape::Yellow],
         tree: Some(tree.to_path_buf()),
         world: Default::default(),
         vary: false,
@@ -51,7 +56,7 @@ fn synth(out: &Path, tree: &Path, tracks: usize, frames: usize, seed: u64) {
 
 /// Share of pixels where the learned tree agrees with the renderer's mask, on fresh images.
 fn tree_agreement(tree: &Path) -> f64 {
-    let trees = sim::read_tree(tree).unwrap();
+    let trees = assets::read_tree(tree).unwrap();
     let (mut agree, mut total) = (0usize, 0usize);
     for seed in [901u64, 902, 903] {
         let world = World::new(
@@ -98,8 +103,8 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
     let shipped =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/trees/yellow_plain.json");
     assert_eq!(
-        sim::read_tree(&tree).unwrap(),
-        sim::read_tree(&shipped).unwrap(),
+        assets::read_tree(&tree).unwrap(),
+        assets::read_tree(&shipped).unwrap(),
         "the plain survey no longer reproduces fixtures/trees/yellow_plain.json"
     );
     let agreement = tree_agreement(&tree);
@@ -146,10 +151,10 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
         .fold([0f32; 2], |a, t| [a[0] + t[0], a[1] + t[1]]);
     let constant = [mean[0] / rows.len() as f32, mean[1] / rows.len() as f32];
     let base = metrics::compute(&vec![constant; unseen.len()], &unseen.targets);
-    let f32_bytes = eval::load_model(&model).unwrap();
+    let f32_bytes = network::load_model(&model).unwrap();
     let f32_model = trajguide_core::nn::Model::parse(&f32_bytes).unwrap();
     let learned = metrics::compute(
-        &eval::predict(&f32_model, &unseen).unwrap(),
+        &network::predict(&f32_model, &unseen).unwrap(),
         &unseen.targets,
     );
     // Angular velocity is what steers; linear is nearly constant in these demonstrations.
@@ -166,11 +171,11 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
         threshold: 127,
         roi: None,
     };
-    for (precision, file) in [("f32", "mlp.tgm"), ("i8", "mlp_i8.tgm")] {
-        nn::convert(&nn::ConvertOptions {
+    for (precision, file) in [(Precision::F32, "mlp.tgm"), (Precision::I8, "mlp_i8.tgm")] {
+        convert::convert(&convert::ConvertOptions {
             input: model.clone(),
             output: dir.join(file),
-            precision: precision.into(),
+            precision,
             calibration: Some(dir.join("train.csv")),
             tree: Some(tree.clone()),
             preprocess: settings,
@@ -180,12 +185,12 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
     let tgm = std::fs::read(dir.join("mlp.tgm")).unwrap();
     let m = trajguide_core::nn::Model::parse(&tgm).unwrap();
     assert_eq!(m.tree(), "yellow");
-    let a = eval::predict(&m, &unseen).unwrap();
-    let b = eval::predict(&f32_model, &unseen).unwrap();
+    let a = network::predict(&m, &unseen).unwrap();
+    let b = network::predict(&f32_model, &unseen).unwrap();
     assert_eq!(a, b, "the .tgm and the safetensors model disagree");
     let q = std::fs::read(dir.join("mlp_i8.tgm")).unwrap();
     let q = trajguide_core::nn::Model::parse(&q).unwrap();
-    let c = eval::predict(&q, &unseen).unwrap();
+    let c = network::predict(&q, &unseen).unwrap();
     let diff = a
         .iter()
         .zip(&c)
@@ -194,7 +199,7 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
         / a.len() as f64;
     assert!(diff < 0.01, "int8 vs f32 mean |difference| {diff}");
     // `infer` writes one prediction per row.
-    nn::infer(
+    model::infer(
         &dir.join("mlp_i8.tgm"),
         &dir.join("unseen.csv"),
         &dir.join("pred.csv"),
@@ -204,7 +209,7 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
     assert_eq!(pred.lines().count(), unseen.len() + 1);
 
     // 6. A short closed-loop drive with the int8 model on an unseen track.
-    let controller = sim::Controller::Model(std::fs::read(dir.join("mlp_i8.tgm")).unwrap());
+    let controller = controller::Controller::Model(std::fs::read(dir.join("mlp_i8.tgm")).unwrap());
     let mut world = World::new(
         Track::oval(2.0, 1.3),
         SimConfig {
@@ -212,7 +217,7 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
             ..SimConfig::default()
         },
     );
-    let trees = sim::read_tree(&tree).unwrap();
+    let trees = assets::read_tree(&tree).unwrap();
     let robot = trajguide_core::control::RobotConfig::default();
     let report = controller
         .drive(
@@ -250,7 +255,7 @@ fn trees_learned_from_real_frames_match_their_masks() {
         let out = tmp(set).join("tree.json");
         let options = threshold::TrainOptions::new(dir.clone(), dir.clone(), name, out.clone());
         threshold::train(&options).unwrap();
-        let trees = sim::read_tree(&out).unwrap();
+        let trees = assets::read_tree(&out).unwrap();
         let (mut agree, mut line, mut total) = (0usize, 0usize, 0usize);
         for image in trajguide_hal_linux::files::list(&dir).unwrap() {
             let stem = image.file_stem().unwrap().to_string_lossy().into_owned();

@@ -8,11 +8,14 @@ use trajguide_core::control::RobotConfig;
 use trajguide_core::nn::Model;
 use trajguide_hal_mock::sim::World;
 use trajguide_hal_mock::sim::track::Track;
-use trajguide_tools::commands::{dataset, eval, sim, suite, threshold};
+use trajguide_tools::colour_tree as threshold;
+use trajguide_tools::synth as dataset;
+use trajguide_tools::world::{self, Lighting, Tape};
+use trajguide_tools::{assets, controller, network, suite};
 use trajguide_tools::{data, metrics};
 
 fn shipped(name: &str) -> &'static [u8] {
-    sim::SHIPPED
+    assets::SHIPPED
         .iter()
         .find(|(n, _)| *n == name)
         .map(|(_, b)| *b)
@@ -26,7 +29,7 @@ fn drive(
     trees: &trajguide_core::TreeSet,
     robot: &RobotConfig,
 ) -> trajguide_hal_mock::sim::Report {
-    sim::Controller::parse(name)
+    controller::Controller::parse(name)
         .unwrap()
         .drive(
             world,
@@ -42,15 +45,15 @@ fn unseen_rows() -> data::Rows {
     let dir = std::env::temp_dir().join(format!("tg-shipped-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let tree = dir.join("yellow.json");
-    std::fs::write(&tree, sim::SHIPPED_TREE).unwrap();
+    std::fs::write(&tree, assets::SHIPPED_TREE).unwrap();
     let csv = dir.join("unseen.csv");
     dataset::synth(&dataset::SynthOptions {
         tracks: 2,
         frames: 400,
-        light: "mixed".into(),
+        light: Lighting::Mixed,
         seed: 7000,
         mirror: false,
-        colors: vec!["yellow".into()],
+        colors: vec![Tape::Yellow],
         tree: Some(tree),
         world: Default::default(),
         vary: false,
@@ -77,8 +80,8 @@ fn shipped_models_int8_is_within_spec_of_f32_and_both_beat_a_constant() {
         assert!(q.is_int8() && !f.is_int8());
         assert_eq!((f.tree(), q.tree()), ("yellow", "yellow"));
         let (pf, pq) = (
-            eval::predict(&f, &rows).unwrap(),
-            eval::predict(&q, &rows).unwrap(),
+            network::predict(&f, &rows).unwrap(),
+            network::predict(&q, &rows).unwrap(),
         );
         let diff = pf
             .iter()
@@ -101,11 +104,11 @@ fn shipped_models_int8_is_within_spec_of_f32_and_both_beat_a_constant() {
 
 #[test]
 fn shipped_int8_models_drive_unseen_laps() {
-    let trees = sim::default_tree("yellow").unwrap();
+    let trees = assets::default_tree("yellow").unwrap();
     let robot = RobotConfig::default();
     for (name, condition, seed) in [("mlp", "low+occlusion", 9001), ("cnn", "full", 9002)] {
-        let c = suite::condition(condition).unwrap();
-        let mut world = World::new(Track::random(seed, 2.0), suite::sim_config(&c, seed));
+        let c = world::condition(condition).unwrap();
+        let mut world = World::new(Track::random(seed, 2.0), world::sim_config(&c, seed));
         let report = drive(name, &mut world, &trees, &robot);
         assert!(
             report.completed && report.mean_cte_m < 0.05,
@@ -124,14 +127,14 @@ fn shipped_int8_models_drive_unseen_laps() {
 /// it. Now the curvature is kept and only the speed scales (`core::control::law`).
 #[test]
 fn shipped_mlp_keeps_its_curvature_at_twice_the_speed() {
-    let trees = sim::default_tree("yellow").unwrap();
+    let trees = assets::default_tree("yellow").unwrap();
     let mut robot = RobotConfig::default();
     robot.v_max = 1.0;
     for (name, track) in [
         ("figure8", Track::figure8(2.0)),
         ("s-curve", Track::s_curve(2.0)),
     ] {
-        let mut world = World::new(track, suite::sim_config(&suite::CONDITIONS[0], 1));
+        let mut world = World::new(track, world::sim_config(&world::CONDITIONS[0], 1));
         let report = drive("mlp", &mut world, &trees, &robot);
         assert!(
             report.completed && report.mean_cte_m < 0.03,
@@ -154,15 +157,19 @@ fn shipped_yellow_tree_finds_the_tape_in_full_and_low_light() {
     let dir = std::env::temp_dir().join(format!("tg-tree-{}", std::process::id()));
     let tree = dir.join("yellow.json");
     std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(&tree, sim::SHIPPED_TREE).unwrap();
-    for (light, no_decoys) in [("full", true), ("low", true), ("low", false)] {
-        let images = dir.join(format!("{light}_{no_decoys}"));
+    std::fs::write(&tree, assets::SHIPPED_TREE).unwrap();
+    for (light, no_decoys) in [
+        (Lighting::Full, true),
+        (Lighting::Low, true),
+        (Lighting::Low, false),
+    ] {
+        let images = dir.join(format!("{light:?}_{no_decoys}"));
         dataset::survey(&dataset::SurveyOptions {
-            color: "yellow".into(),
+            color: Tape::Yellow,
             count: 12,
             seed: 7001,
             plain: false,
-            light: light.into(),
+            light,
             no_decoys,
             output: images.clone(),
         })
@@ -177,15 +184,15 @@ fn shipped_yellow_tree_finds_the_tape_in_full_and_low_light() {
             roi: None,
         })
         .unwrap();
-        eprint!("{light}, decoys {}: {text}", !no_decoys);
+        eprint!("{light:?}, decoys {}: {text}", !no_decoys);
         let (precision, recall) = (sc.precision().unwrap(), sc.recall().unwrap());
-        assert!(recall >= 0.95, "{light}: recall {recall}");
+        assert!(recall >= 0.95, "{light:?}: recall {recall}");
         if no_decoys {
-            assert!(precision >= 0.95, "{light}: precision {precision}");
+            assert!(precision >= 0.95, "{light:?}: precision {precision}");
         } else {
             assert!(
                 precision >= 0.8,
-                "{light} with decoys: precision {precision}"
+                "{light:?} with decoys: precision {precision}"
             );
         }
     }
@@ -212,7 +219,7 @@ fn shipped_models_pass_a_small_hard_worlds_table() {
             tracks: 1,
             first_seed: 61_000,
             kinds: vec!["s-curve".into()],
-            speeds: vec![suite::Speed { v_max, fps }],
+            speeds: vec![world::Speed { v_max, fps }],
             controllers: vec![model.into(), "baseline".into()],
             conditions: conditions.split(',').map(str::to_owned).collect(),
             config: Some(config.clone()),

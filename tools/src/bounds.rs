@@ -91,6 +91,13 @@ pub fn checked<T: 'static>(check: fn(&str) -> anyhow::Result<T>) -> impl Parser<
     move |s: &str| check(s).map(|_| s.to_owned()).map_err(|e| format!("{e:#}"))
 }
 
+/// A text option parsed by `parse` into its value (the error gives the reason).
+pub fn parsed<T: Clone + Send + Sync + 'static>(
+    parse: fn(&str) -> anyhow::Result<T>,
+) -> impl Parser<T> {
+    move |s: &str| parse(s).map_err(|e| format!("{e:#}"))
+}
+
 /// Largest simulated run (s): a day.
 pub const MAX_SIM_SECONDS: f32 = 86_400.0;
 

@@ -1,4 +1,5 @@
-//! Labelled datasets (`docs/dataset.md`): `p0..pN-1,linear,angular[,extra...]`, one row per frame.
+//! Datasets (`docs/dataset.md`): `p0..pN-1,linear,angular[,extra...]`, one row per frame; the one
+//! reader of them, for labelled rows ([`read`]) and for grids alone ([`read_grids`]).
 //!
 //! An extra column named `bad` marks rows as soft-deleted (`trajguide record` sets it to 1
 //! for the seconds before its "bad" key): such rows are skipped and counted in
@@ -10,6 +11,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
+use trajguide_core::preprocess::Grid;
 
 /// Rows of a dataset: binary grids and their unit-length `(linear, angular)` targets.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -163,7 +165,7 @@ pub fn parse(text: &str, inputs: usize) -> Result<Rows> {
     let frame_column = cols.get(inputs) == Some(&"frame");
     let labels = inputs + usize::from(frame_column);
     if cols.len() < labels + 2
-        || (0..inputs).any(|i| cols[i] != format!("p{i}"))
+        || !pixel_header(&cols, inputs)
         || cols[labels] != "linear"
         || cols[labels + 1] != "angular"
     {
@@ -196,14 +198,7 @@ pub fn parse(text: &str, inputs: usize) -> Result<Rows> {
             }
         }
         let mut fields = line.split(',');
-        for i in 0..inputs {
-            match fields.next().map(str::trim) {
-                Some("0") => rows.pixels.push(0),
-                Some("1") => rows.pixels.push(1),
-                Some(other) => bail!("row {row}: p{i} is `{other}`, expected 0 or 1"),
-                None => bail!("row {row}: only {i} of {inputs} pixel columns"),
-            }
-        }
+        pixels(&mut fields, inputs, row, |_, on| rows.pixels.push(u8::from(on)))?;
         if frame_column {
             fields.next();
         }
@@ -233,6 +228,69 @@ pub fn parse(text: &str, inputs: usize) -> Result<Rows> {
         bail!("no labelled rows");
     }
     Ok(rows)
+}
+
+/// Whether a header starts with the pixel columns `p0..p{inputs-1}`.
+fn pixel_header(cols: &[&str], inputs: usize) -> bool {
+    cols.len() >= inputs && (0..inputs).all(|i| cols[i] == format!("p{i}"))
+}
+
+/// Reads the `inputs` pixel fields of data row `row` from `fields`, handing each to `put`.
+fn pixels<'a>(
+    fields: &mut impl Iterator<Item = &'a str>,
+    inputs: usize,
+    row: usize,
+    mut put: impl FnMut(usize, bool),
+) -> Result<()> {
+    for i in 0..inputs {
+        match fields.next().map(str::trim) {
+            Some("0") => put(i, false),
+            Some("1") => put(i, true),
+            Some(other) => bail!("row {row}: p{i} is `{other}`, expected 0 or 1"),
+            None => bail!("row {row}: only {i} of {inputs} pixel columns"),
+        }
+    }
+    Ok(())
+}
+
+/// The grids of a dataset CSV with `inputs` pixel columns, labelled or not (`trajguide
+/// model infer`, int8 calibration): extra columns are ignored, and the `frame` column's values
+/// come back too when the file has one. Errors name the file, the row and the column.
+pub fn read_grids(path: &Path, inputs: usize) -> Result<(Vec<Grid>, Option<Vec<String>>)> {
+    let text = crate::paths::read_to_string(path)?;
+    parse_grids(&text, inputs).with_context(|| path.display().to_string())
+}
+
+/// Parses the text of [`read_grids`].
+pub fn parse_grids(text: &str, inputs: usize) -> Result<(Vec<Grid>, Option<Vec<String>>)> {
+    let mut lines = text.lines();
+    let header = lines.next().context("empty file")?;
+    let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+    if !pixel_header(&cols, inputs) {
+        bail!("header must start with p0,...,p{}", inputs - 1);
+    }
+    let side = (inputs as f64).sqrt() as usize;
+    let (gw, gh) = if side * side == inputs {
+        (side, side)
+    } else {
+        (inputs.min(64), inputs.div_ceil(64))
+    };
+    let frame_column = cols.iter().position(|&c| c == "frame");
+    let (mut grids, mut frames) = (Vec::new(), Vec::new());
+    for (r, line) in lines.filter(|l| !l.trim().is_empty()).enumerate() {
+        if let Some(c) = frame_column {
+            frames.push(line.split(',').nth(c).unwrap_or("").trim().to_owned());
+        }
+        let mut grid = Grid::new(gw, gh);
+        pixels(&mut line.split(','), inputs, r + 1, |i, on| {
+            grid.set_bit(i, on)
+        })?;
+        grids.push(grid);
+    }
+    if grids.is_empty() {
+        bail!("no data rows");
+    }
+    Ok((grids, frame_column.map(|_| frames)))
 }
 
 #[cfg(test)]

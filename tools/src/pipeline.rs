@@ -13,6 +13,9 @@ use trajguide_core::nn::format::{PreprocessSettings, Setting};
 use trajguide_core::nn::{Model, NnError};
 use trajguide_core::preprocess::{Blur, MAX_GRID_SIDE, Roi};
 
+/// Widest frame the CLI accepts.
+pub const MAX_WIDTH: usize = 4096;
+
 /// `--blur`, `--binarize`, `--grid` and `--roi`.
 #[derive(clap::Args, Clone, Debug)]
 pub struct PreprocessArgs {

@@ -1,10 +1,325 @@
-//! The simulated world's options every simulating command shares (`sim`, `suite`, `dataset
-//! synth`, `dataset dagger`): damaged tape, lens vignetting, the camera's mount and the delay
-//! of its frames. Each run's report records them.
+//! The simulated worlds every simulating command shares (`sim`, `suite`, `transfer`, `dataset
+//! synth`, `dataset dagger`): the tracks by name, the named test conditions, the speeds and
+//! frame rates driven, and the world options (damaged tape, lens vignetting, the camera's mount
+//! and the delay of its frames). Each run's report records them.
 
-use anyhow::{Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use serde_json::{Value, json};
+use trajguide_hal_mock::sim::track::Track;
 use trajguide_hal_mock::sim::{ConfigError, MAX_EXPOSURE_S, MAX_LATENCY_S, SimConfig};
+
+/// A tape colour of the simulator.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Tape {
+    /// The shipped models' tape.
+    #[default]
+    Yellow,
+    /// Blue.
+    Blue,
+    /// Red.
+    Red,
+    /// Green.
+    Green,
+    /// Black.
+    Black,
+}
+
+impl Tape {
+    /// Every colour, in the order of the help text.
+    pub const ALL: [Tape; 5] = [Tape::Yellow, Tape::Blue, Tape::Red, Tape::Green, Tape::Black];
+
+    /// The colour's name, as the command line and the tree files spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Tape::Yellow => "yellow",
+            Tape::Blue => "blue",
+            Tape::Red => "red",
+            Tape::Green => "green",
+            Tape::Black => "black",
+        }
+    }
+
+    /// The tape's RGB colour in the simulator.
+    pub fn rgb(self) -> [u8; 3] {
+        trajguide_hal_mock::sim::tape_colour(self.name()).unwrap_or([215, 225, 45])
+    }
+}
+
+impl std::fmt::Display for Tape {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.pad(self.name())
+    }
+}
+
+/// The light of a simulated run.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Light {
+    /// Gain 1.
+    #[default]
+    Full,
+    /// Gain 0.45.
+    Low,
+}
+
+impl Light {
+    /// The light gain.
+    pub fn gain(self) -> f32 {
+        match self {
+            Light::Full => 1.0,
+            Light::Low => 0.45,
+        }
+    }
+
+    /// The name, as the command line spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Light::Full => "full",
+            Light::Low => "low",
+        }
+    }
+}
+
+/// The light of generated data: one of [`Light`], or drawn per track or image.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Lighting {
+    /// A gain drawn from 0.45 to 1.
+    #[default]
+    Mixed,
+    /// Gain 1.
+    Full,
+    /// Gain 0.45.
+    Low,
+}
+
+impl Lighting {
+    /// The light gain: fixed, or drawn from `uniform` (0..1) when mixed.
+    pub fn gain(self, uniform: impl FnOnce() -> f32) -> f32 {
+        match self {
+            Lighting::Full => 1.0,
+            Lighting::Low => 0.45,
+            Lighting::Mixed => 0.45 + 0.55 * uniform(),
+        }
+    }
+}
+
+/// Parses a track name: `oval`, `figure8`, `s-curve`, `random:SEED` (gentle) or `hard:SEED`
+/// (turns down to 0.3 m, a hairpin, chicanes; [`Track::hard`]).
+pub fn track(name: &str) -> Result<Track> {
+    let seed = |s: &str| -> Result<u64> {
+        s.parse()
+            .with_context(|| format!("track seed `{s}` is not a number"))
+    };
+    Ok(match name {
+        "oval" => Track::oval(2.0, 1.3),
+        "figure8" => Track::figure8(2.0),
+        "s-curve" => Track::s_curve(2.0),
+        other => match (other.strip_prefix("random:"), other.strip_prefix("hard:")) {
+            (Some(s), _) => Track::random(seed(s)?, 2.0),
+            (_, Some(s)) => Track::hard(seed(s)?),
+            _ => bail!(
+                "track `{other}` is not one of oval, figure8, s-curve, random:SEED, hard:SEED"
+            ),
+        },
+    })
+}
+
+/// What a report says about its track: name, length and how hard it is.
+pub fn track_json(name: &str, t: &Track) -> serde_json::Value {
+    let round = |x: f32| (x * 1000.0).round() / 1000.0;
+    serde_json::json!({
+        "name": name,
+        "length_m": round(t.length()),
+        "min_radius_m": round(t.min_radius()),
+        "sharpest_turn_deg_in_1m": round(t.sharpest_turn(1.0)),
+        "longest_straight_m": round(t.longest_straight()),
+    })
+}
+
+/// A named test condition.
+#[derive(Clone, Copy, Debug)]
+pub struct Condition {
+    /// Name.
+    pub name: &'static str,
+    /// Light gain.
+    pub light: f32,
+    /// Clutter objects.
+    pub clutter: usize,
+    /// Occluders across the tape.
+    pub occlusion: usize,
+    /// Fraction of the tape removed in gaps.
+    pub gaps: f32,
+    /// Lens vignetting strength.
+    pub vignette: f32,
+    /// Camera height and tilt, as factors of the default mount (0.5 m, 40°).
+    pub mount: (f32, f32),
+    /// Frame delay (s).
+    pub latency_s: f32,
+    /// Exposure time (s): motion blur.
+    pub exposure_s: f32,
+    /// Exposure drift (± fraction of the light gain).
+    pub exposure_drift: f32,
+}
+
+impl Condition {
+    const FULL: Condition = Condition {
+        name: "full",
+        light: 1.0,
+        clutter: 0,
+        occlusion: 0,
+        gaps: 0.0,
+        vignette: 0.0,
+        mount: (1.0, 1.0),
+        latency_s: 0.0,
+        exposure_s: 0.0,
+        exposure_drift: 0.0,
+    };
+}
+
+/// The conditions of the acceptance tables, and the demo's.
+pub const CONDITIONS: &[Condition] = &[
+    Condition::FULL,
+    Condition {
+        name: "low",
+        light: 0.45,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "clutter",
+        clutter: 30,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "occlusion",
+        occlusion: 6,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "low+occlusion",
+        light: 0.45,
+        occlusion: 6,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "gaps",
+        gaps: 0.2,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "vignette",
+        vignette: 0.6,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "camera-high",
+        mount: (1.2, 1.0),
+        ..Condition::FULL
+    },
+    Condition {
+        name: "camera-low",
+        mount: (0.8, 1.0),
+        ..Condition::FULL
+    },
+    Condition {
+        name: "tilt-up",
+        mount: (1.0, 0.8),
+        ..Condition::FULL
+    },
+    Condition {
+        name: "tilt-down",
+        mount: (1.0, 1.2),
+        ..Condition::FULL
+    },
+    Condition {
+        name: "latency",
+        latency_s: 0.1,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "motion-blur",
+        exposure_s: 0.03,
+        ..Condition::FULL
+    },
+    Condition {
+        name: "exposure-drift",
+        exposure_drift: 0.4,
+        ..Condition::FULL
+    },
+];
+
+/// A condition by name.
+pub fn condition(name: &str) -> Result<Condition> {
+    match CONDITIONS.iter().find(|c| c.name == name) {
+        Some(c) => Ok(*c),
+        None => bail!(
+            "condition `{name}` is not one of {}",
+            CONDITIONS
+                .iter()
+                .map(|c| c.name)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+/// The simulator settings of a condition.
+pub fn sim_config(c: &Condition, seed: u64) -> SimConfig {
+    let d = SimConfig::default();
+    SimConfig {
+        light: c.light,
+        clutter: c.clutter,
+        occlusion: c.occlusion,
+        gaps: c.gaps,
+        vignette: c.vignette,
+        mount: (d.mount.0 * c.mount.0, d.mount.1 * c.mount.1),
+        latency_s: c.latency_s,
+        exposure_s: c.exposure_s,
+        exposure_drift: c.exposure_drift,
+        seed,
+        ..d
+    }
+}
+
+/// The kinds of track a suite drives.
+pub const KINDS: &[&str] = &["random", "hard", "figure8", "s-curve"];
+
+/// The track of `kind` for one seed: `random:SEED` and `hard:SEED` are new tracks per seed;
+/// `figure8` and `s-curve` are one track each, and the seed changes their noise and objects.
+pub fn kind_track(kind: &str, seed: u64) -> Result<String> {
+    Ok(match kind {
+        "random" | "hard" => format!("{kind}:{seed}"),
+        "figure8" | "s-curve" => kind.to_owned(),
+        k => bail!("track kind `{k}` is not one of {}", KINDS.join(", ")),
+    })
+}
+
+/// A speed and frame rate to drive at.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Speed {
+    /// `v_max` (m/s).
+    pub v_max: f32,
+    /// Frames per second.
+    pub fps: f32,
+}
+
+impl std::fmt::Display for Speed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}@{}", self.v_max, self.fps)
+    }
+}
+
+/// Parses `V@FPS`, e.g. `1.0@15`.
+pub fn parse_speed(s: &str) -> Result<Speed> {
+    let parsed = s
+        .split_once('@')
+        .and_then(|(v, f)| Some((v.trim().parse::<f32>().ok()?, f.trim().parse::<f32>().ok()?)));
+    match parsed {
+        Some((v_max, fps)) if v_max > 0.0 && v_max <= 3.0 && fps > 0.0 && fps <= 60.0 => {
+            Ok(Speed { v_max, fps })
+        }
+        _ => bail!("speed `{s}` is not V@FPS with V in (0, 3] m/s and FPS in (0, 60]"),
+    }
+}
+
 
 /// A run's conditions as its report records them, read from the world it ran in.
 pub fn conditions_json(sim: &SimConfig, v_max: f32) -> Value {

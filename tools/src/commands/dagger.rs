@@ -31,38 +31,55 @@ use trajguide_core::{Config, Preprocessor, TreeSet};
 use trajguide_hal_mock::sim::render::{Look, Material};
 use trajguide_hal_mock::sim::{Expert, SimConfig, World, uniform};
 
-use super::sim::{Controller, track, with_network};
-use super::suite::{self, Speed};
-use super::{dataset, nn};
+use crate::bounds;
+use crate::controller::{Controller, with_network};
+use crate::convert::{self, Precision};
+use crate::suite;
+use crate::synth as dataset;
 use crate::train;
+use crate::world::{Speed, track};
 
-/// Options of `trajguide dataset dagger`.
-#[derive(Clone, Debug)]
+/// Options of `trajguide dataset dagger`, as the command line gives them.
+#[derive(clap::Args, Clone, Debug)]
 pub struct DaggerOptions {
-    /// The model driving round 1: a shipped name (`mlp`, `cnn`, ...) or a `.tgm` file.
+    /// Model driving the first round: mlp, cnn (shipped) or a .tgm file.
+    #[arg(long, default_value = "mlp")]
     pub model: String,
-    /// The demonstrations (dataset CSV) every round's rows are added to.
+    /// The demonstrations (dataset CSV, e.g. from `dataset synth`) every round's rows are
+    /// added to.
+    #[arg(long)]
     pub data: PathBuf,
     /// Rounds.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 3, value_parser = bounds::count::<usize>(1, 50))]
     pub rounds: usize,
     /// Tracks driven per round.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 60, value_parser = bounds::count::<usize>(1, 10_000))]
     pub tracks: usize,
-    /// Rows kept per round (spread evenly over the tracks' frames).
+    /// Rows added per round (spread evenly over the tracks' frames).
+    #[arg(long, allow_hyphen_values = true, default_value_t = 20000, value_parser = bounds::count::<usize>(1, 10_000_000))]
     pub rows: usize,
-    /// Seed of the first driven track (each round drives the next `tracks` seeds).
+    /// Seed of the first driven track (each round drives the next `tracks` seeds; the score
+    /// uses 30000..).
+    #[arg(long, default_value_t = 20000)]
     pub seed: u64,
     /// Architecture retrained.
+    #[arg(long, value_enum, default_value_t = train::Arch::Mlp)]
     pub arch: train::Arch,
-    /// Training epochs per round (at most), patience and learning rate.
+    /// Most training epochs per round.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 20, value_parser = bounds::count::<usize>(1, 100_000))]
     pub epochs: usize,
     /// Stop training after this many epochs without a better validation loss.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 4, value_parser = bounds::count::<usize>(1, 100_000))]
     pub patience: usize,
     /// Adam learning rate.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 3e-4, value_parser = bounds::positive64(1.0))]
     pub lr: f64,
-    /// Seeds per cell of the per-round score (kinds hard, figure8, s-curve at 0.5@6 and
+    /// Seeds per cell of each round's score (kinds hard, figure8, s-curve at 0.5@6 and
     /// 1.0@15, full light), from 30000; 0 skips scoring.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 5, value_parser = bounds::count::<usize>(0, 1000))]
     pub eval_tracks: usize,
     /// Output directory.
+    #[arg(long)]
     pub output: PathBuf,
 }
 
@@ -253,7 +270,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             o.output.display()
         );
     }
-    let trees = super::sim::default_tree("yellow")?;
+    let trees = crate::assets::default_tree("yellow")?;
     let mut report = String::new();
     let mut rounds_json = Vec::new();
     let score_robot = o.output.join("score_robot.json");
@@ -271,7 +288,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
     // What every converted model records: the default preprocessing and the shipped tree.
     let settings = crate::pipeline::PreprocessArgs::default().settings()?;
     let tree_file = o.output.join("tree.json");
-    crate::atomic::write(&tree_file, super::sim::SHIPPED_TREE)?;
+    crate::atomic::write(&tree_file, crate::assets::SHIPPED_TREE)?;
     let mut aggregate = base.trim_end().to_owned();
     aggregate.push('\n');
     for round in 1..=o.rounds {
@@ -283,7 +300,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             .collect();
         let bar = crate::progress::bar(seeds.len() as u64, &format!("round {round}: drive"));
         let per_track = o.rows.div_ceil(o.tracks);
-        let collected = crate::workers::map(&seeds, |&(seed, run)| {
+        let collected = crate::parallel::map(&seeds, |&(seed, run)| {
             let c = collect(&model_bytes, seed, &trees, run);
             bar.inc(1);
             c
@@ -322,12 +339,12 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             resume: false,
         })?;
         let mut paths = Vec::new();
-        for (precision, suffix) in [("f32", "f32"), ("i8", "i8")] {
+        for (precision, suffix) in [(Precision::F32, "f32"), (Precision::I8, "i8")] {
             let out = o.output.join(format!("model_{round}_{suffix}.tgm"));
-            nn::convert(&nn::ConvertOptions {
+            convert::convert(&convert::ConvertOptions {
                 input: safetensors.clone(),
                 output: out.clone(),
-                precision: precision.into(),
+                precision,
                 calibration: Some(data.clone()),
                 tree: Some(tree_file.clone()),
                 preprocess: settings,

@@ -1,92 +1,38 @@
-//! `trajguide eval`: a model's MAE, RMSE and argmax agreement on a dataset, beside the paper's
+//! `trajguide model eval`: a model's MAE, RMSE and argmax agreement on a dataset, beside the paper's
 //! numbers, and optionally the paper's "human vs network" picture.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
-use trajguide_core::nn::format::PreprocessSettings;
-use trajguide_core::nn::{LayerKind, Model};
-use trajguide_core::preprocess::Grid;
+use anyhow::{Result, bail};
+use trajguide_core::nn::Model;
 
-use super::nn::{AnyEngine, Scratch};
 use crate::chart::{Chart, Series, line_chart, stack};
-use crate::data;
-use crate::metrics;
-use crate::model::{lower, safetensors};
+use crate::network::{arch_of, load_model, predict};
+use crate::{bounds, data, metrics, train};
 
-/// Options of `trajguide eval`.
-#[derive(Clone, Debug)]
-pub struct EvalOptions {
-    /// `.tgm` or trajguide `.safetensors` model.
+/// Options of `trajguide model eval`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct Args {
+    /// Model (.tgm, or .safetensors from `trajguide train`).
+    #[arg(long)]
     pub model: PathBuf,
     /// Dataset CSV.
+    #[arg(long)]
     pub data: PathBuf,
-    /// Picture of predicted vs demonstrated velocities.
+    /// Picture of predicted vs demonstrated velocities (PNG).
+    #[arg(long)]
     pub plot: Option<PathBuf>,
-    /// Rows shown in the picture (from the first).
+    /// Rows drawn in the picture (from the first).
+    #[arg(long, allow_hyphen_values = true, default_value_t = 600, value_parser = bounds::count::<usize>(1, 1_000_000))]
     pub plot_rows: usize,
-    /// Evaluate only the test part of this train/test/validation split (with `seed`), the rows
+    /// Only the test rows of this train/test/validation split (as `train --split`): the rows
     /// `trajguide train` held out with the same split and seed.
-    pub test_split: Option<([u32; 3], u64)>,
-}
-
-/// The model file's bytes as a `.tgm` (a safetensors model is converted to f32 in memory).
-pub fn load_model(path: &Path) -> Result<Vec<u8>> {
-    let ext = path.extension().and_then(|e| e.to_str());
-    if !matches!(ext, Some("tgm" | "safetensors")) {
-        bail!("{}: expected a .tgm or .safetensors model", path.display());
-    }
-    let bytes = crate::paths::read(path)?;
-    match ext {
-        Some("tgm") => Ok(bytes),
-        _ => {
-            let source = safetensors::read(&bytes).with_context(|| path.display().to_string())?;
-            let layers = lower::lower(&source).with_context(|| path.display().to_string())?;
-            // A safetensors file records no preprocessing: the defaults, as `train` uses.
-            let settings = PreprocessSettings::of(&trajguide_core::Config::new());
-            lower::encode(&layers, source.inputs, settings, "", "eval")
-        }
-    }
-}
-
-/// `mlp`, `cnn` or `other`, from the layer structure.
-pub fn arch_of(model: &Model<'_>) -> &'static str {
-    let layers = model.layers();
-    if layers
-        .iter()
-        .any(|l| matches!(l.kind, LayerKind::Conv1d { .. }))
-    {
-        "cnn"
-    } else if matches!(
-        layers.first().map(|l| l.kind),
-        Some(LayerKind::Dense {
-            inputs: 1024,
-            outputs: 300
-        })
-    ) {
-        "mlp"
-    } else {
-        "other"
-    }
-}
-
-/// Predictions of `model` for every row.
-pub fn predict(model: &Model<'_>, rows: &data::Rows) -> Result<Vec<[f32; 2]>> {
-    let mut scratch = Scratch::for_model(model)?;
-    let mut engine = AnyEngine::new(model, &mut scratch)?;
-    let mut out = Vec::with_capacity(rows.len());
-    let mut y = [0f32; 2];
-    let height = rows.inputs / rows.width;
-    for i in 0..rows.len() {
-        let mut grid = Grid::new(rows.width, height);
-        for (k, &b) in rows.row(i).iter().enumerate() {
-            grid.set_bit(k, b == 1);
-        }
-        engine.run(&grid, &mut y)?;
-        out.push(y);
-    }
-    Ok(out)
+    #[arg(long, allow_hyphen_values = true, value_parser = bounds::parsed(train::parse_split))]
+    pub test_split: Option<[u32; 3]>,
+    /// Seed of that split (as `train --seed`).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
 }
 
 /// Predicted vs demonstrated linear and angular velocity over the rows.
@@ -131,12 +77,12 @@ pub fn plot(pred: &[[f32; 2]], target: &[[f32; 2]], title: &str) -> image::RgbIm
 }
 
 /// Runs the command.
-pub fn run(o: &EvalOptions) -> Result<String> {
+pub fn run(o: &Args) -> Result<String> {
     let bytes = load_model(&o.model)?;
     let model = Model::parse(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", o.model.display()))?;
     let mut rows = data::read(&o.data, model.inputs())?;
-    if let Some((split, seed)) = o.test_split {
-        rows = rows.split(split, seed)?.1;
+    if let Some(split) = o.test_split {
+        rows = rows.split(split, o.seed)?.1;
     }
     if rows.is_empty() {
         bail!("{}: no rows to evaluate", o.data.display());

@@ -11,14 +11,8 @@ use trajguide_hal_linux::files::{self, OwnedFrame, RawSpec};
 
 use crate::{pictures, stages};
 
-/// The sample frame bundled into the binary: a real on-board frame (RacingRobot, MIT licence),
-/// decoded by OpenCV and stored losslessly.
-pub const SAMPLE_FRAME: &[u8] = include_bytes!("../../../assets/sample/frame.png");
-/// The colour tree for the sample frame's yellow-green line.
-pub const SAMPLE_TREE: &[u8] = include_bytes!("../../../assets/trees/sample.json");
-
-/// Widest frame the CLI accepts.
-pub const MAX_WIDTH: usize = 4096;
+use crate::assets::{SAMPLE_FRAME, SAMPLE_TREE};
+use crate::pipeline::MAX_WIDTH;
 
 /// Options of `trajguide preprocess`, already parsed.
 #[derive(Clone, Debug)]
@@ -41,15 +35,92 @@ pub struct Options {
     pub stages: Option<PathBuf>,
 }
 
-pub use crate::pipeline::{parse_blur, parse_grid, parse_roi};
+/// The pixel format of a raw frame file.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RawFormat {
+    /// YUYV 4:2:2, as the D415 sends it.
+    #[value(alias = "yuyv422")]
+    Yuyv,
+    /// RGB, 3 bytes per pixel.
+    Rgb,
+    /// BGR, 3 bytes per pixel (OpenCV's order).
+    Bgr,
+}
 
-/// Parses `yuyv|rgb|bgr`.
-pub fn parse_format(s: &str) -> Result<PixelFormat> {
-    match s.to_ascii_lowercase().as_str() {
-        "yuyv" | "yuyv422" => Ok(PixelFormat::Yuyv422),
-        "rgb" => Ok(PixelFormat::Rgb888),
-        "bgr" => Ok(PixelFormat::Bgr888),
-        _ => bail!("format `{s}` is not one of yuyv, rgb, bgr"),
+impl From<RawFormat> for PixelFormat {
+    fn from(f: RawFormat) -> PixelFormat {
+        match f {
+            RawFormat::Yuyv => PixelFormat::Yuyv422,
+            RawFormat::Rgb => PixelFormat::Rgb888,
+            RawFormat::Bgr => PixelFormat::Bgr888,
+        }
+    }
+}
+
+/// Options of `trajguide preprocess`, as the command line gives them.
+#[derive(clap::Args, Clone, Debug)]
+pub struct Args {
+    /// Colour tree JSON (one tree or {"colors": [...]}); default: the bundled sample tree.
+    #[arg(long)]
+    pub tree: Option<PathBuf>,
+    /// Colour to follow: a name from the tree file, or `auto` (most line pixels, with
+    /// hysteresis across frames). Default: the first colour.
+    #[arg(long)]
+    pub color: Option<String>,
+    /// With --color auto: frames a new colour must lead before it is followed.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 3, value_parser = crate::bounds::count::<u16>(1, 10_000))]
+    pub switch_after: u16,
+    /// The robot's preprocessing.
+    #[command(flatten)]
+    pub preprocess: crate::pipeline::PreprocessArgs,
+    /// Frame file (.png, .jpg, .yuyv, .rgb, .bgr) or a directory of them; default: the
+    /// bundled sample frame.
+    #[arg(long)]
+    pub input: Option<PathBuf>,
+    /// Raw frame width in pixels.
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::bounds::count::<usize>(1, 16_384))]
+    pub width: Option<usize>,
+    /// Raw frame height in pixels.
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::bounds::count::<usize>(1, 16_384))]
+    pub height: Option<usize>,
+    /// Raw frame format; default: from the file extension.
+    #[arg(long, value_enum)]
+    pub format: Option<RawFormat>,
+    /// Output: .csv (header p0,...,pN-1 and one row per frame) or .png (the grid, enlarged).
+    #[arg(long)]
+    pub output: Option<PathBuf>,
+    /// Directory for stage pictures (frame, blur, HSV, mask, grid, overview).
+    #[arg(long)]
+    pub stages: Option<PathBuf>,
+}
+
+impl Args {
+    /// The parsed options: without --input and --tree, the bundled sample frame and tree with
+    /// the stage pictures in ./trajguide-demo/.
+    pub fn options(&self) -> Result<Options> {
+        let raw = match (self.width, self.height) {
+            (Some(width), Some(height)) => Some(RawSpec {
+                width,
+                height,
+                format: self.format.map(PixelFormat::from),
+            }),
+            (None, None) => None,
+            _ => bail!("--width and --height go together"),
+        };
+        let demo = self.input.is_none() && self.tree.is_none();
+        Ok(Options {
+            tree: self.tree.clone(),
+            color: self.color.clone(),
+            switch_after: self.switch_after,
+            config: self.preprocess.config()?,
+            input: self.input.clone(),
+            raw,
+            output: self.output.clone(),
+            stages: self
+                .stages
+                .clone()
+                .or_else(|| demo.then(|| PathBuf::from("trajguide-demo"))),
+        })
     }
 }
 

@@ -56,38 +56,53 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use candle_core::Tensor;
 
+use crate::bounds;
 use crate::data::{self, Rows};
 use crate::metrics::{self, Metrics};
 pub use net::{Arch, Net};
 
-/// Options of `trajguide train`.
-#[derive(Clone, Debug)]
+/// Options of `trajguide train`, as the command line gives them.
+#[derive(clap::Args, Clone, Debug)]
 pub struct Options {
     /// Architecture.
+    #[arg(long, value_enum, default_value_t = Arch::Mlp)]
     pub arch: Arch,
-    /// Dataset CSV.
+    /// Dataset CSV (p0..p1023,linear,angular[,...]).
+    #[arg(long)]
     pub data: PathBuf,
     /// Most epochs.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 50, value_parser = bounds::count::<usize>(1, 100_000))]
     pub epochs: usize,
     /// Batch size.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 32, value_parser = bounds::count::<usize>(1, 65_536))]
     pub batch: usize,
     /// Adam learning rate.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 1e-4, value_parser = bounds::positive64(1.0))]
     pub lr: f64,
-    /// Seed of initial weights, split, shuffling and dropout.
+    /// Seed of weights, split, shuffling and dropout.
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Add mirrored training rows.
+    /// Add each training row mirrored left-right with angular velocity negated.
+    #[arg(long)]
     pub mirror: bool,
-    /// Train / test / validation percentages.
+    /// Train/test/validation percentages.
+    #[arg(long, allow_hyphen_values = true, default_value = "72/20/8", value_parser = bounds::parsed(parse_split))]
     pub split: [u32; 3],
     /// Stop after this many epochs without a better validation loss.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 5, value_parser = bounds::count::<usize>(1, 100_000))]
     pub patience: usize,
-    /// Use at most this many rows of the file (all when `None`).
+    /// Use only the first N rows of the file.
+    #[arg(long, allow_hyphen_values = true, value_parser = bounds::count::<usize>(1, 1_000_000_000))]
     pub max_rows: Option<usize>,
-    /// Model output (`.safetensors`); the loss curves (`.loss.csv`, `.loss.png`) and the test
-    /// metrics (`.metrics.json`) are written beside it, and during training the checkpoint
-    /// (`.checkpoint`, removed at the end).
+    /// Output model (.safetensors); the loss curves (.loss.csv, .loss.png) and the test
+    /// metrics (.metrics.json) are written beside it, and during training the checkpoint
+    /// (.checkpoint, removed at the end).
+    #[arg(long)]
     pub output: PathBuf,
-    /// Continue from the checkpoint a stopped run left (see [`checkpoint`]).
+    /// Continue a stopped run from OUTPUT.checkpoint (saved after every epoch), with the same
+    /// data and options; it ends with the same model as a run never stopped (see
+    /// [`checkpoint`]).
+    #[arg(long)]
     pub resume: bool,
 }
 
@@ -517,15 +532,6 @@ pub fn run(o: &Options) -> Result<String> {
         o.output.display()
     )?;
     Ok(s)
-}
-
-/// Parses `--arch`: `mlp` or `cnn`.
-pub fn parse_arch(s: &str) -> Result<Arch> {
-    match s {
-        "mlp" => Ok(Arch::Mlp),
-        "cnn" => Ok(Arch::Cnn),
-        a => bail!("--arch `{a}` is not one of mlp, cnn"),
-    }
 }
 
 /// Parses `72/20/8`.

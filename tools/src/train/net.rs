@@ -19,7 +19,7 @@ use super::{binary, pool};
 use crate::data::Rng;
 
 /// Which network.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Arch {
     /// The MLP (409,102 Keras parameters).
     Mlp,

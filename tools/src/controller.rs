@@ -1,0 +1,177 @@
+//! What steers a simulated run — the PID baseline, the simulator's expert, or a `.tgm` model
+//! on the fast engine of its precision — and one drive of the closed loop in a simulated world
+//! with it, through the same [`Guide`] the robot runs.
+
+use anyhow::{Context, Result, bail};
+use image::RgbImage;
+use trajguide_core::control::RobotConfig;
+use trajguide_core::control::baseline::Baseline;
+use trajguide_core::guide::{Guide, Network, Steer};
+use trajguide_core::nn::{Model, fast, int8};
+use trajguide_core::tree::Follow;
+use trajguide_core::{Config, TreeSet};
+use trajguide_hal_mock::sim::{Expert, Report, World};
+
+use crate::pipeline;
+
+/// What steers: the baseline, the expert, or a network model (`.tgm` bytes).
+#[derive(Clone, Debug)]
+pub enum Controller {
+    /// The PID baseline of `core`.
+    Baseline,
+    /// The simulator's expert (it sees the true pose).
+    Expert,
+    /// A `.tgm` model, run by the fast engine of its precision.
+    Model(Vec<u8>),
+}
+
+impl Controller {
+    /// `baseline`, `expert`, a shipped model's name (`mlp`, `mlp-f32`, `cnn`, `cnn-f32`) or a
+    /// `.tgm` path.
+    pub fn parse(name: &str) -> Result<Controller> {
+        Ok(match name {
+            "baseline" => Controller::Baseline,
+            "expert" => Controller::Expert,
+            _ => match crate::assets::shipped_model(name) {
+                Some(bytes) => Controller::Model(bytes.to_vec()),
+                None => {
+                    let path = std::path::Path::new(name);
+                    if !path.exists() {
+                        bail!(
+                            "controller `{name}` is not baseline, expert, mlp, mlp-f32, cnn, \
+                             cnn-f32 or an existing .tgm file"
+                        );
+                    }
+                    let bytes = crate::paths::read(path)?;
+                    Model::parse(&bytes).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+                    Controller::Model(bytes)
+                }
+            },
+        })
+    }
+
+    /// Checks a model against the pipeline before a run: a preprocessing mismatch is an
+    /// error; a model trained with another tree than the first of `trees` gives a note to
+    /// print once (see [`pipeline::check_model`]).
+    pub fn check(&self, config: &Config, trees: &TreeSet) -> Result<Option<String>> {
+        let tree = trees.trees().first().context("the tree set is empty")?;
+        match self {
+            Controller::Model(bytes) => {
+                let model = Model::parse(bytes).map_err(|e| anyhow::anyhow!("model: {e}"))?;
+                pipeline::check_model(&model, config, tree.name())
+            }
+            _ => Ok(None),
+        }
+    }
+
+    /// Drives `world` once with the preprocessing and trees of `pipeline`; `progress` sees
+    /// the fraction done.
+    pub fn drive(
+        &self,
+        world: &mut World,
+        pipeline: (&Config, &TreeSet),
+        robot: &RobotConfig,
+        progress: impl FnMut(f32),
+        frames: Option<&std::path::Path>,
+    ) -> Result<Report> {
+        let (config, trees) = pipeline;
+        if trees.trees().is_empty() {
+            bail!("the tree set is empty");
+        }
+        let run = Run {
+            config,
+            trees,
+            robot,
+            frames,
+        };
+        Ok(match self {
+            Controller::Baseline => run.drive(world, Baseline::default(), progress),
+            Controller::Expert => {
+                let e = Expert::new(world.track.clone(), world.pose.clone(), *robot);
+                run.drive(world, e, progress)
+            }
+            Controller::Model(bytes) => {
+                with_network(bytes, config, |net| run.drive(world, net, progress))?
+            }
+        })
+    }
+}
+
+/// Parses a `.tgm` model, checks it was trained with the preprocessing `config` (see
+/// [`pipeline::check_model`]; the tree is not checked), and hands `f` the fast engine of its
+/// precision (f32 or int8).
+pub fn with_network<R>(
+    bytes: &[u8],
+    config: &Config,
+    f: impl FnOnce(Network<'_, '_>) -> R,
+) -> Result<R> {
+    let e = |e: trajguide_core::nn::NnError| anyhow::anyhow!("model: {e}");
+    let model = Model::parse(bytes).map_err(e)?;
+    pipeline::check_model(&model, config, "")?;
+    let int8 = model.is_int8();
+    let mut is = vec![
+        0i32;
+        if int8 {
+            int8::scratch_len(&model).map_err(e)?
+        } else {
+            0
+        }
+    ];
+    let mut fs = vec![
+        0f32;
+        if int8 {
+            0
+        } else {
+            fast::scratch_len(&model).map_err(e)?
+        }
+    ];
+    let net = if int8 {
+        Network::Int8(int8::Engine::new(&model, &mut is).map_err(e)?)
+    } else {
+        Network::F32(fast::Engine::new(&model, &mut fs).map_err(e)?)
+    };
+    Ok(f(net))
+}
+
+/// What one simulated run needs besides the world and the steering.
+struct Run<'a> {
+    config: &'a Config,
+    trees: &'a TreeSet,
+    robot: &'a RobotConfig,
+    frames: Option<&'a std::path::Path>,
+}
+
+impl Run<'_> {
+    fn drive<S: Steer>(&self, world: &mut World, steer: S, progress: impl FnMut(f32)) -> Report {
+        let mut guide: Box<Guide<S, 640, 1, 5>> = Box::new(Guide::new(
+            *self.config,
+            self.trees.clone(),
+            Follow::Index(0),
+            steer,
+            *self.robot,
+        ));
+        let (w, h) = world.config.image;
+        let mut pre: Box<trajguide_core::Preprocessor<640, 1, 5>> = Box::default();
+        let mut save = |n: u32, rgb: &[u8]| {
+            // Every 6th frame (one per second at the default rate), the first 60 of them.
+            let Some(dir) = self.frames.filter(|_| n.is_multiple_of(6) && n < 360) else {
+                return;
+            };
+            if let Some(img) = RgbImage::from_raw(w as u32, h as u32, rgb.to_vec()) {
+                let _ = crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}.png")));
+            }
+            // The grid the robot sees in that frame, through the same preprocessing.
+            if let Ok(frame) =
+                trajguide_core::Frame::new(rgb, w, h, trajguide_core::PixelFormat::Rgb888)
+                && let Ok(out) = pre.process(&frame, &self.trees.trees()[..1], self.config)
+                && let Some(grid) = out.grid(0)
+            {
+                let img = crate::pictures::grid_image(grid, 12);
+                let _ =
+                    crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}_grid.png")));
+            }
+        };
+        world.run(&mut guide, self.robot, progress, &mut save)
+    }
+}
+
