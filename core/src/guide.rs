@@ -215,7 +215,7 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         let mut direction = None;
         let mut frame_error = None;
         let mut sight = None;
-        match camera.poll_frame() {
+        match camera.poll_frame(now) {
             Ok(captured) => {
                 let trees = self.trees.trees();
                 let (first, count) = match self.selector.current() {
@@ -280,10 +280,10 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         let mut command = self.command(action, direction, dt);
         let result = if action == Action::Stop {
             self.last_command = None;
-            drive.stop()
+            drive.stop(now)
         } else {
             self.last_command = Some(now);
-            drive.set_wheels(command)
+            drive.set_wheels(command, now)
         };
         if let Err(e) = result {
             let inputs = Inputs {
@@ -296,7 +296,7 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             self.restart_from_standstill();
             command = WheelSpeeds::ZERO;
             // Best effort: the drive just failed, but try to stop it anyway.
-            let _ = drive.stop();
+            let _ = drive.stop(now);
         }
         StepReport {
             state: self.safety.state(),

@@ -1,6 +1,10 @@
 //! Hardware abstraction: what the guide needs from a camera, a drive and an e-stop input.
 //!
-//! Time is passed in, never read: [`Instant`] is microseconds on the caller's monotonic clock.
+//! Time is passed in, never read: [`Instant`] is microseconds on the caller's monotonic clock,
+//! and every device call takes the loop's `now` ([`Camera::poll_frame`], [`Drive::set_wheels`],
+//! [`Drive::stop`]) — a camera uses it for its frame schedule or capture timeout, a drive for
+//! its reply deadlines — so one clock, real or a test's fake, times the camera, the drive and
+//! the guide.
 //! Device errors follow embedded-hal's shape — a `kind()` returning a `#[non_exhaustive]`
 //! [`ErrorKind`] — so the Linux, mock and simulated HALs map their own errors onto it. The
 //! e-stop is any `embedded_hal::digital::InputPin` (high = pressed unless configured otherwise).
@@ -80,8 +84,9 @@ pub struct Captured<'a> {
 pub trait Camera {
     /// The camera's error type.
     type Error: Error;
-    /// The newest frame, `nb::Error::WouldBlock` if none arrived since the last call.
-    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, Self::Error>;
+    /// The newest frame at `now`, `nb::Error::WouldBlock` if none arrived since the last call.
+    /// `now` is on the caller's clock and never earlier than at the previous call.
+    fn poll_frame(&mut self, now: Instant) -> nb::Result<Captured<'_>, Self::Error>;
 }
 
 /// Wheel speeds in revolutions per minute, positive = forward.
@@ -111,8 +116,8 @@ impl WheelSpeeds {
 pub trait Drive {
     /// The drive's error type.
     type Error: Error;
-    /// Commands both wheels.
-    fn set_wheels(&mut self, speeds: WheelSpeeds) -> Result<(), Self::Error>;
-    /// Stops both motors at once (emergency path; may differ from commanding zero).
-    fn stop(&mut self) -> Result<(), Self::Error>;
+    /// Commands both wheels at `now` (the caller's clock, as for [`Camera::poll_frame`]).
+    fn set_wheels(&mut self, speeds: WheelSpeeds, now: Instant) -> Result<(), Self::Error>;
+    /// Stops both motors at once at `now` (emergency path; may differ from commanding zero).
+    fn stop(&mut self, now: Instant) -> Result<(), Self::Error>;
 }

@@ -17,11 +17,11 @@
 //! [`V4l2Camera`] is the D415 colour camera (`auto`) or any `/dev/videoN` offering 640x480
 //! YUYV, at 6, 15 or 30 fps; its errors are [`CameraError::V4l2`] (see [`crate::v4l2`]).
 //!
-//! Time: each camera reads the std monotonic clock (`CLOCK_MONOTONIC`), relative to its
-//! creation ([`Source::now`]); [`Source::at`] lends it at a time the caller passes in, as
-//! [`Roboteq::at`](trajguide_core::roboteq::Roboteq::at) does for the drive, so a loop (or a
-//! test with a fake clock) uses one clock for the camera and the guide. For a V4L2 camera the
-//! time passed in only decides the capture timeout: frames carry the driver's capture time.
+//! Time: each camera has a clock on the std monotonic clock (`CLOCK_MONOTONIC`), relative to
+//! its creation ([`Source::now`]), but never reads it to poll: [`Camera::poll_frame`] takes the
+//! caller's `now`, as the drive's calls do, so a loop (or a test with a fake clock) uses one
+//! clock for the camera, the drive and the guide. For a V4L2 camera the time passed in only
+//! decides the capture timeout: frames carry the driver's capture time.
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -31,7 +31,7 @@ use trajguide_core::FrameError;
 use trajguide_core::hal::{self, Camera, Captured, ErrorKind, Instant};
 
 use crate::files::{self, FileError, OwnedFrame, RawSpec};
-use crate::v4l2::{self, V4l2Camera, V4l2CameraAt, V4l2Config, V4l2Error};
+use crate::v4l2::{self, V4l2Camera, V4l2Config, V4l2Error};
 
 /// Settings of a camera: every field applies to a [`FileCamera`] unless it says otherwise.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -188,14 +188,6 @@ impl Source {
         }
     }
 
-    /// The camera at a time the caller passes in, as a [`Camera`].
-    pub fn at(&mut self, now: Instant) -> SourceAt<'_> {
-        match self {
-            Source::Files(c) => SourceAt::Files(c.at(now)),
-            Source::Device(c) => SourceAt::Device(c.at(now)),
-        }
-    }
-
     /// Frames delivered so far.
     pub fn delivered(&self) -> u64 {
         match self {
@@ -264,30 +256,10 @@ impl Source {
 impl Camera for Source {
     type Error = CameraError;
 
-    /// Polls at [`Source::now`].
-    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, CameraError> {
+    fn poll_frame(&mut self, now: Instant) -> nb::Result<Captured<'_>, CameraError> {
         match self {
-            Source::Files(c) => c.poll_frame(),
-            Source::Device(c) => c.poll_frame().map_err(|e| e.map(CameraError::V4l2)),
-        }
-    }
-}
-
-/// A [`Source`] at a given time, as the [`Camera`] of one guide step.
-pub enum SourceAt<'a> {
-    /// A directory of frame files.
-    Files(FileCameraAt<'a>),
-    /// A V4L2 device.
-    Device(V4l2CameraAt<'a>),
-}
-
-impl Camera for SourceAt<'_> {
-    type Error = CameraError;
-
-    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, CameraError> {
-        match self {
-            SourceAt::Files(c) => c.poll_frame(),
-            SourceAt::Device(c) => c.poll_frame().map_err(|e| e.map(CameraError::V4l2)),
+            Source::Files(c) => c.poll_frame(now),
+            Source::Device(c) => c.poll_frame(now).map_err(|e| e.map(CameraError::V4l2)),
         }
     }
 }
@@ -347,11 +319,6 @@ impl FileCamera {
         Instant(u64::try_from(self.origin.elapsed().as_micros()).unwrap_or(u64::MAX))
     }
 
-    /// The camera at a time the caller passes in, as a [`Camera`].
-    pub fn at(&mut self, now: Instant) -> FileCameraAt<'_> {
-        FileCameraAt { camera: self, now }
-    }
-
     /// Frames delivered so far.
     pub fn delivered(&self) -> u64 {
         self.delivered
@@ -385,8 +352,14 @@ impl FileCamera {
     fn due(&self, start: Instant, k: u64) -> Instant {
         Instant(start.0 + (k as f64 * 1e6 / f64::from(self.config.fps)).ceil() as u64)
     }
+}
 
-    fn poll_at(&mut self, now: Instant) -> nb::Result<Captured<'_>, CameraError> {
+/// Polls at `now`: frame `k` is due `k / fps` seconds after the first poll's `now`, so any
+/// clock that never goes back will do; the drive loop passes [`FileCamera::now`].
+impl Camera for FileCamera {
+    type Error = CameraError;
+
+    fn poll_frame(&mut self, now: Instant) -> nb::Result<Captured<'_>, CameraError> {
         let start = *self.start.get_or_insert(now);
         if now < self.due(start, self.next) {
             return Err(nb::Error::WouldBlock);
@@ -435,30 +408,6 @@ impl FileCamera {
     }
 }
 
-impl Camera for FileCamera {
-    type Error = CameraError;
-
-    /// Polls at [`FileCamera::now`].
-    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, CameraError> {
-        let now = self.now();
-        self.poll_at(now)
-    }
-}
-
-/// A [`FileCamera`] at a given time, as the [`Camera`] of one guide step.
-pub struct FileCameraAt<'a> {
-    camera: &'a mut FileCamera,
-    now: Instant,
-}
-
-impl Camera for FileCameraAt<'_> {
-    type Error = CameraError;
-
-    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, CameraError> {
-        self.camera.poll_at(self.now)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -501,8 +450,7 @@ mod tests {
 
     /// The first byte and the timestamp of the frame delivered at `t` ms, or the error.
     fn poll(cam: &mut FileCamera, t: u64) -> nb::Result<(u8, Instant), CameraError> {
-        cam.at(ms(t))
-            .poll_frame()
+        cam.poll_frame(ms(t))
             .map(|c| (c.frame.row(0).map_or(0, |r| r[0]), c.timestamp))
     }
 
@@ -550,7 +498,8 @@ mod tests {
             .save(dir.join("f.png"))
             .unwrap();
         let mut cam = FileCamera::open(&dir, FileCameraConfig::default()).unwrap();
-        let c = cam.poll_frame().unwrap();
+        let now = cam.now();
+        let c = cam.poll_frame(now).unwrap();
         assert_eq!(
             (c.frame.width(), c.frame.height(), c.frame.format()),
             (4, 2, PixelFormat::Rgb888)

@@ -20,29 +20,37 @@
 //! - **Time**: the camera's clock is `CLOCK_MONOTONIC` in microseconds since the camera was
 //!   opened ([`V4l2Camera::now`]; std's `Instant` on Linux is the same clock). A frame is stamped
 //!   with the driver's capture time (UVC: `CLOCK_MONOTONIC` at the start of the frame) on that
-//!   clock, or with the poll time if the driver's timestamps are on another clock.
+//!   clock, or with the poll's `now` if the driver's timestamps are on another clock. A poll
+//!   reads no clock: the caller passes `now` on that clock, and it decides the capture timeout.
 //! - **Faults**: no intact frame for [`V4l2Config::timeout`] after streaming started or after the
-//!   last frame is [`V4l2Error::Timeout`] (kind [`ErrorKind::Timeout`]); a device that went away
-//!   (`ENODEV`) is [`V4l2Error::Disconnected`] (kind [`ErrorKind::Disconnected`]).
+//!   last frame is [`V4l2Error::Timeout`] (kind
+//!   [`ErrorKind::Timeout`](trajguide_core::hal::ErrorKind::Timeout)); a device that went away
+//!   (`ENODEV`) is [`V4l2Error::Disconnected`] (kind
+//!   [`ErrorKind::Disconnected`](trajguide_core::hal::ErrorKind::Disconnected)).
 //!
-//! The struct layouts and the `unsafe` ioctl and mmap calls are confined to one private module
-//! (`v4l2::sys`), whose docs give the safety argument.
+//! Finding and probing live in `v4l2::find`, the errors in `v4l2::error` (both re-exported
+//! here). The struct layouts and the `unsafe` ioctl and mmap calls are confined to one private
+//! module (`v4l2::sys`), whose docs give the safety argument.
 
-use std::fmt;
-use std::io;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use rustix::io::Errno;
-use trajguide_core::hal::{self, Camera, Captured, ErrorKind, Instant};
-use trajguide_core::{Frame, FrameError, PixelFormat};
+use trajguide_core::hal::{Camera, Captured, Instant};
+use trajguide_core::{Frame, PixelFormat};
 
+mod error;
+mod find;
 #[allow(unsafe_code)]
 mod sys;
 pub mod sysfs;
 
-use sys::{Dequeued, Device, Stream};
-use sysfs::VideoNode;
+pub use error::{V4l2Error, fourcc_text};
+pub use find::{find_d415, probe};
+
+use error::ioctl_error;
+use find::open_capture;
+use sys::{Dequeued, Stream};
 
 /// Frame width the camera is set to.
 pub const WIDTH: u32 = 640;
@@ -73,386 +81,12 @@ impl Default for V4l2Config {
     }
 }
 
-/// Why a V4L2 camera could not be found, opened or deliver a frame. Each names the device (or
-/// the sysfs directory) and what was wrong with it.
-#[derive(Debug)]
-#[non_exhaustive]
-pub enum V4l2Error {
-    /// sysfs lists no video device at all (`dir` is `<sysfs>/class/video4linux`).
-    NoVideoDevices {
-        /// The directory looked in.
-        dir: PathBuf,
-    },
-    /// sysfs could not be read.
-    Sysfs {
-        /// What could not be read.
-        path: PathBuf,
-        /// Why.
-        error: io::Error,
-    },
-    /// There are video devices, but none is a D415's colour node.
-    NoD415 {
-        /// The video nodes that are there.
-        found: Vec<VideoNode>,
-    },
-    /// The D415's colour interface has nodes, but none is a usable capture device; one error per
-    /// node tried, lowest number first.
-    D415Unusable {
-        /// Why each node was passed over.
-        tried: Vec<V4l2Error>,
-    },
-    /// The frame rate is not one of [`FRAME_RATES`] (checked before touching the device).
-    UnsupportedFps(f32),
-    /// The device file does not exist.
-    Missing(PathBuf),
-    /// The device file exists but could not be opened (permissions, busy).
-    Open {
-        /// The device.
-        path: PathBuf,
-        /// Why.
-        error: io::Error,
-    },
-    /// The file is not a V4L2 device (not a character device, or it refuses `VIDIOC_QUERYCAP`).
-    NotV4l2 {
-        /// The file.
-        path: PathBuf,
-        /// What it is instead.
-        why: String,
-    },
-    /// A V4L2 device, but not one that streams video frames (e.g. a metadata node).
-    NotCapture {
-        /// The device.
-        path: PathBuf,
-        /// Its name.
-        card: String,
-        /// Its `V4L2_CAP_*` device capabilities.
-        caps: u32,
-    },
-    /// A capture device that does not offer YUYV at 640x480.
-    NoYuyv640x480 {
-        /// The device.
-        path: PathBuf,
-        /// Its name.
-        card: String,
-    },
-    /// The driver answered the 640x480 YUYV request with another format.
-    FormatRefused {
-        /// The device.
-        path: PathBuf,
-        /// The width it chose.
-        width: u32,
-        /// The height it chose.
-        height: u32,
-        /// The pixel format it chose (four-character code).
-        fourcc: u32,
-    },
-    /// The driver did not take the frame interval `1/fps`.
-    FrameRateRefused {
-        /// The device.
-        path: PathBuf,
-        /// The frame rate asked for.
-        fps: u32,
-        /// The interval it chose (seconds as numerator / denominator); `None` if it cannot set
-        /// one at all.
-        got: Option<(u32, u32)>,
-    },
-    /// An ioctl failed.
-    Ioctl {
-        /// The device.
-        path: PathBuf,
-        /// What was being done.
-        op: &'static str,
-        /// The error.
-        error: io::Error,
-    },
-    /// A buffer could not be viewed as a frame.
-    Frame {
-        /// The device.
-        path: PathBuf,
-        /// Why.
-        error: FrameError,
-    },
-    /// No frame arrived for the configured timeout.
-    Timeout {
-        /// The device.
-        path: PathBuf,
-        /// How long it has been without a frame.
-        waited: Duration,
-    },
-    /// The device went away (`ENODEV`: unplugged).
-    Disconnected {
-        /// The device.
-        path: PathBuf,
-    },
-}
-
-/// A four-character code as text (`YUYV`), or in hex if it is not printable.
-pub fn fourcc_text(code: u32) -> String {
-    let bytes = code.to_le_bytes();
-    if bytes.iter().all(|b| b.is_ascii_graphic() || *b == b' ') {
-        String::from_utf8_lossy(&bytes).into_owned()
-    } else {
-        format!("{code:#010x}")
-    }
-}
-
-impl fmt::Display for V4l2Error {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            V4l2Error::NoVideoDevices { dir } => write!(
-                f,
-                "no video devices ({} is empty or missing): is the D415 plugged in?",
-                dir.display()
-            ),
-            V4l2Error::Sysfs { path, error } => write!(f, "{}: {error}", path.display()),
-            V4l2Error::NoD415 { found } => {
-                write!(
-                    f,
-                    "no RealSense D415 colour camera (USB {:04x}:{:04x}, interface {}) among the \
-                     video devices: ",
-                    sysfs::INTEL_VENDOR,
-                    sysfs::D415_PRODUCT,
-                    sysfs::D415_COLOUR_INTERFACE
-                )?;
-                for (i, node) in found.iter().enumerate() {
-                    write!(f, "{}{node}", if i == 0 { "" } else { "; " })?;
-                }
-                f.write_str(" (give /dev/videoN to use another camera)")
-            }
-            V4l2Error::D415Unusable { tried } => {
-                f.write_str("the D415 colour interface has no usable capture node: ")?;
-                for (i, e) in tried.iter().enumerate() {
-                    write!(f, "{}{e}", if i == 0 { "" } else { "; " })?;
-                }
-                Ok(())
-            }
-            V4l2Error::UnsupportedFps(fps) => write!(
-                f,
-                "frame rate {fps} is not one the D415 colour camera offers at 640x480 YUYV \
-                 (6, 15 or 30)"
-            ),
-            V4l2Error::Missing(path) => write!(
-                f,
-                "{}: no such device (is the camera plugged in? `auto` finds a D415)",
-                path.display()
-            ),
-            V4l2Error::Open { path, error } => {
-                write!(f, "{}: cannot open: {error}", path.display())
-            }
-            V4l2Error::NotV4l2 { path, why } => {
-                write!(f, "{}: not a V4L2 device ({why})", path.display())
-            }
-            V4l2Error::NotCapture { path, card, caps } => write!(
-                f,
-                "{}: {card:?} is a V4L2 device but not a streaming video capture device \
-                 (capabilities {caps:#010x}{})",
-                path.display(),
-                if caps & sys::CAP_META_CAPTURE != 0 {
-                    ": a metadata node"
-                } else {
-                    ""
-                }
-            ),
-            V4l2Error::NoYuyv640x480 { path, card } => write!(
-                f,
-                "{}: {card:?} does not offer YUYV frames at 640x480",
-                path.display()
-            ),
-            V4l2Error::FormatRefused {
-                path,
-                width,
-                height,
-                fourcc,
-            } => write!(
-                f,
-                "{}: asked for 640x480 YUYV, the driver set {width}x{height} {}",
-                path.display(),
-                fourcc_text(*fourcc)
-            ),
-            V4l2Error::FrameRateRefused { path, fps, got } => match got {
-                Some((n, d)) => write!(
-                    f,
-                    "{}: asked for {fps} fps, the driver set {n}/{d} s per frame",
-                    path.display()
-                ),
-                None => write!(
-                    f,
-                    "{}: asked for {fps} fps, the driver cannot set a frame rate",
-                    path.display()
-                ),
-            },
-            V4l2Error::Ioctl { path, op, error } => {
-                write!(f, "{}: cannot {op}: {error}", path.display())
-            }
-            V4l2Error::Frame { path, error } => write!(f, "{}: {error}", path.display()),
-            V4l2Error::Timeout { path, waited } => write!(
-                f,
-                "{}: no frame for {} ms (capture timeout)",
-                path.display(),
-                waited.as_millis()
-            ),
-            V4l2Error::Disconnected { path } => {
-                write!(f, "{}: device disconnected", path.display())
-            }
-        }
-    }
-}
-
-impl std::error::Error for V4l2Error {}
-
-impl hal::Error for V4l2Error {
-    fn kind(&self) -> ErrorKind {
-        match self {
-            V4l2Error::Timeout { .. } => ErrorKind::Timeout,
-            V4l2Error::Disconnected { .. }
-            | V4l2Error::Missing(_)
-            | V4l2Error::NoVideoDevices { .. }
-            | V4l2Error::NoD415 { .. }
-            | V4l2Error::D415Unusable { .. } => ErrorKind::Disconnected,
-            V4l2Error::Frame { .. } => ErrorKind::Protocol,
-            V4l2Error::Sysfs { .. }
-            | V4l2Error::UnsupportedFps(_)
-            | V4l2Error::Open { .. }
-            | V4l2Error::NotV4l2 { .. }
-            | V4l2Error::NotCapture { .. }
-            | V4l2Error::NoYuyv640x480 { .. }
-            | V4l2Error::FormatRefused { .. }
-            | V4l2Error::FrameRateRefused { .. }
-            | V4l2Error::Ioctl { .. } => ErrorKind::Other,
-        }
-    }
-}
-
-/// A failed ioctl as an error; `ENODEV`, and `EIO` (what videobuf2 answers once the device
-/// is gone), are [`V4l2Error::Disconnected`].
-fn ioctl_error(path: &Path, op: &'static str, errno: Errno) -> V4l2Error {
-    if errno == Errno::NODEV || errno == Errno::IO {
-        V4l2Error::Disconnected {
-            path: path.to_owned(),
-        }
-    } else {
-        V4l2Error::Ioctl {
-            path: path.to_owned(),
-            op,
-            error: errno.into(),
-        }
-    }
-}
-
 /// `fps` if it is one of [`FRAME_RATES`], else [`V4l2Error::UnsupportedFps`].
 pub fn check_fps(fps: f32) -> Result<u32, V4l2Error> {
     FRAME_RATES
         .into_iter()
         .find(|&r| r as f32 == fps)
         .ok_or(V4l2Error::UnsupportedFps(fps))
-}
-
-/// Opens `path` if it is a character device that answers `VIDIOC_QUERYCAP` as a streaming video
-/// capture device.
-fn open_capture(path: &Path) -> Result<(Device, sys::Caps), V4l2Error> {
-    use std::os::unix::fs::FileTypeExt;
-    let meta = match std::fs::metadata(path) {
-        Ok(m) => m,
-        Err(e) if e.kind() == io::ErrorKind::NotFound => {
-            return Err(V4l2Error::Missing(path.to_owned()));
-        }
-        Err(error) => {
-            return Err(V4l2Error::Open {
-                path: path.to_owned(),
-                error,
-            });
-        }
-    };
-    let kind = meta.file_type();
-    if !kind.is_char_device() {
-        let what = if kind.is_dir() {
-            "a directory"
-        } else if kind.is_file() {
-            "a regular file"
-        } else {
-            "not a character device"
-        };
-        return Err(V4l2Error::NotV4l2 {
-            path: path.to_owned(),
-            why: what.to_owned(),
-        });
-    }
-    let device = Device::open(path).map_err(|e| match e {
-        Errno::NOENT => V4l2Error::Missing(path.to_owned()),
-        Errno::NODEV | Errno::NXIO => V4l2Error::Disconnected {
-            path: path.to_owned(),
-        },
-        e => V4l2Error::Open {
-            path: path.to_owned(),
-            error: e.into(),
-        },
-    })?;
-    let caps = device.capabilities().map_err(|e| match e {
-        Errno::NOTTY | Errno::INVAL => V4l2Error::NotV4l2 {
-            path: path.to_owned(),
-            why: format!("VIDIOC_QUERYCAP: {}", io::Error::from(e)),
-        },
-        e => ioctl_error(path, "query its capabilities (VIDIOC_QUERYCAP)", e),
-    })?;
-    let needed = sys::CAP_VIDEO_CAPTURE | sys::CAP_STREAMING;
-    if caps.caps & needed != needed {
-        return Err(V4l2Error::NotCapture {
-            path: path.to_owned(),
-            card: caps.card,
-            caps: caps.caps,
-        });
-    }
-    Ok((device, caps))
-}
-
-/// Checks, changing nothing on the device, that `path` is a streaming video capture device that
-/// offers YUYV at 640x480 (`VIDIOC_QUERYCAP`, `VIDIOC_ENUM_FMT`, `VIDIOC_ENUM_FRAMESIZES`).
-pub fn probe(path: &Path) -> Result<(), V4l2Error> {
-    let (device, caps) = open_capture(path)?;
-    let formats = device
-        .capture_formats()
-        .map_err(|e| ioctl_error(path, "list its formats (VIDIOC_ENUM_FMT)", e))?;
-    let sizes = if formats.contains(&sys::PIX_FMT_YUYV) {
-        device
-            .frame_sizes(sys::PIX_FMT_YUYV)
-            .map_err(|e| ioctl_error(path, "list its frame sizes (VIDIOC_ENUM_FRAMESIZES)", e))?
-    } else {
-        Vec::new()
-    };
-    if sizes.iter().any(|s| s.contains(WIDTH, HEIGHT)) {
-        Ok(())
-    } else {
-        Err(V4l2Error::NoYuyv640x480 {
-            path: path.to_owned(),
-            card: caps.card,
-        })
-    }
-}
-
-/// The D415 colour camera's device file: of the nodes that sysfs (under `sysfs`, normally
-/// `/sys`) places on a D415's USB interface 3 ([`sysfs::d415_colour_nodes`]), the
-/// lowest-numbered whose device file in `dev` (normally `/dev`) passes [`probe`].
-///
-/// Errors: [`V4l2Error::NoVideoDevices`], [`V4l2Error::NoD415`] (listing the nodes found), or
-/// [`V4l2Error::D415Unusable`] (with each node's reason).
-pub fn find_d415(sysfs: &Path, dev: &Path) -> Result<PathBuf, V4l2Error> {
-    find_d415_with(sysfs, dev, probe)
-}
-
-fn find_d415_with(
-    sysfs: &Path,
-    dev: &Path,
-    mut probe: impl FnMut(&Path) -> Result<(), V4l2Error>,
-) -> Result<PathBuf, V4l2Error> {
-    let mut tried = Vec::new();
-    for node in sysfs::d415_colour_nodes(sysfs)? {
-        let path = node.path(dev);
-        match probe(&path) {
-            Ok(()) => return Ok(path),
-            Err(e) => tried.push(e),
-        }
-    }
-    Err(V4l2Error::D415Unusable { tried })
 }
 
 /// `CLOCK_MONOTONIC` in microseconds.
@@ -647,12 +281,6 @@ impl V4l2Camera {
         Instant(monotonic_us().saturating_sub(self.origin_us))
     }
 
-    /// The camera at a time the caller passes in (on [`V4l2Camera::now`]'s clock), as a
-    /// [`Camera`]; the time only decides the capture timeout.
-    pub fn at(&mut self, now: Instant) -> V4l2CameraAt<'_> {
-        V4l2CameraAt { camera: self, now }
-    }
-
     /// Frames delivered so far.
     pub fn delivered(&self) -> u64 {
         self.delivered
@@ -684,24 +312,6 @@ impl V4l2Camera {
     /// The text of the last error returned (the guide only keeps its kind).
     pub fn last_error(&self) -> Option<&str> {
         self.last_error.as_deref()
-    }
-
-    pub(crate) fn poll_at(&mut self, now: Instant) -> nb::Result<Captured<'_>, V4l2Error> {
-        match self.take_newest(now) {
-            Ok(Some(d)) => self.deliver(d, now),
-            Ok(None) => {
-                let waited = Duration::from_micros(now.0.saturating_sub(self.last_frame_at.0));
-                if waited > self.config.timeout {
-                    Err(nb::Error::Other(self.fail(V4l2Error::Timeout {
-                        path: self.path.clone(),
-                        waited,
-                    })))
-                } else {
-                    Err(nb::Error::WouldBlock)
-                }
-            }
-            Err(e) => Err(nb::Error::Other(self.fail(e))),
-        }
     }
 
     fn fail(&mut self, e: V4l2Error) -> V4l2Error {
@@ -790,27 +400,27 @@ impl V4l2Camera {
     }
 }
 
+/// Polls at `now`, on [`V4l2Camera::now`]'s clock: the time only decides the capture timeout
+/// (frames carry the driver's capture time).
 impl Camera for V4l2Camera {
     type Error = V4l2Error;
 
-    /// Polls at [`V4l2Camera::now`].
-    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, V4l2Error> {
-        let now = self.now();
-        self.poll_at(now)
-    }
-}
-
-/// A [`V4l2Camera`] at a given time, as the [`Camera`] of one guide step.
-pub struct V4l2CameraAt<'a> {
-    camera: &'a mut V4l2Camera,
-    now: Instant,
-}
-
-impl Camera for V4l2CameraAt<'_> {
-    type Error = V4l2Error;
-
-    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, V4l2Error> {
-        self.camera.poll_at(self.now)
+    fn poll_frame(&mut self, now: Instant) -> nb::Result<Captured<'_>, V4l2Error> {
+        match self.take_newest(now) {
+            Ok(Some(d)) => self.deliver(d, now),
+            Ok(None) => {
+                let waited = Duration::from_micros(now.0.saturating_sub(self.last_frame_at.0));
+                if waited > self.config.timeout {
+                    Err(nb::Error::Other(self.fail(V4l2Error::Timeout {
+                        path: self.path.clone(),
+                        waited,
+                    })))
+                } else {
+                    Err(nb::Error::WouldBlock)
+                }
+            }
+            Err(e) => Err(nb::Error::Other(self.fail(e))),
+        }
     }
 }
 
@@ -871,66 +481,5 @@ mod tests {
         for fps in [7.0, 0.0, 15.5, -15.0, f32::NAN, 60.0] {
             assert!(matches!(check_fps(fps), Err(V4l2Error::UnsupportedFps(_))));
         }
-    }
-
-    #[test]
-    fn frame_sizes_match_discrete_and_stepwise_ranges() {
-        use sys::FrameSize;
-        assert!(FrameSize::Discrete(640, 480).contains(640, 480));
-        assert!(!FrameSize::Discrete(1280, 720).contains(640, 480));
-        assert!(FrameSize::Range([16, 1920, 16], [16, 1080, 16]).contains(640, 480));
-        assert!(!FrameSize::Range([16, 1920, 16], [16, 1080, 7]).contains(640, 480));
-        assert!(!FrameSize::Range([800, 1920, 1], [16, 1080, 1]).contains(640, 480));
-        assert!(FrameSize::Range([640, 640, 0], [480, 480, 0]).contains(640, 480));
-    }
-
-    #[test]
-    fn fourcc_codes_read_as_text() {
-        assert_eq!(fourcc_text(sys::PIX_FMT_YUYV), "YUYV");
-        assert_eq!(fourcc_text(sys::fourcc(*b"MJPG")), "MJPG");
-        assert_eq!(fourcc_text(1), "0x00000001");
-    }
-
-    #[test]
-    fn the_lowest_node_that_passes_the_probe_is_chosen() {
-        let root = std::env::temp_dir().join(format!("tg-v4l2-pick-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&root);
-        // Two nodes on the colour interface (capture and metadata), one on the depth interface.
-        for (n, interface) in [(2u32, 0u8), (4, 3), (5, 3)] {
-            let usb = root.join("devices/usb2/2-1");
-            let iface = usb.join(format!("2-1:1.{interface}"));
-            std::fs::create_dir_all(&iface).unwrap();
-            std::fs::write(usb.join("idVendor"), "8086\n").unwrap();
-            std::fs::write(usb.join("idProduct"), "0ad3\n").unwrap();
-            std::fs::write(iface.join("bInterfaceNumber"), format!("{interface:02x}\n")).unwrap();
-            let node = root.join(format!("class/video4linux/video{n}"));
-            std::fs::create_dir_all(&node).unwrap();
-            std::fs::write(node.join("name"), "Intel(R) RealSense(TM) Depth Ca\n").unwrap();
-            std::os::unix::fs::symlink(&iface, node.join("device")).unwrap();
-        }
-        let dev = Path::new("/dev-fake");
-        let mut probed = Vec::new();
-        let found = find_d415_with(&root, dev, |p| {
-            probed.push(p.to_owned());
-            Ok(())
-        })
-        .unwrap();
-        assert_eq!(found, dev.join("video4"));
-        assert_eq!(probed, [dev.join("video4")]);
-        // When video4 fails the probe (say it is the metadata node), video5 is next.
-        let found = find_d415_with(&root, dev, |p| {
-            if p.ends_with("video4") {
-                Err(V4l2Error::NotCapture {
-                    path: p.to_owned(),
-                    card: "meta".into(),
-                    caps: sys::CAP_META_CAPTURE,
-                })
-            } else {
-                Ok(())
-            }
-        })
-        .unwrap();
-        assert_eq!(found, dev.join("video5"));
-        std::fs::remove_dir_all(&root).unwrap();
     }
 }

@@ -89,7 +89,7 @@ fn driver_runs_the_emulated_controller_over_a_pty() {
         left_rpm: 120.0,
         right_rpm: -40.0,
     };
-    driver.set_wheels(speeds, now(start)).expect("queue");
+    driver.queue_wheels(speeds, now(start)).expect("queue");
     let results = complete(&mut driver, start);
     assert_eq!(
         results,
@@ -242,7 +242,7 @@ fn lost_port_is_reported_and_reconnects_when_the_path_returns() {
     assert!(!emu.with(|e| e.echo()));
 
     driver
-        .set_wheels(
+        .queue_wheels(
             WheelSpeeds {
                 left_rpm: -30.0,
                 right_rpm: 60.0,

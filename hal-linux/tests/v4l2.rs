@@ -381,20 +381,13 @@ fn a_directory_opens_as_a_file_source_with_the_drive_loops_methods() {
     assert!(matches!(cam, Source::Files(_)));
     assert_eq!(cam.next_due(), None);
     let ms = Instant::from_millis;
-    let first = cam
-        .at(ms(0))
-        .poll_frame()
-        .map(|c| c.frame.row(0).unwrap()[0]);
+    let first = cam.poll_frame(ms(0)).map(|c| c.frame.row(0).unwrap()[0]);
     assert_eq!(first.unwrap(), 10);
     assert_eq!(cam.next_due(), Some(ms(100)));
+    assert!(matches!(cam.poll_frame(ms(50)), Err(nb::Error::WouldBlock)));
+    assert!(cam.poll_frame(ms(300)).is_ok());
     assert!(matches!(
-        cam.at(ms(50)).poll_frame(),
-        Err(nb::Error::WouldBlock)
-    ));
-    assert!(cam.at(ms(300)).poll_frame().is_ok());
-    let mut at = cam.at(ms(400));
-    assert!(matches!(
-        at.poll_frame(),
+        cam.poll_frame(ms(400)),
         Err(nb::Error::Other(CameraError::EndOfStream { .. }))
     ));
     assert_eq!((cam.delivered(), cam.dropped()), (2, 0));

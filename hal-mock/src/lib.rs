@@ -79,7 +79,7 @@ impl ScriptedCamera {
 impl Camera for ScriptedCamera {
     type Error = ErrorKind;
 
-    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, ErrorKind> {
+    fn poll_frame(&mut self, _now: Instant) -> nb::Result<Captured<'_>, ErrorKind> {
         self.current = self.script.pop_front();
         match &self.current {
             Some(Shot::Frame {
@@ -139,11 +139,11 @@ impl RecordingDrive {
 impl Drive for RecordingDrive {
     type Error = ErrorKind;
 
-    fn set_wheels(&mut self, speeds: WheelSpeeds) -> Result<(), ErrorKind> {
+    fn set_wheels(&mut self, speeds: WheelSpeeds, _now: Instant) -> Result<(), ErrorKind> {
         self.record(DriveCall::Set(speeds))
     }
 
-    fn stop(&mut self) -> Result<(), ErrorKind> {
+    fn stop(&mut self, _now: Instant) -> Result<(), ErrorKind> {
         self.record(DriveCall::Stop)
     }
 }

@@ -6,7 +6,7 @@
 //!    for YUYV; a copy or channel swap for RGB / BGR);
 //! 2. blurs vertically into a row of `u16` sums, then horizontally ([`blur`]);
 //! 3. converts each pixel to HSV ([`color::rgb_to_hsv`]) and runs every colour tree on it;
-//! 4. feeds the mask row to each colour's area accumulator ([`area`]), which emits a grid row of
+//! 4. feeds the mask row to each colour's area accumulator (`area`), which emits a grid row of
 //!    [`Grid`] bits (`cell > threshold`) as soon as its last source row has been seen.
 //!
 //! No full-frame intermediate exists: the state is a few rows of the region's width, sized by

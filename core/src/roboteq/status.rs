@@ -150,7 +150,8 @@ pub enum Response {
     /// The controller answered `+` to this command.
     Accepted(Command),
     /// `?S`: encoder speeds per wheel, RPM, with the configured inversion undone, so they
-    /// compare directly with what [`Roboteq::set_wheels`](super::Roboteq::set_wheels) asked.
+    /// compare directly with what [`Roboteq::queue_wheels`](super::Roboteq::queue_wheels)
+    /// asked.
     Speeds(WheelSpeeds),
     /// `?A`.
     MotorAmps(MotorAmps),

@@ -228,7 +228,6 @@ pub struct SimCamera {
     /// Buffers to reuse.
     spare: Vec<Vec<u8>>,
     format: PixelFormat,
-    now: Instant,
 }
 
 impl SimCamera {
@@ -248,12 +247,8 @@ impl SimCamera {
 impl Camera for SimCamera {
     type Error = ErrorKind;
 
-    fn poll_frame(&mut self) -> nb::Result<Captured<'_>, ErrorKind> {
-        let ready = self
-            .in_flight
-            .iter()
-            .take_while(|f| f.2 <= self.now)
-            .count();
+    fn poll_frame(&mut self, now: Instant) -> nb::Result<Captured<'_>, ErrorKind> {
+        let ready = self.in_flight.iter().take_while(|f| f.2 <= now).count();
         if ready == 0 {
             return Err(nb::Error::WouldBlock);
         }
@@ -282,12 +277,12 @@ pub struct SimDrive {
 impl Drive for SimDrive {
     type Error = ErrorKind;
 
-    fn set_wheels(&mut self, speeds: WheelSpeeds) -> Result<(), ErrorKind> {
+    fn set_wheels(&mut self, speeds: WheelSpeeds, _now: Instant) -> Result<(), ErrorKind> {
         self.command = speeds;
         Ok(())
     }
 
-    fn stop(&mut self) -> Result<(), ErrorKind> {
+    fn stop(&mut self, _now: Instant) -> Result<(), ErrorKind> {
         self.command = WheelSpeeds::ZERO;
         Ok(())
     }
@@ -588,7 +583,6 @@ impl World {
             in_flight: std::collections::VecDeque::new(),
             spare: Vec::new(),
             format,
-            now: Instant(0),
         };
         let mut rgb = vec![0u8; w * h * 3];
         let mut drive = SimDrive::default();
@@ -608,7 +602,6 @@ impl World {
         let mut stopped_since: Option<Instant> = None;
         while step < steps {
             let now = Instant((step as f64 * dt as f64 * 1e6) as u64);
-            camera.now = now;
             if step % frame_every == 0 {
                 let t = now.seconds_since(Instant(0));
                 self.render_moving(&mut rgb, self.config.seed ^ step, t, self.motion(robot));

@@ -164,7 +164,10 @@ struct OnceCamera(bool);
 
 impl trajguide_core::hal::Camera for OnceCamera {
     type Error = trajguide_core::hal::ErrorKind;
-    fn poll_frame(&mut self) -> nb::Result<trajguide_core::hal::Captured<'_>, Self::Error> {
+    fn poll_frame(
+        &mut self,
+        _now: trajguide_core::hal::Instant,
+    ) -> nb::Result<trajguide_core::hal::Captured<'_>, Self::Error> {
         if core::mem::replace(&mut self.0, false) {
             let frame = Frame::new(FRAME, WIDTH, HEIGHT, PixelFormat::Yuyv422)
                 .map_err(|_| nb::Error::Other(trajguide_core::hal::ErrorKind::Protocol))?;
@@ -183,11 +186,15 @@ struct LastCommand(trajguide_core::hal::WheelSpeeds);
 
 impl trajguide_core::hal::Drive for LastCommand {
     type Error = trajguide_core::hal::ErrorKind;
-    fn set_wheels(&mut self, s: trajguide_core::hal::WheelSpeeds) -> Result<(), Self::Error> {
+    fn set_wheels(
+        &mut self,
+        s: trajguide_core::hal::WheelSpeeds,
+        _now: trajguide_core::hal::Instant,
+    ) -> Result<(), Self::Error> {
         self.0 = s;
         Ok(())
     }
-    fn stop(&mut self) -> Result<(), Self::Error> {
+    fn stop(&mut self, _now: trajguide_core::hal::Instant) -> Result<(), Self::Error> {
         self.0 = trajguide_core::hal::WheelSpeeds::ZERO;
         Ok(())
     }

@@ -57,7 +57,7 @@ pub fn run(o: &CaptureOptions) -> Result<String> {
     let mut last = None;
     while kept < o.count {
         let now = camera.now();
-        match camera.at(now).poll_frame() {
+        match camera.poll_frame(now) {
             Ok(c) => {
                 if last.is_some_and(|t| c.timestamp.seconds_since(t) < o.every) {
                     continue;

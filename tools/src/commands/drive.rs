@@ -252,8 +252,8 @@ impl Run<'_> {
             self.motor.tick(now);
             let r = guide.step(
                 now,
-                &mut self.camera.at(now),
-                &mut self.motor.drive(now),
+                &mut self.camera,
+                &mut self.motor,
                 &mut estop,
             );
             let done = self.camera.now();
@@ -340,7 +340,7 @@ impl Run<'_> {
                 return Ok(Some(End::Done(INTERRUPTED.into())));
             }
             let now = self.camera.now();
-            if let Err(nb::Error::Other(_)) = self.camera.at(now).poll_frame() {
+            if let Err(nb::Error::Other(_)) = self.camera.poll_frame(now) {
                 return Ok(Some(self.camera_end()));
             }
             if let Some(end) = self.frame_limit() {

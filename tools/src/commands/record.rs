@@ -27,7 +27,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, anyhow, bail};
 use trajguide_core::control::RobotConfig;
 use trajguide_core::control::law::wheel_targets;
-use trajguide_core::hal::{Camera as _, Instant};
+use trajguide_core::hal::{Camera as _, Drive as _, Instant};
 use trajguide_core::{Preprocessor, TreeSet};
 use trajguide_hal_linux::camera::Source;
 
@@ -217,7 +217,7 @@ impl Recorder<'_> {
                     ));
                 }
             }
-            match self.camera.at(now).poll_frame() {
+            match self.camera.poll_frame(now) {
                 Ok(captured) => {
                     let t = captured.timestamp.seconds_since(start);
                     if let Ok(out) = pre.process(&captured.frame, &self.trees.trees()[..1], &config)

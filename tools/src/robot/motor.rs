@@ -12,6 +12,11 @@
 //! (`docs/roboteq.md` has the byte budget); the answers land in [`Motor::telemetry`], and a
 //! fault flag in `?FF` makes the next wheel command fail, which stops the guide. Bad replies
 //! the driver survived are told once each by [`Motor::take_notices`].
+//!
+//! The [`Motor`] is the guide's [`Drive`]: the loop tells it the time once a cycle
+//! ([`Motor::tick`]) and passes the same `now` to the step, and a wheel command that reaches
+//! it more than the controller's watchdog period of wall-clock time after the loop's clock
+//! read its `now` (the process was frozen mid-step) is stale: a stop goes out instead.
 
 use std::collections::VecDeque;
 use std::fmt::Write as _;
@@ -110,6 +115,8 @@ pub struct Motor {
     /// The driver's bad replies already told in [`Motor::take_notices`].
     bad_told: usize,
     notices: Vec<String>,
+    /// The latest [`Motor::tick`]: its `now`, and the wall clock then.
+    ticked: Option<(Instant, std::time::Instant)>,
 }
 
 impl Motor {
@@ -135,6 +142,7 @@ impl Motor {
             set_up_at: None,
             bad_told: 0,
             notices: Vec::new(),
+            ticked: None,
         })
     }
 
@@ -183,8 +191,11 @@ impl Motor {
         self.driver.telemetry()
     }
 
-    /// Moves the emulated controller's clock (its watchdog); nothing for a serial port.
+    /// The loop's time for this cycle, told just before the step: moves the emulated
+    /// controller's clock (its watchdog), and is what a wheel command's `now` is checked
+    /// against for staleness (module docs).
     pub fn tick(&mut self, now: Instant) {
+        self.ticked = Some((now, std::time::Instant::now()));
         if let Link::Emulated(p) = self.driver.serial_mut() {
             p.emulator.tick(now);
         }
@@ -267,21 +278,23 @@ impl Motor {
         })
     }
 
-    /// Commands the wheels directly (teleoperation), servicing earlier replies first.
-    pub fn set_wheels(&mut self, speeds: WheelSpeeds, now: Instant) -> Result<(), String> {
-        let mut drive = self.drive(now);
-        drive.set_wheels(speeds).map_err(|e| e.0)
+    /// Whether a wheel command for `now` comes too late to send: later, by the wall clock, than
+    /// the controller's watchdog period after the loop's clock read `now` (as of the latest
+    /// [`Motor::tick`]; never without one).
+    fn stale(&self, now: Instant) -> bool {
+        let Some((ticked, wall)) = self.ticked else {
+            return false;
+        };
+        let since_tick = i128::try_from(wall.elapsed().as_micros()).unwrap_or(i128::MAX);
+        let late_us = since_tick - (i128::from(now.0) - i128::from(ticked.0));
+        late_us > i128::from(self.driver.config().watchdog_ms) * 1000
     }
 
-    /// The driver as the guide's [`Drive`] at `now`, noting errors in words. Lend it just
-    /// before the step: a wheel command it is given more than the controller's watchdog
-    /// period later (the process was frozen mid-step) is stale, and a stop goes out instead.
-    pub fn drive(&mut self, now: Instant) -> MotorAt<'_> {
-        MotorAt {
-            motor: self,
-            now,
-            lent: std::time::Instant::now(),
-        }
+    fn wrap(&mut self, r: Result<(), roboteq::Error<SerialError>>) -> Result<(), MotorError> {
+        r.map_err(|e| {
+            let kind = trajguide_core::hal::Error::kind(&e);
+            MotorError(self.note(&e), kind)
+        })
     }
 
     /// Queues the status queries that are due, if the driver has room.
@@ -377,14 +390,6 @@ pub fn log_fields(t: &Telemetry) -> serde_json::Map<String, serde_json::Value> {
     .collect()
 }
 
-/// A [`Motor`] at a time, as the guide's [`Drive`].
-pub struct MotorAt<'a> {
-    motor: &'a mut Motor,
-    now: Instant,
-    /// When [`Motor::drive`] lent it, by the wall clock.
-    lent: std::time::Instant,
-}
-
 /// A driver error in words.
 #[derive(Debug)]
 pub struct MotorError(pub String, trajguide_core::hal::ErrorKind);
@@ -401,33 +406,24 @@ impl trajguide_core::hal::Error for MotorError {
     }
 }
 
-impl MotorAt<'_> {
-    fn wrap(&mut self, r: Result<(), roboteq::Error<SerialError>>) -> Result<(), MotorError> {
-        r.map_err(|e| {
-            let kind = trajguide_core::hal::Error::kind(&e);
-            MotorError(self.motor.note(&e), kind)
-        })
-    }
-}
-
-impl Drive for MotorAt<'_> {
+/// Each call first services the replies of earlier commands (the driver's own [`Drive`]),
+/// noting errors in words; a stale wheel command (module docs) is sent as a stop.
+impl Drive for Motor {
     type Error = MotorError;
 
-    fn set_wheels(&mut self, speeds: WheelSpeeds) -> Result<(), MotorError> {
-        let watchdog =
-            std::time::Duration::from_millis(self.motor.driver.config().watchdog_ms.into());
-        if self.lent.elapsed() > watchdog {
+    fn set_wheels(&mut self, speeds: WheelSpeeds, now: Instant) -> Result<(), MotorError> {
+        if self.stale(now) {
             // Computed before a freeze (SIGSTOP, a stalled machine) that outlasted the
             // controller's watchdog: the motors stand, and the guide's next step, seeing the
             // gap, ramps up from zero. Sending this speed now would jump to it.
-            return self.stop();
+            return Drive::stop(self, now);
         }
-        let r = self.motor.driver.at(self.now).set_wheels(speeds);
+        let r = self.driver.set_wheels(speeds, now);
         self.wrap(r)
     }
 
-    fn stop(&mut self) -> Result<(), MotorError> {
-        let r = self.motor.driver.at(self.now).stop();
+    fn stop(&mut self, now: Instant) -> Result<(), MotorError> {
+        let r = self.driver.stop(now);
         self.wrap(r)
     }
 }
