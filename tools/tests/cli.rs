@@ -287,7 +287,7 @@ fn bad_model_files_give_one_error_line() {
                 "--precision",
                 "f16",
             ],
-            "precision `f16`",
+            "invalid value 'f16' for '--precision <PRECISION>' [possible values: f32, i8]",
         ),
         (
             &[
@@ -481,7 +481,7 @@ fn learning_commands_give_one_error_line_for_bad_input() {
     let cases: &[(&[&str], &str)] = &[
         (
             &["dataset", "survey", "--light", "dim", "--output", "s"],
-            "--light `dim` is not one of mixed, full, low",
+            "invalid value 'dim' for '--light <LIGHT>' [possible values: mixed, full, low]",
         ),
         (
             &[
@@ -493,7 +493,7 @@ fn learning_commands_give_one_error_line_for_bad_input() {
                 "--output",
                 "m.safetensors",
             ],
-            "`rnn` is not one of mlp, cnn",
+            "invalid value 'rnn' for '--arch <ARCH>' [possible values: mlp, cnn]",
         ),
         (
             &[
@@ -630,7 +630,7 @@ fn another_tree_is_a_note_and_a_preprocessing_mismatch_names_the_fix() {
             ),
             (
                 &["suite", "--tracks", "1", "--colors", "purple"],
-                "colour `purple` is not one of",
+                "invalid value 'purple' for '--colors <COLORS>' [possible values: yellow, blue, red, green, black]",
             ),
             (
                 &[
@@ -901,7 +901,7 @@ fn dagger_refuses_bad_input_with_one_error_line() {
                 &[
                     "dataset", "dagger", "--data", "demo.csv", "--arch", "rnn", "--output", "o",
                 ],
-                "`rnn` is not one of mlp, cnn",
+                "invalid value 'rnn' for '--arch <ARCH>' [possible values: mlp, cnn]",
             ),
         ],
         &d,

@@ -19,17 +19,23 @@ use trajguide_hal_linux::camera::{self, CameraConfig};
 use crate::progress;
 
 /// Options of `trajguide capture`.
-#[derive(Clone, Debug)]
+#[derive(clap::Args, Clone, Debug)]
 pub struct CaptureOptions {
-    /// `auto`, `/dev/videoN` or a directory of frames.
+    /// `auto` (the D415), /dev/videoN, or a directory of frames.
+    #[arg(long, default_value = "auto")]
     pub camera: String,
-    /// Directory for the PNG files (created if missing).
+    /// Directory for frame_NNNN.png (created if missing; numbering continues after existing
+    /// frames).
+    #[arg(long)]
     pub output: PathBuf,
-    /// Number of frames to keep.
+    /// Frames to keep.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 40, value_parser = crate::bounds::count::<usize>(1, 1_000_000))]
     pub count: usize,
-    /// Seconds between two kept frames.
+    /// Seconds between two kept frames (move the robot or the light between them).
+    #[arg(long, allow_hyphen_values = true, default_value_t = 1.0, value_parser = crate::bounds::real(0.0, 3600.0))]
     pub every: f32,
-    /// Camera frame rate.
+    /// Camera frame rate (6, 15 or 30 for the D415).
+    #[arg(long, allow_hyphen_values = true, default_value_t = 15.0, value_parser = crate::bounds::positive(1000.0))]
     pub fps: f32,
 }
 

@@ -34,7 +34,8 @@ use trajguide_core::tree::Follow;
 use trajguide_core::{Config, TreeSet};
 use trajguide_hal_linux::camera::Source;
 
-use super::sim::{self, Controller};
+use crate::assets;
+use crate::controller::{self, Controller};
 use crate::robot::interrupt::{INTERRUPTED, Interrupt};
 use crate::robot::motor::{self, Motor};
 use crate::robot::{RobotArgs, settings};
@@ -45,17 +46,23 @@ const MAX_IDLE: Duration = Duration::from_millis(50);
 const RECONNECT_POLL: Duration = Duration::from_millis(20);
 
 /// Options of `trajguide drive`.
-#[derive(Clone, Debug)]
+#[derive(clap::Args, Clone, Debug)]
 pub struct DriveOptions {
     /// Camera, motor, robot.json, frame rate and limits.
+    #[command(flatten)]
     pub robot: RobotArgs,
-    /// A shipped model's name, `baseline` or a `.tgm` file.
+    /// mlp, mlp-f32, cnn, cnn-f32 (shipped), baseline or a .tgm file.
+    #[arg(long)]
     pub model: String,
-    /// Colour tree JSON.
+    /// Colour tree JSON the model was trained with.
+    #[arg(long)]
     pub tree: PathBuf,
-    /// Print the bytes for the controller every cycle instead of sending them.
+    /// Print the exact bytes for the motor controller every cycle instead of sending them
+    /// (the port is not opened).
+    #[arg(long)]
     pub dry_run: bool,
-    /// JSONL log, one object per cycle (appended).
+    /// Append one JSON object per cycle to this file (JSONL).
+    #[arg(long)]
     pub log: Option<PathBuf>,
 }
 
@@ -87,7 +94,7 @@ fn open_log(p: &std::path::Path) -> Result<std::fs::File> {
 /// Runs the command; the live lines go to stdout as they happen, the summary is returned.
 pub fn run(o: &DriveOptions) -> Result<String> {
     let (robot, motor_settings) = settings::read(o.robot.config.as_deref())?;
-    let trees = sim::read_tree(&o.tree)?;
+    let trees = assets::read_tree(&o.tree)?;
     let controller = Controller::parse(&o.model)?;
     if let Controller::Expert = controller {
         bail!("the expert needs the simulator; use a model or baseline");
@@ -114,7 +121,7 @@ pub fn run(o: &DriveOptions) -> Result<String> {
             run.drive(Baseline::default(), (&config, &trees))
         }
         Controller::Model(bytes) => {
-            sim::with_network(&bytes, &config, |net| run.drive(net, (&config, &trees)))?
+            controller::with_network(&bytes, &config, |net| run.drive(net, (&config, &trees)))?
         }
     }
 }

@@ -12,11 +12,9 @@
 //! - simulation: `sim`, `suite`, `transfer`.
 
 pub mod capture;
-pub mod dagger;
 pub mod dataset;
 pub mod demo;
 pub mod drive;
-pub mod eval;
 pub mod model;
 pub mod preprocess;
 pub mod record;
@@ -85,7 +83,7 @@ pub enum Command {
     Infer(model::InferArgs),
     /// `model eval` (the earlier spelling).
     #[command(hide = true)]
-    Eval(eval::Args),
+    Eval(model::eval::Args),
 }
 
 impl Command {

@@ -46,17 +46,23 @@ const IDLE: Duration = Duration::from_millis(20);
 const BUFFER: usize = 128 * 1024;
 
 /// Options of `trajguide record`.
-#[derive(Clone, Debug)]
+#[derive(clap::Args, Clone, Debug)]
 pub struct RecordOptions {
     /// Camera, motor, robot.json, frame rate and limits.
+    #[command(flatten)]
     pub robot: RobotArgs,
-    /// `keyboard` or `script:FILE`.
+    /// `keyboard` (the terminal, raw mode) or `script:FILE` (timed keys, one `SECONDS KEY`
+    /// per line).
+    #[arg(long, default_value = "keyboard")]
     pub teleop: String,
-    /// The dataset to write.
+    /// The dataset CSV to write (written as OUTPUT.part, renamed at the end).
+    #[arg(long)]
     pub output: PathBuf,
     /// Colour tree JSON; default the shipped yellow-tape tree.
+    #[arg(long)]
     pub tree: Option<PathBuf>,
     /// How far back the `b` key marks rows bad, seconds.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 3.0, value_parser = crate::bounds::positive(60.0))]
     pub bad_seconds: f32,
 }
 
@@ -66,8 +72,8 @@ pub fn run(o: &RecordOptions) -> Result<String> {
     o.robot.preprocess.config()?;
     let (robot, motor_settings) = settings::read(o.robot.config.as_deref())?;
     let trees = match &o.tree {
-        Some(p) => super::sim::read_tree(p)?,
-        None => super::sim::default_tree("yellow")?,
+        Some(p) => crate::assets::read_tree(p)?,
+        None => crate::assets::default_tree("yellow")?,
     };
     let part = part_path(&o.output)?;
     crate::paths::output(&o.output)?;

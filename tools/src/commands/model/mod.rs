@@ -8,7 +8,8 @@ use anyhow::Result;
 use trajguide_core::nn::format::Setting;
 use trajguide_core::nn::{Model, fast, int8, naive};
 
-use super::eval;
+pub mod eval;
+
 use crate::assets;
 use crate::convert::{self, ConvertOptions, Precision};
 use crate::network::{AnyEngine, Scratch, layer_table};

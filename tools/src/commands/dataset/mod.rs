@@ -1,9 +1,10 @@
 //! `trajguide dataset synth|survey|dagger`: data for training, made in the simulator
-//! ([`crate::synth`] makes demonstrations and surveys; DAgger is [`super::dagger`]).
+//! ([`crate::synth`] makes demonstrations and surveys; DAgger is [`dagger`]).
 
 use anyhow::Result;
 
-use super::dagger;
+pub mod dagger;
+
 use crate::synth::{self, SurveyOptions, SynthOptions};
 
 /// What `trajguide dataset` does.
