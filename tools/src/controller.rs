@@ -174,4 +174,3 @@ impl Run<'_> {
         world.run(&mut guide, self.robot, progress, &mut save)
     }
 }
-

@@ -206,4 +206,3 @@ fn self_check(model: &Model<'_>) -> Result<f32> {
     }
     Ok(worst)
 }
-

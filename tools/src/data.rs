@@ -198,7 +198,9 @@ pub fn parse(text: &str, inputs: usize) -> Result<Rows> {
             }
         }
         let mut fields = line.split(',');
-        pixels(&mut fields, inputs, row, |_, on| rows.pixels.push(u8::from(on)))?;
+        pixels(&mut fields, inputs, row, |_, on| {
+            rows.pixels.push(u8::from(on))
+        })?;
         if frame_column {
             fields.next();
         }

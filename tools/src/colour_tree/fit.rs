@@ -19,7 +19,10 @@ pub const DEFAULT_NEGATIVES_PER_LINE: usize = 4;
 /// Class-weighted training samples: every [`SAMPLE_STEP`]-th pixel each way of every image, then all
 /// line samples and an evenly spaced subset of the others of the same size (linfa-trees 0.8
 /// panics on some weighted fits, so the classes are balanced by sampling instead).
-pub(super) fn training_samples(set: &[Labelled], ratio: usize) -> Result<(Vec<[u8; 3]>, Vec<bool>)> {
+pub(super) fn training_samples(
+    set: &[Labelled],
+    ratio: usize,
+) -> Result<(Vec<[u8; 3]>, Vec<bool>)> {
     let (all_line, all_pixels) = set.iter().fold((0, 0), |(l, n), img| {
         (
             l + img.truth.iter().filter(|&&t| t).count(),
@@ -145,7 +148,12 @@ pub(super) fn class(line: bool) -> &'static str {
 /// Why the fitted tree stops short of `asked`: for every leaf above that depth, from the
 /// training samples that reach it — pure, no split lowers the Gini impurity, or the splits
 /// below it all predicted one class and linfa pruned them away.
-pub(super) fn shortfall(root: &TreeNode<f64, usize>, x: &[[u8; 3]], y: &[bool], asked: usize) -> String {
+pub(super) fn shortfall(
+    root: &TreeNode<f64, usize>,
+    x: &[[u8; 3]],
+    y: &[bool],
+    asked: usize,
+) -> String {
     let mut reasons = Vec::new();
     let mut reached = 0;
     let all: Vec<usize> = (0..x.len()).collect();
@@ -258,4 +266,3 @@ pub(super) fn node_json(n: &Node) -> Value {
         }),
     }
 }
-

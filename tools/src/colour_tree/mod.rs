@@ -30,8 +30,8 @@ use trajguide_core::tree::Node;
 use trajguide_core::{Tree, TreeSet};
 
 use crate::data;
-use fit::{Fitted, fit, node_json, training_samples};
 pub use fit::DEFAULT_NEGATIVES_PER_LINE;
+use fit::{Fitted, fit, node_json, training_samples};
 pub use scores::Scores;
 use scores::{Labelled, file_name, mask_for, pixel_scores, round4, scores, survey_images};
 
@@ -185,7 +185,6 @@ impl TrainOptions {
             .with_roi(self.roi)
     }
 }
-
 
 /// The held-out IoU of one setting tried by `--max-depth auto` or `--negatives-per-line auto`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -531,13 +530,15 @@ pub struct ScoreOptions {
 /// Scores an existing tree on a survey it may never have seen: the same pixel and grid scores
 /// as `threshold train` reports per split. Writes nothing.
 pub fn score(o: &ScoreOptions) -> Result<(Scores, String)> {
-    let set = crate::assets::tree_for(o.name.as_deref().unwrap_or(""), Some(&o.tree))
-        .or_else(|e| match &o.name {
-            None => bail!(
-                "{}: has several trees; name one with --name",
-                o.tree.display()
-            ),
-            Some(_) => Err(e),
+    let set =
+        crate::assets::tree_for(o.name.as_deref().unwrap_or(""), Some(&o.tree)).or_else(|e| {
+            match &o.name {
+                None => bail!(
+                    "{}: has several trees; name one with --name",
+                    o.tree.display()
+                ),
+                Some(_) => Err(e),
+            }
         })?;
     let tree = &set.trees()[0];
     let config = Config::new()

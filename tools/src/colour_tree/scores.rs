@@ -298,4 +298,3 @@ pub(super) fn scores(tree: &Tree, set: &[Labelled], config: &Config) -> Result<S
     }
     Ok(s)
 }
-

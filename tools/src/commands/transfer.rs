@@ -22,7 +22,12 @@ use crate::{bounds, world};
 #[derive(clap::Args, Clone, Debug)]
 pub struct TransferOptions {
     /// Tape colours to learn and drive (the shipped models were trained on yellow).
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "blue,red,green,black")]
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "blue,red,green,black"
+    )]
     pub colors: Vec<Tape>,
     /// Survey images per colour for training.
     #[arg(long, allow_hyphen_values = true, default_value_t = 200, value_parser = bounds::count::<usize>(1, 100_000))]

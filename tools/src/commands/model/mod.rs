@@ -43,9 +43,12 @@ pub fn run(c: &ModelCommand) -> Result<String> {
             tree: a.tree.clone(),
             preprocess: a.preprocess.settings()?,
         }),
-        ModelCommand::Inspect(a) => inspect(a.model.as_ref().or(a.path.as_ref()).ok_or_else(
-            || anyhow::anyhow!("inspect needs --model FILE"),
-        )?),
+        ModelCommand::Inspect(a) => inspect(
+            a.model
+                .as_ref()
+                .or(a.path.as_ref())
+                .ok_or_else(|| anyhow::anyhow!("inspect needs --model FILE"))?,
+        ),
         ModelCommand::Infer(a) => infer(&a.model, &a.input, &a.output),
         ModelCommand::Eval(a) => eval::run(a),
     }
