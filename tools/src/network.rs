@@ -102,7 +102,6 @@ pub fn layer_table(model: &Model<'_>) -> String {
     s
 }
 
-
 /// The model file's bytes as a `.tgm` (a safetensors model is converted to f32 in memory).
 pub fn load_model(path: &Path) -> Result<Vec<u8>> {
     let ext = path.extension().and_then(|e| e.to_str());
@@ -160,4 +159,3 @@ pub fn predict(model: &Model<'_>, rows: &data::Rows) -> Result<Vec<[f32; 2]>> {
     }
     Ok(out)
 }
-

@@ -12,9 +12,9 @@ use anyhow::{Context, Result, bail};
 use trajguide_hal_mock::sim::{SimConfig, World};
 
 use crate::assets::tree_for;
+use crate::bounds;
 use crate::controller::Controller;
 use crate::pipeline::PreprocessArgs;
-use crate::bounds;
 use crate::world::{
     Condition, Speed, Tape, WorldArgs, condition, kind_track, parse_speed, sim_config, track,
 };

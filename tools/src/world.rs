@@ -26,7 +26,13 @@ pub enum Tape {
 
 impl Tape {
     /// Every colour, in the order of the help text.
-    pub const ALL: [Tape; 5] = [Tape::Yellow, Tape::Blue, Tape::Red, Tape::Green, Tape::Black];
+    pub const ALL: [Tape; 5] = [
+        Tape::Yellow,
+        Tape::Blue,
+        Tape::Red,
+        Tape::Green,
+        Tape::Black,
+    ];
 
     /// The colour's name, as the command line and the tree files spell it.
     pub fn name(self) -> &'static str {
@@ -319,7 +325,6 @@ pub fn parse_speed(s: &str) -> Result<Speed> {
         _ => bail!("speed `{s}` is not V@FPS with V in (0, 3] m/s and FPS in (0, 60]"),
     }
 }
-
 
 /// A run's conditions as its report records them, read from the world it ran in.
 pub fn conditions_json(sim: &SimConfig, v_max: f32) -> Value {
