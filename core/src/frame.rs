@@ -31,6 +31,7 @@ impl PixelFormat {
 /// Why a buffer cannot be viewed as a frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum FrameError {
     /// Width or height is zero.
     Empty,
@@ -83,6 +84,21 @@ pub struct Frame<'a> {
     height: usize,
     stride: usize,
     format: PixelFormat,
+}
+
+/// Size, format and row stride; never the pixels.
+#[cfg(feature = "defmt")]
+impl defmt::Format for Frame<'_> {
+    fn format(&self, f: defmt::Formatter<'_>) {
+        defmt::write!(
+            f,
+            "{=usize}x{=usize} {} frame, stride {=usize} B",
+            self.width,
+            self.height,
+            self.format,
+            self.stride
+        );
+    }
 }
 
 impl<'a> Frame<'a> {

@@ -73,6 +73,7 @@ impl Error for ErrorKind {
 
 /// A frame and the time it was captured.
 #[derive(Clone, Copy, Debug)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Captured<'a> {
     /// The frame, borrowed from the camera's buffer.
     pub frame: Frame<'a>,

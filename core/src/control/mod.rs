@@ -76,6 +76,7 @@ impl Default for RobotConfig {
 /// Why a robot configuration was rejected.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum ConfigError {
     /// Malformed JSON or a field of the wrong type.
     Json(serde_json_core::de::Error),

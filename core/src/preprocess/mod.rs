@@ -109,6 +109,7 @@ impl Config {
 /// Why a frame could not be preprocessed with the given settings.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum PreprocessError {
     /// The blur kernel is larger than the preprocessor's `MAX_K`.
     BlurTooLarge {
@@ -283,6 +284,17 @@ pub struct Preprocessor<
 /// The result of one frame: a grid and a line-pixel count per colour tree, in the order given.
 pub struct Processed<'p> {
     acc: &'p [Accumulator],
+}
+
+/// The line pixels per colour; the grids have their own `Format`.
+#[cfg(feature = "defmt")]
+impl defmt::Format for Processed<'_> {
+    fn format(&self, f: defmt::Formatter<'_>) {
+        defmt::write!(f, "{=usize} colours, line pixels", self.len());
+        for i in 0..self.len() {
+            defmt::write!(f, " {=u32}", self.line_pixels(i));
+        }
+    }
 }
 
 impl Processed<'_> {

@@ -32,6 +32,19 @@ pub struct LineBuffer {
     overlong: bool,
 }
 
+/// The bytes received so far, and whether the line overflowed.
+#[cfg(feature = "defmt")]
+impl defmt::Format for LineBuffer {
+    fn format(&self, f: defmt::Formatter<'_>) {
+        defmt::write!(
+            f,
+            "line {=[u8]:a} (overlong: {=bool})",
+            &self.buf[..self.len],
+            self.overlong
+        );
+    }
+}
+
 impl LineBuffer {
     /// An empty buffer.
     pub const fn new() -> LineBuffer {
@@ -121,6 +134,7 @@ impl Values {
 /// Why a line could not be understood.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum ReplyError {
     /// Longer than [`MAX_LINE`] bytes.
     Overlong,

@@ -219,8 +219,23 @@ impl Tree {
     }
 }
 
+/// Name, node count and depth; the nodes are [`Tree::nodes`].
+#[cfg(feature = "defmt")]
+impl defmt::Format for Tree {
+    fn format(&self, f: defmt::Formatter<'_>) {
+        defmt::write!(
+            f,
+            "tree `{=str}`: {=usize} nodes, depth {=u8}",
+            self.name.as_str(),
+            self.nodes.len(),
+            self.depth
+        );
+    }
+}
+
 /// Several colour trees, one per tape colour, with distinct names.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct TreeSet {
     trees: heapless::Vec<Tree, MAX_TREES>,
 }
@@ -278,6 +293,7 @@ impl TreeSet {
 /// What is wrong with one node of a tree.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum Problem {
     /// The tree has no nodes.
     NoNodes,
@@ -308,6 +324,7 @@ pub enum Problem {
 /// Why a tree or tree file was rejected.
 #[derive(Clone, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum TreeError {
     /// The JSON is malformed or has a field of the wrong type (serde-json-core's message).
     Json(serde_json_core::de::Error),
