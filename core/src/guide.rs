@@ -10,7 +10,6 @@ use crate::control::law::{Shaper, wheel_targets, wheel_targets_at};
 use crate::control::safety::{Action, Inputs, Reason, Safety, State, Transition};
 use crate::control::{RobotConfig, Sight};
 use crate::hal::{Camera, Drive, Error as _, Instant, WheelSpeeds};
-use crate::nn::{NnError, fast, int8};
 use crate::preprocess::{Config, Grid, PreprocessError, Preprocessor};
 use crate::tree::{ColorSelector, Follow, TreeSet};
 
@@ -39,31 +38,18 @@ impl Steer for Baseline {
     }
 }
 
-/// A network (f32 or int8 fast engine) as a [`Steer`]: an empty grid means the line is lost.
-pub enum Network<'m, 's> {
-    /// f32 engine.
-    F32(fast::Engine<'m, 's>),
-    /// int8 engine.
-    Int8(int8::Engine<'m, 's>),
-}
+pub use crate::nn::Network;
 
-impl Network<'_, '_> {
-    fn run(&mut self, grid: &Grid) -> Result<[f32; 2], NnError> {
-        let mut out = [0f32; 2];
-        match self {
-            Network::F32(e) => e.run(grid, &mut out)?,
-            Network::Int8(e) => e.run(grid, &mut out)?,
-        }
-        Ok(out)
-    }
-}
-
+/// A network steers with its output renormalised onto the unit circle; an empty grid (or an
+/// output without a direction) means the line is lost.
 impl Steer for Network<'_, '_> {
     fn steer(&mut self, grid: &Grid, _now: Instant) -> Option<(f32, f32)> {
         if grid.count_ones() == 0 {
             return None;
         }
-        let [l, a] = self.run(grid).ok()?;
+        let mut out = [0f32; 2];
+        self.run(grid, &mut out).ok()?;
+        let [l, a] = out;
         // The net is trained on unit-length targets; renormalise its output onto the circle.
         let sq = l * l + a * a;
         if !(sq.is_finite() && sq > 1e-12) {

@@ -7,7 +7,7 @@ use image::RgbImage;
 use trajguide_core::control::RobotConfig;
 use trajguide_core::control::baseline::Baseline;
 use trajguide_core::guide::{Guide, Network, Steer};
-use trajguide_core::nn::{Model, fast, int8};
+use trajguide_core::nn::Model;
 use trajguide_core::tree::Follow;
 use trajguide_core::{Config, TreeSet};
 use trajguide_hal_mock::sim::{Expert, Report, World};
@@ -108,28 +108,8 @@ pub fn with_network<R>(
     let e = |e: trajguide_core::nn::NnError| anyhow::anyhow!("model: {e}");
     let model = Model::parse(bytes).map_err(e)?;
     pipeline::check_model(&model, config, "")?;
-    let int8 = model.is_int8();
-    let mut is = vec![
-        0i32;
-        if int8 {
-            int8::scratch_len(&model).map_err(e)?
-        } else {
-            0
-        }
-    ];
-    let mut fs = vec![
-        0f32;
-        if int8 {
-            0
-        } else {
-            fast::scratch_len(&model).map_err(e)?
-        }
-    ];
-    let net = if int8 {
-        Network::Int8(int8::Engine::new(&model, &mut is).map_err(e)?)
-    } else {
-        Network::F32(fast::Engine::new(&model, &mut fs).map_err(e)?)
-    };
+    let mut scratch = crate::network::Scratch::for_model(&model)?;
+    let net = scratch.network(&model)?;
     Ok(f(net))
 }
 

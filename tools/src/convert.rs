@@ -12,7 +12,7 @@ use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_core::preprocess::Grid;
 
 use crate::model::{lower, safetensors};
-use crate::network::{AnyEngine, Scratch, layer_table, naive_any};
+use crate::network::{Scratch, layer_table, naive_any};
 
 /// The precision of a converted model.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -167,7 +167,7 @@ fn int8_error(f32_file: &[u8], int8_file: &[u8], grids: &[Grid]) -> Result<f64> 
         Model::parse(int8_file).map_err(err)?,
     );
     let (mut fs, mut qs) = (Scratch::for_model(&fm)?, Scratch::for_model(&qm)?);
-    let (mut fe, mut qe) = (AnyEngine::new(&fm, &mut fs)?, AnyEngine::new(&qm, &mut qs)?);
+    let (mut fe, mut qe) = (fs.network(&fm)?, qs.network(&qm)?);
     let (mut a, mut b) = (vec![0f32; fm.outputs()], vec![0f32; qm.outputs()]);
     let mut total = 0f64;
     for g in grids {
@@ -185,7 +185,7 @@ fn int8_error(f32_file: &[u8], int8_file: &[u8], grids: &[Grid]) -> Result<f64> 
 /// Max |fast - naive| over a few deterministic random grids.
 fn self_check(model: &Model<'_>) -> Result<f32> {
     let mut scratch = Scratch::for_model(model)?;
-    let mut engine = AnyEngine::new(model, &mut scratch)?;
+    let mut engine = scratch.network(model)?;
     let (mut a, mut b) = (vec![0f32; model.outputs()], vec![0f32; model.outputs()]);
     let mut seed = 0x9E37_79B9_u32;
     let mut worst = 0f32;

@@ -1,4 +1,4 @@
-//! Running `.tgm` models in the tools: the fast engine of either precision, the naive
+//! Running `.tgm` models in the tools: the core's [`Network`] with owned scratch, the naive
 //! reference beside it, and the layer table printed by `convert` and `model inspect`.
 
 use std::fmt::Write as _;
@@ -6,7 +6,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use trajguide_core::nn::format::PreprocessSettings;
-use trajguide_core::nn::{LayerKind, Model, fast, int8, naive};
+use trajguide_core::nn::{LayerKind, Model, Network, ScratchLen, int8, naive};
 use trajguide_core::preprocess::Grid;
 
 use crate::data;
@@ -16,15 +16,9 @@ fn err(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::anyhow!("{e}")
 }
 
-/// Runs either precision's fast engine.
-pub enum AnyEngine<'m, 's> {
-    /// f32.
-    F32(fast::Engine<'m, 's>),
-    /// int8.
-    Int8(int8::Engine<'m, 's>),
-}
-
-/// Scratch for [`AnyEngine`].
+/// Owned scratch for a core [`Network`] (which borrows its scratch, as firmware gives it static
+/// buffers).
+#[derive(Default)]
 pub struct Scratch {
     f: Vec<f32>,
     i: Vec<i32>,
@@ -33,37 +27,21 @@ pub struct Scratch {
 impl Scratch {
     /// Scratch sized for `model`.
     pub fn for_model(model: &Model<'_>) -> Result<Scratch> {
-        Ok(if model.is_int8() {
-            Scratch {
-                f: vec![],
-                i: vec![0; int8::scratch_len(model).map_err(err)?],
-            }
-        } else {
-            Scratch {
-                f: vec![0.0; fast::scratch_len(model).map_err(err)?],
-                i: vec![],
-            }
-        })
-    }
-}
-
-impl<'m, 's> AnyEngine<'m, 's> {
-    /// The fast engine of the model's precision.
-    pub fn new(model: &'m Model<'m>, scratch: &'s mut Scratch) -> Result<AnyEngine<'m, 's>> {
-        Ok(if model.is_int8() {
-            AnyEngine::Int8(int8::Engine::new(model, &mut scratch.i).map_err(err)?)
-        } else {
-            AnyEngine::F32(fast::Engine::new(model, &mut scratch.f).map_err(err)?)
+        Ok(match Network::scratch_len(model).map_err(err)? {
+            ScratchLen::F32(n) => Scratch {
+                f: vec![0.0; n],
+                ..Scratch::default()
+            },
+            ScratchLen::I32(n) => Scratch {
+                i: vec![0; n],
+                ..Scratch::default()
+            },
         })
     }
 
-    /// Runs it.
-    pub fn run(&mut self, grid: &Grid, out: &mut [f32]) -> Result<()> {
-        match self {
-            AnyEngine::F32(e) => e.run(grid, out),
-            AnyEngine::Int8(e) => e.run(grid, out),
-        }
-        .map_err(err)
+    /// The fast engine of `model`'s precision, working in this scratch.
+    pub fn network<'m, 's>(&'s mut self, model: &'m Model<'m>) -> Result<Network<'m, 's>> {
+        Network::new(model, &mut self.f, &mut self.i).map_err(err)
     }
 }
 
@@ -145,7 +123,7 @@ pub fn arch_of(model: &Model<'_>) -> &'static str {
 /// Predictions of `model` for every row.
 pub fn predict(model: &Model<'_>, rows: &data::Rows) -> Result<Vec<[f32; 2]>> {
     let mut scratch = Scratch::for_model(model)?;
-    let mut engine = AnyEngine::new(model, &mut scratch)?;
+    let mut engine = scratch.network(model)?;
     let mut out = Vec::with_capacity(rows.len());
     let mut y = [0f32; 2];
     let height = rows.inputs / rows.width;
@@ -154,7 +132,7 @@ pub fn predict(model: &Model<'_>, rows: &data::Rows) -> Result<Vec<[f32; 2]>> {
         for (k, &b) in rows.row(i).iter().enumerate() {
             grid.set_bit(k, b == 1);
         }
-        engine.run(&grid, &mut y)?;
+        engine.run(&grid, &mut y).map_err(err)?;
         out.push(y);
     }
     Ok(out)

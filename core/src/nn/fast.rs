@@ -15,34 +15,18 @@
 //! Results equal the [`naive`](super::naive) engine up to float summation order (tests: within
 //! 1e-4).
 
+use super::NnError;
 use super::format::{Layer, Model};
-use super::{LayerKind, NnError};
+use super::plan::{Head, Regions, Shape, shape};
 use crate::preprocess::Grid;
 
-/// Largest conv kernel the pattern tables support (2^4 = 16 patterns).
-pub const MAX_PATTERN_KERNEL: usize = 4;
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Head {
-    /// Layer 0 is a Dense on the input.
-    Dense,
-    /// Layers 0..=2 are Conv1d, MaxPoolRows, Dense; `last` is the last Dense folded into the
-    /// pattern basis (2 when nothing is pushed through).
-    Patterns {
-        kernel: usize,
-        pool: usize,
-        rows: usize,
-        last: usize,
-    },
-}
+pub use super::plan::MAX_PATTERN_KERNEL;
 
 /// Where each part of the scratch buffer lives, in `f32` values.
 #[derive(Clone, Copy, Debug)]
 struct Layout {
     head: Head,
-    /// First layer after the head.
     tail: usize,
-    /// Index of the Flatten layer, if any.
     flatten: Option<usize>,
     table: usize,
     colsum: usize,
@@ -56,79 +40,15 @@ struct Layout {
 
 fn plan(model: &Model<'_>) -> Result<Layout, NnError> {
     let layers = model.layers();
-    let unsupported = |index| NnError::FastUnsupported { index };
-    let first = layers.first().ok_or(unsupported(0))?;
-    let dense = |i: usize| matches!(layers.get(i).map(|l| l.kind), Some(LayerKind::Dense { .. }));
-    let (head, tail) = match first.kind {
-        // The head streams one row: the input must be a single row (Conv1d's always is).
-        LayerKind::Dense { .. } if first.input.0 != 1 => return Err(unsupported(0)),
-        LayerKind::Dense { .. } => (Head::Dense, 1),
-        LayerKind::Conv1d { kernel, .. } => {
-            let kernel = kernel as usize;
-            let pool = match layers.get(1).map(|l| l.kind) {
-                Some(LayerKind::MaxPoolRows { pool }) => pool as usize,
-                _ => return Err(unsupported(1)),
-            };
-            if kernel > MAX_PATTERN_KERNEL {
-                return Err(unsupported(0));
-            }
-            if !dense(2) {
-                return Err(unsupported(2));
-            }
-            let rows = layers[1].output.0;
-            let mut last = 2;
-            // Push S through the next Dense when this one is linear and it pays (once).
-            if layers[2].activation == super::Activation::Linear && dense(3) && (1 << kernel) < rows
-            {
-                last = 3;
-            }
-            (
-                Head::Patterns {
-                    kernel,
-                    pool,
-                    rows,
-                    last,
-                },
-                last + 1,
-            )
-        }
-        _ => return Err(unsupported(0)),
-    };
-    let mut flatten = None;
-    for (i, l) in layers.iter().enumerate().skip(tail) {
-        match l.kind {
-            LayerKind::Dense { .. } => {}
-            LayerKind::Flatten if flatten.is_none() && dense(i + 1) => flatten = Some(i),
-            _ => return Err(unsupported(i)),
-        }
-    }
-    if flatten.is_none()
-        && layers
-            .get(tail.saturating_sub(1))
-            .is_some_and(|l| l.output.0 != 1)
-    {
-        return Err(unsupported(tail));
-    }
-    // Rows that are ever materialised: the head's output, the per-row layers, and the output
-    // (not the input) of the Dense after Flatten.
-    let head_out = layers[tail - 1].output.1;
-    let width = layers
-        .iter()
-        .enumerate()
-        .skip(tail)
-        .map(|(i, l)| match l.kind {
-            LayerKind::Dense { .. } if flatten == Some(i.wrapping_sub(1)) => l.output.1,
-            LayerKind::Dense { .. } => l.input.1.max(l.output.1),
-            _ => 0,
-        })
-        .fold(head_out, usize::max);
+    let Shape {
+        head,
+        tail,
+        flatten,
+        width,
+    } = shape(model, true)?;
     let (mut table, mut colsum, mut bias, mut s, mut u) = (0, 0, 0, 0, 0);
-    let mut at = 0;
-    let mut take = |n: usize| {
-        let start = at;
-        at += n;
-        start
-    };
+    let mut regions = Regions(0);
+    let mut take = |n: usize| regions.take(n);
     if let Head::Patterns {
         kernel, rows, last, ..
     } = head
@@ -161,7 +81,7 @@ fn plan(model: &Model<'_>) -> Result<Layout, NnError> {
         u,
         row_a,
         width,
-        total: at,
+        total: regions.0,
     })
 }
 

@@ -9,6 +9,7 @@
 //! requantisation); `trajguide convert` fuses such layers before quantising instead.
 
 use super::format::{INPUT_ZERO_POINT, Layer, Model, Quant};
+use super::plan::{Head, Regions, Shape, shape};
 use super::quant::requantize;
 use super::{Activation, LayerKind, NnError};
 use crate::preprocess::Grid;
@@ -124,62 +125,30 @@ struct Layout {
 
 fn plan(model: &Model<'_>) -> Result<Layout, NnError> {
     let layers = model.layers();
-    let unsupported = |index| NnError::FastUnsupported { index };
-    let is_dense =
-        |i: usize| matches!(layers.get(i).map(|l| l.kind), Some(LayerKind::Dense { .. }));
-    let first = layers.first().ok_or(unsupported(0))?;
+    let first = layers
+        .first()
+        .ok_or(NnError::FastUnsupported { index: 0 })?;
     if first
         .quant()
         .is_none_or(|q| q.input_zero_point != INPUT_ZERO_POINT)
     {
-        return Err(unsupported(0));
+        return Err(NnError::FastUnsupported { index: 0 });
     }
-    let (patterns, tail) = match first.kind {
-        // The head streams one row: the input must be a single row (Conv1d's always is).
-        LayerKind::Dense { .. } if first.input.0 != 1 => return Err(unsupported(0)),
-        LayerKind::Dense { .. } => (None, 1),
-        LayerKind::Conv1d { kernel, .. } => {
-            let LayerKind::MaxPoolRows { pool } =
-                layers.get(1).map_or(LayerKind::Flatten, |l| l.kind)
-            else {
-                return Err(unsupported(1));
-            };
-            if kernel as usize > super::fast::MAX_PATTERN_KERNEL || !is_dense(2) {
-                return Err(unsupported(2));
-            }
-            (
-                Some((kernel as usize, pool as usize, layers[1].output.0)),
-                3,
-            )
-        }
-        _ => return Err(unsupported(0)),
+    // No push-through in int8: the head ends at layer 2.
+    let Shape {
+        head,
+        tail,
+        flatten,
+        width,
+    } = shape(model, false)?;
+    let patterns = match head {
+        Head::Dense => None,
+        Head::Patterns {
+            kernel, pool, rows, ..
+        } => Some((kernel, pool, rows)),
     };
-    let mut flatten = None;
-    for (i, l) in layers.iter().enumerate().skip(tail) {
-        match l.kind {
-            LayerKind::Dense { .. } => {}
-            LayerKind::Flatten if flatten.is_none() && is_dense(i + 1) => flatten = Some(i),
-            _ => return Err(unsupported(i)),
-        }
-    }
-    if flatten.is_none() && layers[tail - 1].output.0 != 1 {
-        return Err(unsupported(tail));
-    }
-    let width = layers
-        .iter()
-        .enumerate()
-        .skip(tail)
-        .map(|(i, l)| match l.kind {
-            LayerKind::Dense { .. } if flatten == Some(i.wrapping_sub(1)) => l.output.1,
-            LayerKind::Dense { .. } => l.input.1.max(l.output.1),
-            _ => 0,
-        })
-        .fold(layers[tail - 1].output.1, usize::max);
-    let mut at = 0;
-    let mut take = |n: usize| {
-        at += n;
-        at - n
-    };
+    let mut regions = Regions(0);
+    let mut take = |n: usize| regions.take(n);
     let (mut table, mut colsum, mut s) = (0, 0, 0);
     if let Some((kernel, _, rows)) = patterns {
         let out2 = layers[2].output.1;
@@ -198,7 +167,7 @@ fn plan(model: &Model<'_>) -> Result<Layout, NnError> {
         s,
         row_a,
         width,
-        total: at,
+        total: regions.0,
     })
 }
 

@@ -9,6 +9,9 @@
 //!   position's 3-bit pattern, and the Dense after it sums its weights per pattern first) and
 //!   streams the CNN row by row, never holding a (307, 1022) or (102, 1022) tensor.
 //!
+//! - [`Network`] — a model on the fast engine of its precision (f32 or int8), as the guide runs
+//!   it.
+//!
 //! Activations are laid out as (rows, cols), row-major. The input is the grid as 1 x N values
 //! in {0, 1}. [`int8`] holds both engines for int8 models (the TFLite scheme, [`quant`]).
 
@@ -16,6 +19,8 @@ pub mod fast;
 pub mod format;
 pub mod int8;
 pub mod naive;
+mod network;
+mod plan;
 pub mod quant;
 #[cfg(test)]
 mod tests;
@@ -23,6 +28,7 @@ mod tests;
 use core::fmt;
 
 pub use format::{Model, PreprocessSettings};
+pub use network::{Network, ScratchLen};
 
 /// A layer's activation function.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -12,7 +12,7 @@ pub mod eval;
 
 use crate::assets;
 use crate::convert::{self, ConvertOptions, Precision};
-use crate::network::{AnyEngine, Scratch, layer_table};
+use crate::network::{Scratch, layer_table};
 use crate::pipeline::PreprocessArgs;
 
 /// What `trajguide model` does.
@@ -160,7 +160,7 @@ pub fn infer(model_path: &Path, input: &Path, output: &Path) -> Result<String> {
     let (grids, frames) = crate::data::read_grids(input, m.inputs())?;
     crate::paths::output(output)?;
     let mut scratch = Scratch::for_model(&m)?;
-    let mut engine = AnyEngine::new(&m, &mut scratch)?;
+    let mut engine = scratch.network(&m)?;
     let mut out_csv = String::from(if frames.is_some() {
         "linear,angular,frame\n"
     } else {
