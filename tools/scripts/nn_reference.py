@@ -6,6 +6,7 @@ Run from the repository root (deterministic; about 20 s on 2 cores):
     pip install keras==3.15.1 jax==0.10.2 jaxlib==0.10.2 jax2onnx==0.17.1 \
         h5py==3.16.0 safetensors==0.8.0 onnx==1.23.2 onnxruntime==1.32.0 numpy==2.4.6
     python3 tools/scripts/nn_reference.py
+    python3 tools/scripts/nn_reference.py --shapes   # tests/fixtures/nn/shapes/ only
 
 (Python 3.11, Keras 3 on the JAX backend: KERAS_BACKEND is forced to "jax" below.)
 
@@ -104,12 +105,14 @@ def build_mlp():
     )
 
 
-def build_cnn():
+def build_cnn(direct=False):
+    """`direct`: the (1, 1024) input straight into the Conv1D, without the Reshape (the same
+    weights: a Reshape has none, so the seeded initialisers draw the same values)."""
     keras.utils.set_random_seed(SEED)
+    head = ([keras.Input((1, 1024), name="input")] if direct else
+            [keras.Input((1024,), name="input"), layers.Reshape((1, 1024), name="reshape_0")])
     return keras.Sequential(
-        [
-            keras.Input((1024,), name="input"),
-            layers.Reshape((1, 1024), name="reshape_0"),
+        head + [
             layers.Conv1D(307, 3, padding="valid", activation="softsign",
                           data_format="channels_first", name="conv_0"),
             layers.Dropout(0.2, name="dropout_0"),
@@ -125,7 +128,7 @@ def build_cnn():
             layers.Flatten(name="flatten_0"),
             layers.Dense(2, activation="linear", name="dense_2"),
         ],
-        name="cnn",
+        name="cnn_1x1024" if direct else "cnn",
     )
 
 
@@ -556,5 +559,146 @@ def main():
         print(f"  {p.relative_to(ROOT)}  {p.stat().st_size} bytes")
 
 
+# ---------------------------------------------------------------------------
+# Input shapes (--shapes): tests/fixtures/nn/shapes/, written apart from the fixtures above so
+# that adding models here can never change those files' bytes.
+# ---------------------------------------------------------------------------
+
+SHAPES_OUT = OUT / "shapes"
+
+
+def shape_models():
+    """Small models, one per input shape and way in; (name, build, input shape)."""
+    def seq(name, shape, body):
+        def build():
+            keras.utils.set_random_seed(SEED)
+            return keras.Sequential([keras.Input(shape, name="input")] + body(), name=name)
+        return name, build, shape
+
+    return [
+        seq("conv_cf_1x1024", (1, 1024), lambda: [
+            layers.Conv1D(4, 3, activation="relu", data_format="channels_first", name="conv_0"),
+            layers.MaxPooling1D(pool_size=2, name="pool_0"),
+            layers.Dense(3, activation="relu", name="dense_0"),
+            layers.Flatten(name="flatten_0"),
+            layers.Dense(2, name="dense_1"),
+        ]),
+        seq("conv_cl_1024x1", (1024, 1), lambda: [
+            layers.Conv1D(2, 3, activation="softsign", name="conv_0"),
+            layers.Flatten(name="flatten_0"),
+            layers.Dense(2, name="dense_0"),
+        ]),
+        seq("flat_1024x1", (1024, 1), lambda: [
+            layers.Flatten(name="flatten_0"),
+            layers.Dense(2, name="dense_0"),
+        ]),
+        seq("grid_32x32", (32, 32), lambda: [
+            layers.Flatten(name="flatten_0"),
+            layers.Dense(4, activation="relu", name="dense_0"),
+            layers.BatchNormalization(epsilon=EPS, name="bn_0"),
+            layers.Dense(2, name="dense_1"),
+        ]),
+        seq("grid_32x32_conv", (32, 32), lambda: [
+            layers.Reshape((1, 1024), name="reshape_0"),
+            layers.Conv1D(2, 4, activation="softsign", data_format="channels_first",
+                          name="conv_0"),
+            layers.MaxPooling1D(pool_size=2, name="pool_0"),
+            layers.Dense(2, activation="relu", name="dense_0"),
+            layers.Flatten(name="flatten_0"),
+            layers.Dense(2, name="dense_1"),
+        ]),
+        seq("grid_32x32x1", (32, 32, 1), lambda: [
+            layers.Flatten(name="flatten_0"),
+            layers.Dense(2, name="dense_0"),
+        ]),
+    ]
+
+
+def ort_outputs_shaped(path, X):
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    so.inter_op_num_threads = 1
+    s = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    return np.concatenate([s.run(["output"], {"input": X[i:i + 1]})[0] for i in range(len(X))])
+
+
+def shapes_main():
+    """The paper's CNN with a (1, 1024) input (.keras, .h5; the same weights as cnn.*) and the
+    small models of shape_models() (.keras, .h5, .onnx), with Keras's outputs for the 64
+    reference inputs reshaped to each model's input shape, in shapes/reference.json:
+    {"note", "models": {name: {"input_shape", "files", "outputs": [[l, a]]}}, "checks"}."""
+    SHAPES_OUT.mkdir(parents=True, exist_ok=True)
+    _, X = make_inputs()
+    models, checks = {}, {}
+
+    # The CNN: weights copied from cnn.* (built and perturbed exactly as main() does).
+    rng = np.random.RandomState(12345)
+    perturb(build_mlp(), rng)
+    cnn = build_cnn()
+    perturb(cnn, rng)
+    direct = build_cnn(direct=True)
+    direct.set_weights(cnn.get_weights())
+    assert direct.count_params() == EXPECTED_PARAMS["cnn"]
+    y_ref = keras_outputs(cnn, X)
+    entries = [("cnn_1x1024", direct, (1, 1024), ("keras", "h5"))]
+    checks["cnn_1x1024_vs_cnn_max_abs_diff"] = None
+
+    srng = np.random.RandomState(4242)
+    for name, build, shape in shape_models():
+        m = build()
+        perturb(m, srng)
+        entries.append((name, m, shape, ("keras", "h5", "onnx")))
+
+    for name, model, shape, exts in entries:
+        Xs = X.reshape((len(X),) + tuple(shape))
+        y = keras_outputs(model, Xs)
+        if name == "cnn_1x1024":
+            d = float(np.abs(y - y_ref).max())
+            checks["cnn_1x1024_vs_cnn_max_abs_diff"] = d
+            assert d < 1e-6, d
+        files = []
+        for ext in exts:
+            p = SHAPES_OUT / f"{name}.{ext}"
+            files.append(p.name)
+            if ext == "onnx":
+                export_onnx(model, p)
+                d = float(np.abs(ort_outputs_shaped(p, Xs) - y).max())
+                checks[f"{name}_onnxruntime_vs_keras_max_abs_diff"] = d
+                assert d < 1e-4, (name, d)
+                continue
+            model.save(str(p))
+            if ext == "keras":
+                normalise_keras_zip(p)
+            back = keras.models.load_model(str(p))
+            d = float(np.abs(keras_outputs(back, Xs) - y).max())
+            assert d == 0.0, (p, d)
+        models[name] = {
+            "input_shape": list(shape),
+            "params": int(model.count_params()),
+            "files": files,
+            "outputs": [[f(v) for v in row] for row in y],
+        }
+        print(f"{name}: input {shape}, {model.count_params()} params")
+
+    ref = {
+        "note": "Keras outputs (batch 1, training=False) of each model for the 64 inputs of "
+                "../reference.json, each reshaped (row-major) to the model's input shape; "
+                "written by tools/scripts/nn_reference.py --shapes",
+        "keras": keras.__version__,
+        "checks": checks,
+        "models": models,
+    }
+    (SHAPES_OUT / "reference.json").write_text(json.dumps(ref, indent=1) + "\n")
+    for k, v in checks.items():
+        print(f"  {k}: {v:.3g}")
+    for p in sorted(SHAPES_OUT.iterdir()):
+        print(f"  {p.relative_to(ROOT)}  {p.stat().st_size} bytes")
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["--shapes"]:
+        shapes_main()
+    else:
+        main()

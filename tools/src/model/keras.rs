@@ -9,7 +9,8 @@
 //!   `model_weights/<layer name>/`, listed by the layer group's `weight_names` attribute.
 //!
 //! Only Sequential models of the layers [`SourceLayer`] can express are read: InputLayer (the
-//! input size), Dense, Conv1D (valid padding, stride and dilation 1), MaxPooling1D
+//! input shape: `(n)`, `(rows, cols)` such as `(1, 1024)`, `(1024, 1)` or `(32, 32)`, or
+//! `(a, b, c)` such as `(32, 32, 1)`, all holding the grid's cells in row-major order), Dense, Conv1D (valid padding, stride and dilation 1), MaxPooling1D
 //! (channels-last, stride = pool size, valid padding), BatchNormalization (last axis, centred
 //! and scaled), Dropout, Reshape to (rows, cols) and Flatten; activations `linear`, `relu` and
 //! `softsign`. Anything else, and any weight that is missing or has the wrong shape, is an error
@@ -267,19 +268,31 @@ fn activation(cfg: &Value) -> Result<Activation> {
     }
 }
 
-/// `[null, n]` → `n`.
-fn input_size(shape: &Value) -> Result<usize> {
+/// `[null, d1, ..]` → `[d1, ..]`: one to three positive sizes after the batch axis.
+fn input_shape(shape: &Value) -> Result<Vec<usize>> {
     let dims = shape
         .as_array()
         .ok_or_else(|| anyhow!("input shape {shape} is not a list"))?;
-    match &dims[..] {
-        [batch, n] if batch.is_null() || batch.as_u64().is_some() => n
-            .as_u64()
-            .filter(|&n| n > 0)
-            .map(|n| n as usize)
-            .ok_or_else(|| anyhow!("input shape {shape} is not [batch, n]")),
-        _ => bail!("input shape {shape} is not [batch, n]: only flat inputs are supported"),
-    }
+    let (batch, sizes) = dims
+        .split_first()
+        .ok_or_else(|| anyhow!("input shape {shape} is empty"))?;
+    ensure!(
+        batch.is_null() || batch.as_u64().is_some(),
+        "input shape {shape} does not start with the batch size"
+    );
+    ensure!(
+        (1..=3).contains(&sizes.len()),
+        "input shape {shape} is not [batch, n], [batch, rows, cols] or [batch, rows, cols, channels]"
+    );
+    sizes
+        .iter()
+        .map(|d| {
+            d.as_u64()
+                .filter(|&n| n > 0)
+                .map(|n| n as usize)
+                .ok_or_else(|| anyhow!("input shape {shape} has a size {d} that is not positive"))
+        })
+        .collect()
 }
 
 fn use_bias(cfg: &Value) -> Result<()> {
@@ -316,8 +329,8 @@ fn convert(config: &Value, weights: &mut dyn Weights) -> Result<SourceModel> {
             .as_array()
             .context("the model config has no layer list")?,
     };
-    // The input size: an InputLayer, or the first layer's batch_input_shape / build_config.
-    let mut inputs = None;
+    // The input shape: an InputLayer, or the first layer's batch_input_shape / build_config.
+    let mut input = None;
     if let Some(first) = layers.first() {
         let cfg = &first["config"];
         let shape = if first["class_name"] == "InputLayer" {
@@ -333,12 +346,22 @@ fn convert(config: &Value, weights: &mut dyn Weights) -> Result<SourceModel> {
             &first["build_config"]["input_shape"]
         };
         if !shape.is_null() || first["class_name"] == "InputLayer" {
-            inputs = Some(input_size(shape).map_err(|e| anyhow!("layer 0 (the input): {e}"))?);
+            input = Some(input_shape(shape).map_err(|e| anyhow!("layer 0 (the input): {e}"))?);
         }
     }
-    // The activation's shape without the batch axis, once known.
-    let mut shape: Option<Vec<usize>> = inputs.map(|n| vec![n]);
+    let mut inputs: Option<usize> = input.as_ref().map(|s| s.iter().product());
     let mut out = Vec::new();
+    // A shaped input is the flat grid reshaped: to (rows, cols), or for (a, b, c) to (a·b, c),
+    // which every layer acting on the last axis (Dense, BatchNorm) sees the same way.
+    if let Some(s) = input.as_deref().filter(|s| s.len() > 1) {
+        let last = s[s.len() - 1];
+        let rows = s[..s.len() - 1].iter().product();
+        out.push(SourceLayer::Reshape {
+            shape: (rows, last),
+        });
+    }
+    // The activation's shape without the batch axis, once known.
+    let mut shape: Option<Vec<usize>> = input;
     for (i, l) in layers.iter().enumerate() {
         let class = l["class_name"].as_str().unwrap_or("");
         let cfg = &l["config"];
@@ -608,9 +631,20 @@ mod tests {
 
     #[test]
     fn input_shapes() {
-        assert_eq!(input_size(&serde_json::json!([null, 1024])).unwrap(), 1024);
-        assert!(input_size(&serde_json::json!([null, 32, 32])).is_err());
-        assert!(input_size(&serde_json::json!("x")).is_err());
-        assert!(input_size(&serde_json::json!([null, 0])).is_err());
+        let shape = |v| input_shape(&v);
+        assert_eq!(shape(serde_json::json!([null, 1024])).unwrap(), [1024]);
+        assert_eq!(
+            shape(serde_json::json!([null, 1, 1024])).unwrap(),
+            [1, 1024]
+        );
+        assert_eq!(
+            shape(serde_json::json!([1, 32, 32, 1])).unwrap(),
+            [32, 32, 1]
+        );
+        assert!(shape(serde_json::json!([null, 2, 2, 2, 2])).is_err());
+        assert!(shape(serde_json::json!([null])).is_err());
+        assert!(shape(serde_json::json!("x")).is_err());
+        assert!(shape(serde_json::json!([null, 0])).is_err());
+        assert!(shape(serde_json::json!([null, 32, null])).is_err());
     }
 }

@@ -1,5 +1,6 @@
-//! Source model → `.tgm`: BatchNorm folded, Dropout and no-op Reshapes removed, and a linear
-//! per-row Dense before `Flatten + Dense` fused into it. All folding is done in `f64`.
+//! Source model → `.tgm`: BatchNorm folded, Dropout and Reshapes removed (they only relabel the
+//! row-major activation; see `Layout`), and a linear per-row Dense before `Flatten + Dense` fused
+//! into it. All folding is done in `f64`.
 //!
 //! BatchNorm folds into the layer before it when that layer is linear (the CNN's Dense 207 and
 //! Dense 100); when a non-linear activation sits in between, it folds into the Dense after it
@@ -12,10 +13,10 @@
 //! every weight of each channel (mean |int8 − f32| 0.025 → 0.003 on a trained MLP).
 
 use anyhow::{Result, bail};
-use trajguide_core::nn::format::{self, Header, LayerSpec, PreprocessSettings};
 use trajguide_core::nn::{Activation, LayerKind};
 
 use super::source::{SourceLayer, SourceModel};
+pub use super::tgm::encode;
 
 /// A lowered layer owning its weights.
 #[derive(Clone, Debug, PartialEq)]
@@ -30,10 +31,58 @@ pub struct Lowered {
     pub bias: Vec<f32>,
 }
 
+/// The activation between two layers: its shape as the core lays it out, and the Keras shape
+/// it holds. The core's input is the flat grid, (1, inputs); a Reshape changes only the Keras
+/// shape (row-major data do not move), so the core can compute on it again once a Flatten, or a
+/// Reshape back, makes the two agree. A channels-last Conv1D on a (steps, 1) activation is the
+/// core's Conv1d with its output transposed: the Flatten after it leaves the Keras features in
+/// another order, which the next Dense absorbs by permuting its kernel rows.
+struct Layout {
+    core: (usize, usize),
+    keras: (usize, usize),
+    /// The core holds the Keras activation transposed.
+    transposed: bool,
+    /// After flattening a transposed (steps, filters): the next Dense's rows are in core order
+    /// `f * steps + s`, the Keras order is `s * filters + f`.
+    permuted: Option<(usize, usize)>,
+}
+
+impl Layout {
+    /// Checks that the core computes on the Keras activation itself.
+    fn computes(&self, what: &str) -> Result<()> {
+        if self.transposed || self.permuted.is_some() {
+            bail!(
+                "{what}: a channels-last Conv1D on a (steps, 1) input must be followed by \
+                 Flatten and Dense"
+            );
+        }
+        if self.core != self.keras {
+            bail!(
+                "{what}: receives the Keras shape {:?}, which the core holds as {:?}: a Reshape \
+                 may only lead to a Flatten, a channels-first Conv1D on (1, n), or another \
+                 Reshape",
+                self.keras,
+                self.core
+            );
+        }
+        Ok(())
+    }
+
+    fn set(&mut self, shape: (usize, usize)) {
+        self.core = shape;
+        self.keras = shape;
+    }
+}
+
 /// Lowers a source model to core layers.
 pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
     let mut out: Vec<Lowered> = Vec::new();
-    let mut shape = (1usize, model.inputs);
+    let mut at = Layout {
+        core: (1, model.inputs),
+        keras: (1, model.inputs),
+        transposed: false,
+        permuted: None,
+    };
     // A BatchNorm waiting for the next Dense: (scale a, shift c).
     let mut pending: Option<(Vec<f64>, Vec<f64>)> = None;
     // Whether the last lowered layer may still take a BatchNorm (linear, nothing after it).
@@ -50,11 +99,14 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
         match l {
             SourceLayer::Dropout { .. } => continue,
             SourceLayer::Reshape { shape: s } => {
-                if *s != shape {
-                    bail!(
-                        "{what}: only reshapes that keep the (rows, cols) shape {shape:?} are supported"
-                    );
+                let (r, c) = *s;
+                if at.transposed || at.permuted.is_some() {
+                    at.computes(&what)?; // refused: the core holds the features in another order
                 }
+                if r.checked_mul(c) != Some(at.keras.0 * at.keras.1) {
+                    bail!("{what}: cannot reshape {:?} to {s:?}", at.keras);
+                }
+                at.keras = (r, c);
                 continue;
             }
             SourceLayer::Dense {
@@ -65,8 +117,10 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
                 activation,
                 ..
             } => {
-                if *inputs != shape.1 {
-                    bail!("{what}: expects {inputs} inputs, receives {}", shape.1);
+                let permuted = at.permuted.take();
+                at.computes(&what)?;
+                if *inputs != at.keras.1 {
+                    bail!("{what}: expects {inputs} inputs, receives {}", at.keras.1);
                 }
                 let (mut k, mut b): (Vec<f64>, Vec<f64>) = (
                     kernel.iter().map(|&v| v as f64).collect(),
@@ -80,6 +134,9 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
                         }
                     }
                 }
+                if let Some((steps, filters)) = permuted {
+                    k = permute_rows(&k, *outputs, steps, filters);
+                }
                 out.push(Lowered {
                     kind: LayerKind::Dense {
                         inputs: *inputs as u32,
@@ -89,7 +146,7 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
                     kernel: k.iter().map(|&v| v as f32).collect(),
                     bias: b.iter().map(|&v| v as f32).collect(),
                 });
-                shape = (shape.0, *outputs);
+                at.set((at.core.0, *outputs));
             }
             SourceLayer::Conv1d {
                 size,
@@ -101,24 +158,42 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
                 channels_first,
                 ..
             } => {
+                let (rows, cols) = at.keras;
                 let kind = if *channels_first {
-                    if shape.0 != 1 || *channels != 1 {
+                    at.computes(&what)?;
+                    if rows != 1 || *channels != 1 {
                         bail!(
-                            "{what}: channels-first convolution needs a 1-channel input, got {shape:?}"
+                            "{what}: channels-first convolution needs a 1-channel input, got {:?}",
+                            at.keras
                         );
                     }
-                    shape = (*filters, shape.1 + 1 - size);
+                    at.set((*filters, cols + 1 - size));
+                    LayerKind::Conv1d {
+                        kernel: *size as u32,
+                        filters: *filters as u32,
+                    }
+                } else if at.core == (1, rows) && cols == 1 && *channels == 1 && !at.transposed {
+                    // Keras (steps, 1) is the core's (1, steps): the same convolution, with the
+                    // (steps', filters) output held as (filters, steps').
+                    if *size > rows {
+                        bail!("{what}: {rows} steps are fewer than the kernel size {size}");
+                    }
+                    at.core = (*filters, rows + 1 - size);
+                    at.keras = (rows + 1 - size, *filters);
+                    at.transposed = true;
                     LayerKind::Conv1d {
                         kernel: *size as u32,
                         filters: *filters as u32,
                     }
                 } else {
-                    if *size != 1 || *channels != shape.1 {
+                    at.computes(&what)?;
+                    if *size != 1 || *channels != cols {
                         bail!(
-                            "{what}: channels-last convolutions are supported with kernel size 1 only"
+                            "{what}: channels-last convolutions are supported with kernel size 1, \
+                             or on a (steps, 1) input"
                         );
                     }
-                    shape = (shape.0, *filters);
+                    at.set((rows, *filters));
                     LayerKind::Dense {
                         inputs: *channels as u32,
                         outputs: *filters as u32,
@@ -133,10 +208,12 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
                 });
             }
             SourceLayer::MaxPool { pool } => {
-                if *pool == 0 || *pool > shape.0 {
-                    bail!("{what}: cannot pool {pool} of {} rows", shape.0);
+                at.computes(&what)?;
+                let rows = at.keras.0;
+                if *pool == 0 || *pool > rows {
+                    bail!("{what}: cannot pool {pool} of {rows} rows");
                 }
-                shape = (shape.0 / pool, shape.1);
+                at.set((rows / pool, at.keras.1));
                 out.push(Lowered {
                     kind: LayerKind::MaxPoolRows { pool: *pool as u32 },
                     activation: Activation::Linear,
@@ -155,12 +232,15 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
                 epsilon,
                 ..
             } => {
+                // After a permuting Flatten the vectors are in Keras order, as the next Dense's
+                // rows are before it permutes them.
+                if at.permuted.is_none() {
+                    at.computes(&what)?;
+                }
                 let n = gamma.len();
-                if n != shape.1 || beta.len() != n || mean.len() != n || variance.len() != n {
-                    bail!(
-                        "{what}: {n} features do not match the last axis ({})",
-                        shape.1
-                    );
+                let cols = at.keras.1;
+                if n != cols || beta.len() != n || mean.len() != n || variance.len() != n {
+                    bail!("{what}: {n} features do not match the last axis ({cols})");
                 }
                 if let Some(j) = (0..n).find(|&j| {
                     let v = variance[j] as f64 + *epsilon as f64;
@@ -208,13 +288,20 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
                 continue;
             }
             SourceLayer::Flatten => {
-                shape = (1, shape.0 * shape.1);
-                out.push(Lowered {
-                    kind: LayerKind::Flatten,
-                    activation: Activation::Linear,
-                    kernel: vec![],
-                    bias: vec![],
-                });
+                let (rows, cols) = at.keras;
+                if at.transposed {
+                    at.permuted = Some((rows, cols));
+                    at.transposed = false;
+                }
+                if at.core.0 > 1 {
+                    out.push(Lowered {
+                        kind: LayerKind::Flatten,
+                        activation: Activation::Linear,
+                        kernel: vec![],
+                        bias: vec![],
+                    });
+                }
+                at.set((1, rows * cols));
                 foldable = false;
                 relu_last = false;
                 continue;
@@ -230,6 +317,9 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
     if pending.is_some() {
         bail!("the model ends in a BatchNorm that follows a non-linear layer");
     }
+    if at.transposed || at.permuted.is_some() {
+        bail!("the model ends in a channels-last Conv1D's output: only a Dense may follow it");
+    }
     fuse_consecutive_dense(&mut out);
     fuse_linear_before_flatten(&mut out);
     // A NaN or infinite weight (in the source, or from folding) makes every output useless.
@@ -239,6 +329,19 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
         }
     }
     Ok(out)
+}
+
+/// A Dense kernel `[steps * filters][outputs]` with its rows taken from Keras order
+/// `s * filters + f` to the core's `f * steps + s`.
+fn permute_rows(k: &[f64], outputs: usize, steps: usize, filters: usize) -> Vec<f64> {
+    let mut p = vec![0.0; k.len()];
+    for s in 0..steps {
+        for f in 0..filters {
+            let (from, to) = ((s * filters + f) * outputs, (f * steps + s) * outputs);
+            p[to..to + outputs].copy_from_slice(&k[from..from + outputs]);
+        }
+    }
+    p
 }
 
 /// A linear `Dense(a → b)` followed by `Dense(b → c)` becomes one `Dense(a → c)` with
@@ -355,52 +458,4 @@ fn fuse_linear_before_flatten(layers: &mut Vec<Lowered>) {
         layers[i + 2] = fused;
         layers.remove(i);
     }
-}
-
-/// Encodes lowered layers as a `.tgm` file.
-pub fn encode(
-    layers: &[Lowered],
-    inputs: usize,
-    preprocess: PreprocessSettings,
-    tree: &str,
-    provenance: &str,
-) -> Result<Vec<u8>> {
-    let specs: Vec<LayerSpec<'_>> = layers
-        .iter()
-        .map(|l| LayerSpec {
-            kind: l.kind,
-            activation: l.activation,
-            kernel: &l.kernel,
-            bias: &l.bias,
-            quant: None,
-        })
-        .collect();
-    write_file(&specs, inputs, preprocess, tree, provenance, false)
-}
-
-/// Encodes layer specs (f32 or int8) with their header into a `.tgm` file's bytes.
-pub fn write_file(
-    specs: &[LayerSpec<'_>],
-    inputs: usize,
-    preprocess: PreprocessSettings,
-    tree: &str,
-    provenance: &str,
-    int8: bool,
-) -> Result<Vec<u8>> {
-    if tree.len() > 32 {
-        bail!("tree name `{tree}` is longer than 32 bytes");
-    }
-    let inputs =
-        u16::try_from(inputs).map_err(|_| anyhow::anyhow!("{inputs} inputs is too many"))?;
-    let header = Header {
-        input: (1, inputs),
-        preprocess,
-        tree,
-        provenance,
-        int8,
-    };
-    let mut buf = vec![0u8; format::encoded_len(&header, specs)];
-    let n = format::encode(&header, specs, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
-    buf.truncate(n);
-    Ok(buf)
 }

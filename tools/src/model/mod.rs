@@ -5,9 +5,11 @@
 //!   count.
 //! - [`safetensors`], [`onnx`], [`keras`] (with [`hdf5`]) — pure-Rust readers of trajguide
 //!   safetensors, ONNX, Keras 3 `.keras` and legacy `.h5` files into a source model.
-//! - [`lower`] — folds BatchNorm, drops Dropout, fuses consecutive linear maps and encodes the
-//!   result as a `.tgm` file with the preprocessing settings and provenance.
+//! - [`lower`] — folds BatchNorm, drops Dropout and Reshape, fuses consecutive linear maps.
 //! - [`quantize`] — post-training int8 quantisation calibrated on dataset rows.
+//! - [`tgm`] — the one encoder of lowered (f32) or quantised (int8) layers as a `.tgm` file with
+//!   the preprocessing settings and provenance (also re-exported as `lower::encode` and
+//!   `quantize::encode`).
 
 pub mod hdf5;
 pub mod keras;
@@ -16,3 +18,4 @@ pub mod onnx;
 pub mod quantize;
 pub mod safetensors;
 pub mod source;
+pub mod tgm;

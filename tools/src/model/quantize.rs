@@ -9,11 +9,12 @@
 //! pre-activation range and map through a 256-entry table to the output range.
 
 use anyhow::{Result, bail};
-use trajguide_core::nn::format::{self, LayerSpec, PreprocessSettings, QuantSpec};
+use trajguide_core::nn::format;
 use trajguide_core::nn::{Activation, LayerKind, Model, naive};
 use trajguide_core::preprocess::Grid;
 
 use super::lower::Lowered;
+pub use super::tgm::encode;
 
 /// Scale and zero point of an int8 tensor.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -84,14 +85,14 @@ pub struct QLayer {
 /// The owned form of [`QuantSpec`].
 #[derive(Clone, Debug)]
 pub struct QData {
-    input: Params,
-    output: Params,
-    requant_zero_point: i32,
-    bias: Vec<i32>,
-    multiplier: Vec<i32>,
-    shift: Vec<i32>,
-    lut: Option<[i8; 256]>,
-    weights: Vec<i8>,
+    pub(super) input: Params,
+    pub(super) output: Params,
+    pub(super) requant_zero_point: i32,
+    pub(super) bias: Vec<i32>,
+    pub(super) multiplier: Vec<i32>,
+    pub(super) shift: Vec<i32>,
+    pub(super) lut: Option<[i8; 256]>,
+    pub(super) weights: Vec<i8>,
 }
 
 /// Quantises `layers` (already lowered) using activation ranges measured on `calibration`.
@@ -210,37 +211,6 @@ pub fn quantize(layers: &[Lowered], f32_file: &[u8], calibration: &[Grid]) -> Re
         input = output;
     }
     Ok(result)
-}
-
-/// Encodes int8 layers as a `.tgm` file.
-pub fn encode(
-    layers: &[QLayer],
-    inputs: usize,
-    preprocess: PreprocessSettings,
-    tree: &str,
-    provenance: &str,
-) -> Result<Vec<u8>> {
-    let specs: Vec<LayerSpec<'_>> = layers
-        .iter()
-        .map(|l| LayerSpec {
-            kind: l.kind,
-            activation: l.activation,
-            kernel: &[],
-            bias: &[],
-            quant: l.q.as_ref().map(|q| QuantSpec {
-                input_zero_point: q.input.zero_point,
-                output_zero_point: q.output.zero_point,
-                output_scale: q.output.scale,
-                requant_zero_point: q.requant_zero_point,
-                bias: &q.bias,
-                multiplier: &q.multiplier,
-                shift: &q.shift,
-                lut: q.lut.as_ref(),
-                weights: &q.weights,
-            }),
-        })
-        .collect();
-    super::lower::write_file(&specs, inputs, preprocess, tree, provenance, true)
 }
 
 #[cfg(test)]

@@ -133,10 +133,20 @@ pub fn read(bytes: &[u8]) -> Result<SourceModel> {
                 cols: c,
             }
         }
+        // (batch, rows, cols, 1): a Keras channels-last image of one channel.
+        [_, r, c, one] if fixed(&one)? == 1 => {
+            let (r, c) = (fixed(&r)?, fixed(&c)?);
+            layers.push(SourceLayer::Reshape { shape: (r, c) });
+            Act {
+                seq: 0,
+                roles: vec![Role::Batch, Role::Row, Role::Col, Role::One],
+                rows: r,
+                cols: c,
+            }
+        }
         _ => bail!(
-            "graph input `{iname}` has rank {}: only (batch, features) and (batch, rows, cols) \
-             are supported",
-            dims.len()
+            "graph input `{iname}` has shape {dims:?}: only (batch, features), (batch, rows, \
+             cols) and (batch, rows, cols, 1) are supported"
         ),
     };
     let inputs = act.rows.checked_mul(act.cols).context("input too large")?;
