@@ -46,69 +46,60 @@ pub(crate) const SAMPLE_STEP: usize = 4;
 /// linfa-trees' default: a split must lower the Gini impurity by at least this.
 pub(crate) const MIN_IMPURITY_DECREASE: f64 = 0.00001;
 
-/// How deep the tree may grow.
+/// A setting that is a number or `auto` (tried over a range, the best kept).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Depth {
-    /// At most this many splits from root to leaf, 1..=[`MAX_DEPTH`].
+pub enum OrAuto {
+    /// This value.
     Fixed(usize),
-    /// Fit depths 1..=[`MAX_DEPTH`] and keep the shallowest whose held-out IoU is within
-    /// [`AUTO_TOLERANCE`] of the best.
+    /// Try several and keep the best on the held-out images.
     Auto,
 }
 
-impl std::fmt::Display for Depth {
+impl std::fmt::Display for OrAuto {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Depth::Fixed(d) => write!(f, "{d}"),
-            Depth::Auto => f.write_str("auto"),
+            OrAuto::Fixed(n) => write!(f, "{n}"),
+            OrAuto::Auto => f.write_str("auto"),
         }
     }
 }
 
-/// Parses `--max-depth`: `1` to `4`, or `auto`.
-pub fn parse_depth(s: &str) -> Result<Depth> {
+/// Parses `auto` or a number in `range`; `what` names it in the error.
+fn parse_or_auto(s: &str, range: std::ops::RangeInclusive<usize>, what: &str) -> Result<OrAuto> {
     if s.eq_ignore_ascii_case("auto") {
-        return Ok(Depth::Auto);
+        return Ok(OrAuto::Auto);
     }
     match s.trim().parse::<usize>() {
-        Ok(d) if (1..=MAX_DEPTH).contains(&d) => Ok(Depth::Fixed(d)),
+        Ok(n) if range.contains(&n) => Ok(OrAuto::Fixed(n)),
         _ => bail!(
-            "--max-depth `{s}` is not 1 to {MAX_DEPTH} or auto (a colour tree has at most {} nodes)",
-            trajguide_core::tree::MAX_NODES
+            "{what} `{s}` is not {} to {} or auto",
+            range.start(),
+            range.end()
         ),
     }
 }
 
-/// How many non-line training samples to keep per line sample.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Negatives {
-    /// This many, 1..=100 (1 = balanced classes).
-    Fixed(usize),
-    /// Try each of [`AUTO_NEGATIVES`] and keep the tree with the best held-out IoU.
-    Auto,
+/// How deep the tree may grow: at most this many splits from root to leaf,
+/// 1..=[`MAX_DEPTH`], or `auto`: fit depths 1..=[`MAX_DEPTH`] and keep the shallowest whose
+/// held-out IoU is within [`AUTO_TOLERANCE`] of the best.
+pub type Depth = OrAuto;
+
+/// Parses `--max-depth`: `1` to `4`, or `auto` (a colour tree has at most 31 nodes at depth 4,
+/// well inside the core's limit).
+pub fn parse_depth(s: &str) -> Result<Depth> {
+    parse_or_auto(s, 1..=MAX_DEPTH, "--max-depth")
 }
+
+/// How many non-line training samples to keep per line sample, 1..=100 (1 = balanced classes),
+/// or `auto`: try each of [`AUTO_NEGATIVES`] and keep the tree with the best held-out IoU.
+pub type Negatives = OrAuto;
 
 /// What `--negatives-per-line auto` tries.
 pub const AUTO_NEGATIVES: [usize; 4] = [1, 2, 4, 8];
 
-impl std::fmt::Display for Negatives {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Negatives::Fixed(n) => write!(f, "{n}"),
-            Negatives::Auto => f.write_str("auto"),
-        }
-    }
-}
-
 /// Parses `--negatives-per-line`: `1` to `100`, or `auto`.
 pub fn parse_negatives(s: &str) -> Result<Negatives> {
-    if s.eq_ignore_ascii_case("auto") {
-        return Ok(Negatives::Auto);
-    }
-    match s.trim().parse::<usize>() {
-        Ok(n) if (1..=100).contains(&n) => Ok(Negatives::Fixed(n)),
-        _ => bail!("--negatives-per-line `{s}` is not 1 to 100 or auto"),
-    }
+    parse_or_auto(s, 1..=100, "--negatives-per-line")
 }
 
 /// Where the held-out images come from.
