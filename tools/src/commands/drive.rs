@@ -257,12 +257,7 @@ impl Run<'_> {
             }
             let now = self.camera.now();
             self.motor.tick(now);
-            let r = guide.step(
-                now,
-                &mut self.camera,
-                &mut self.motor,
-                &mut estop,
-            );
+            let r = guide.step(now, &mut self.camera, &mut self.motor, &mut estop);
             let done = self.camera.now();
             self.print_tx(now)?;
             let latency_ms = match (r.new_frame, self.camera.last_timestamp()) {
