@@ -217,6 +217,30 @@ fn convert_accepts_the_cnn_with_a_1x1024_input() {
     }
 }
 
+/// A channels-last Conv1D on (1024, 1) reads and lowers (and the naive engine matches Keras on
+/// it, above), but the fast engine, which the robot runs, takes a convolution only as
+/// Conv1D → MaxPooling1D → Dense: `convert` refuses it in one line and writes nothing.
+#[test]
+fn convert_refuses_what_the_fast_engine_cannot_run() {
+    let d = scratch("shapes-cl");
+    let src = nn_dir().join("shapes/conv_cl_1024x1.keras");
+    let o = trajguide(
+        &[
+            "convert",
+            "--input",
+            src.to_str().unwrap(),
+            "--output",
+            "cl.tgm",
+        ],
+        &d,
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("not supported by the fast engine"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(!d.join("cl.tgm").exists());
+}
+
 fn dense(inputs: usize, outputs: usize) -> SourceLayer {
     SourceLayer::Dense {
         name: "fc".into(),
