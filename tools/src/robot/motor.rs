@@ -462,4 +462,29 @@ mod tests {
         assert_eq!(log["temperatures_c"], serde_json::json!([31, 28, 29]));
         assert_eq!(log["amps_right"], serde_json::json!(0.0));
     }
+
+    #[test]
+    fn a_wheel_command_later_than_the_watchdog_after_its_tick_goes_out_as_a_stop() {
+        let mut motor = Motor::open("/dev/null", true, &MotorSettings::default()).unwrap();
+        motor.setup(&|| Instant(0)).unwrap();
+        let speeds = WheelSpeeds {
+            left_rpm: 30.0,
+            right_rpm: 40.0,
+        };
+        // Told the time, then commanded at once: sent.
+        motor.tick(Instant(1_000_000));
+        motor.take_written();
+        motor.set_wheels(speeds, Instant(1_000_000)).unwrap();
+        assert_eq!(motor.take_written(), b"!S 1 30\r!S 2 40\r");
+        // The process froze for 600 ms (watchdog 500) between the tick and the command: the
+        // motors were stopped by the controller, so a stop goes out instead of the speeds.
+        let frozen = std::time::Instant::now() - std::time::Duration::from_millis(600);
+        motor.ticked = Some((Instant(2_000_000), frozen));
+        motor.set_wheels(speeds, Instant(2_000_000)).unwrap();
+        assert_eq!(motor.take_written(), b"!MS 1\r!MS 2\r");
+        // A command for a later `now` is judged from its own time: 550 ms after the tick's,
+        // it is 50 ms late, and is sent.
+        motor.set_wheels(speeds, Instant(2_550_000)).unwrap();
+        assert_eq!(motor.take_written(), b"!S 1 30\r!S 2 40\r");
+    }
 }
