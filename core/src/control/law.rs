@@ -1,4 +1,4 @@
-//! The control law: direction on the unit circle → wheel speeds.
+//! The control law: direction on the unit circle → wheel speeds (`docs/control.md`).
 
 use super::RobotConfig;
 use crate::hal::WheelSpeeds;

@@ -1,4 +1,4 @@
-//! The safety state machine. It reads no clock: every call passes `now`.
+//! The safety state machine (`docs/control.md`). It reads no clock: every call passes `now`.
 //!
 //! | state | robot | leaves when |
 //! |---|---|---|

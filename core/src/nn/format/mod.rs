@@ -1,4 +1,5 @@
-//! The `.tgm` model file: one self-describing little-endian binary, read without copying.
+//! The `.tgm` model file (`docs/model-format.md`): one self-describing little-endian binary,
+//! read without copying.
 //!
 //! | offset | size | field |
 //! |---|---|---|
