@@ -1,4 +1,5 @@
-//! Frame → binary grid, in one streaming pass that is bit-identical to OpenCV.
+//! Frame → binary grid, in one streaming pass that is bit-identical to OpenCV (the formulas
+//! are in `docs/preprocessing.md`).
 //!
 //! For each row of the region of interest, [`Preprocessor::process`]:
 //!
