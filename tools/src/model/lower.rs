@@ -159,9 +159,12 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
                 ..
             } => {
                 let (rows, cols) = at.keras;
+                if *size == 0 || *size > rows.max(cols) {
+                    bail!("{what}: kernel size {size} does not fit {:?}", at.keras);
+                }
                 let kind = if *channels_first {
                     at.computes(&what)?;
-                    if rows != 1 || *channels != 1 {
+                    if rows != 1 || *channels != 1 || *size > cols {
                         bail!(
                             "{what}: channels-first convolution needs a 1-channel input, got {:?}",
                             at.keras
@@ -175,9 +178,6 @@ pub fn lower(model: &SourceModel) -> Result<Vec<Lowered>> {
                 } else if at.core == (1, rows) && cols == 1 && *channels == 1 && !at.transposed {
                     // Keras (steps, 1) is the core's (1, steps): the same convolution, with the
                     // (steps', filters) output held as (filters, steps').
-                    if *size > rows {
-                        bail!("{what}: {rows} steps are fewer than the kernel size {size}");
-                    }
                     at.core = (*filters, rows + 1 - size);
                     at.keras = (rows + 1 - size, *filters);
                     at.transposed = true;

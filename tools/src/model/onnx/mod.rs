@@ -2,17 +2,19 @@
 //!
 //! The reader is layered, each module using only those before it:
 //!
-//! 1. [`wire`] — the file decoded by message types generated at build time (prost) from
+//! 1. `wire` — the file decoded by message types generated at build time (prost) from
 //!    `tools/proto/onnx.proto`, the subset of ONNX's `onnx.proto` the conversion needs
 //!    (`ModelProto.graph`; `GraphProto` nodes, initializers, inputs and outputs; `NodeProto`;
 //!    `AttributeProto`; `TensorProto` with `raw_data` or the typed `*_data` fields;
 //!    `ValueInfoProto` down to the tensor shape). Everything else in the file is skipped.
-//! 2. [`value`] and [`shape`] — the interpreter's values (the activation, constants) and the
-//!    shape arithmetic on them; [`fold`] — constant folding.
-//! 3. [`batchnorm`] — per-feature affine maps and the unfolded-BatchNorm pattern.
-//! 4. [`graph`], with [`layout`] and [`layers`] — the graph walk mapping operators onto layers.
+//! 2. `value` and `shape` — the interpreter's values (the activation, constants) and the
+//!    shape arithmetic on them; `fold` — constant folding.
+//! 3. `batchnorm` — per-feature affine maps and the unfolded-BatchNorm pattern.
+//! 4. `graph`, with `layout` and `layers` — the graph walk mapping operators onto layers.
 //!
-//! The graph is then walked in its (topological) node order by an abstract interpreter:
+//! The graph's one input is `(batch, features)`, `(batch, rows, cols)` (a leading Reshape
+//! layer) or `(batch, rows, cols, 1)` (the same, with a size-1 axis); it is walked in its
+//! (topological) node order by an abstract interpreter:
 //! values computed only from initializers and `Constant` nodes are folded (including the
 //! shape arithmetic `Shape → Gather → Unsqueeze → Concat → Reshape` that exporters emit for
 //! the batch axis), and the one activation flowing from the graph input to the graph output is
