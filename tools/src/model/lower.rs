@@ -58,9 +58,9 @@ impl Layout {
         }
         if self.core != self.keras {
             bail!(
-                "{what}: receives the Keras shape {:?}, which the core holds as {:?}: a Reshape \
-                 may only lead to a Flatten, a channels-first Conv1D on (1, n), or another \
-                 Reshape",
+                "{what}: receives the Keras shape {:?}, which the core holds as {:?}: after a \
+                 Reshape only a Flatten, another Reshape, a channels_first Conv1D on (1, n) or a \
+                 channels-last one on (n, 1) may follow",
                 self.keras,
                 self.core
             );
