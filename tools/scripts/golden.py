@@ -140,8 +140,7 @@ def rgb_to_yuyv(rgb):
 
 
 from golden_trees import (  # noqa: E402  (the tree helpers, split out for size)
-    area_exact, eval_tree, eval_tree_pixel, hand_trees, leaf, random_tree, split,
-    tree_depth, validate_tree,
+    area_exact, eval_tree, eval_tree_pixel, hand_trees, random_tree, validate_tree,
 )
 
 
