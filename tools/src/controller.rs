@@ -2,6 +2,8 @@
 //! on the fast engine of its precision — and one drive of the closed loop in a simulated world
 //! with it, through the same [`Guide`] the robot runs.
 
+use std::cell::RefCell;
+
 use anyhow::{Context, Result, bail};
 use image::RgbImage;
 use trajguide_core::control::RobotConfig;
@@ -13,6 +15,8 @@ use trajguide_core::{Config, TreeSet};
 use trajguide_hal_mock::sim::{Expert, Report, World};
 
 use crate::pipeline;
+use crate::web::Viewer;
+use crate::web::sim::{Latency, LiveSim};
 
 /// What steers: the baseline, the expert, or a network model (`.tgm` bytes).
 #[derive(Clone, Debug)]
@@ -74,6 +78,21 @@ impl Controller {
         progress: impl FnMut(f32),
         frames: Option<&std::path::Path>,
     ) -> Result<Report> {
+        self.drive_live(world, pipeline, robot, progress, frames, None)
+            .map(|(report, _)| report)
+    }
+
+    /// [`Controller::drive`], shown on `live` when given: the run is then paced to real
+    /// time (its results are the same) and the step times are returned too.
+    pub fn drive_live(
+        &self,
+        world: &mut World,
+        pipeline: (&Config, &TreeSet),
+        robot: &RobotConfig,
+        progress: impl FnMut(f32),
+        frames: Option<&std::path::Path>,
+        live: Option<&Viewer>,
+    ) -> Result<(Report, Latency)> {
         let (config, trees) = pipeline;
         if trees.trees().is_empty() {
             bail!("the tree set is empty");
@@ -83,6 +102,7 @@ impl Controller {
             trees,
             robot,
             frames,
+            live,
         };
         Ok(match self {
             Controller::Baseline => run.drive(world, Baseline::default(), progress),
@@ -119,10 +139,16 @@ struct Run<'a> {
     trees: &'a TreeSet,
     robot: &'a RobotConfig,
     frames: Option<&'a std::path::Path>,
+    live: Option<&'a Viewer>,
 }
 
 impl Run<'_> {
-    fn drive<S: Steer>(&self, world: &mut World, steer: S, progress: impl FnMut(f32)) -> Report {
+    fn drive<S: Steer>(
+        &self,
+        world: &mut World,
+        steer: S,
+        mut progress: impl FnMut(f32),
+    ) -> (Report, Latency) {
         let mut guide: Box<Guide<S, 640, 1, 5>> = Box::new(Guide::new(
             *self.config,
             self.trees.clone(),
@@ -151,6 +177,28 @@ impl Run<'_> {
                     crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}_grid.png")));
             }
         };
-        world.run(&mut guide, self.robot, progress, &mut save)
+        let Some(viewer) = self.live else {
+            return (
+                world.run(&mut guide, self.robot, progress, &mut save),
+                Latency::default(),
+            );
+        };
+        // The frame a step rendered, kept for the page.
+        let rendered: RefCell<Option<Vec<u8>>> = RefCell::new(None);
+        let mut on_frame = |n: u32, rgb: &[u8]| {
+            save(n, rgb);
+            *rendered.borrow_mut() = Some(rgb.to_vec());
+        };
+        let mut live = LiveSim::new(viewer, *self.robot, (w, h));
+        let report = world.run_observed(
+            &mut guide,
+            self.robot,
+            &mut |v| {
+                progress(v.progress);
+                live.step(v, rendered.borrow_mut().take());
+            },
+            &mut on_frame,
+        );
+        (report, live.latency)
     }
 }

@@ -29,6 +29,7 @@
 //! - [`atomic`], [`paths`] — outputs written to a temporary name and renamed; an output never
 //!   replaces an input.
 //! - [`bounds`] — the range of every numeric option, checked as the command line is parsed.
+//! - [`web`] — the live view and browser teleop behind `--web` (`docs/live-view.md`).
 //! - [`output`] — printing that cannot panic; a closed stdout ends a command quietly.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
@@ -57,4 +58,5 @@ pub mod stages;
 pub mod suite;
 pub mod synth;
 pub mod train;
+pub mod web;
 pub mod world;

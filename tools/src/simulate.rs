@@ -11,6 +11,8 @@ use trajguide_hal_mock::sim::{Report, SimConfig, World};
 use crate::bounds;
 use crate::controller::Controller;
 use crate::pipeline::{self, PreprocessArgs};
+use crate::web::sim::Latency;
+use crate::web::{View, Viewer};
 use crate::world::{Light, Tape, WorldArgs, track, track_json};
 
 /// Options of `trajguide sim`, as the command line gives them.
@@ -73,6 +75,9 @@ pub struct SimOptions {
     /// search); --speed overrides its v_max.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// The live view (docs/live-view.md); the run is then paced to real time.
+    #[command(flatten)]
+    pub web: crate::web::WebArgs,
 }
 
 impl Default for SimOptions {
@@ -96,6 +101,7 @@ impl Default for SimOptions {
             frames: None,
             preprocess: PreprocessArgs::default(),
             config: None,
+            web: crate::web::WebArgs::default(),
         }
     }
 }
@@ -133,15 +139,34 @@ pub fn run(o: &SimOptions) -> Result<String> {
     if let Some(dir) = &o.frames {
         crate::paths::create_output_dir(dir)?;
     }
+    let viewer = match o.web.web {
+        Some(addr) => {
+            let tree = trees.trees()[0].clone();
+            let teleop = false;
+            let v = Viewer::start(
+                addr,
+                View {
+                    config,
+                    tree,
+                    teleop,
+                },
+            )?;
+            crate::output::stderr(&format!("{}\n", v.banner()));
+            Some(v)
+        }
+        None => None,
+    };
     let bar = crate::progress::bar(1000, "sim");
-    let report = controller.drive(
+    let (report, latency) = controller.drive_live(
         &mut world,
         (&config, &trees),
         &robot,
         |f: f32| bar.set_position((f * 1000.0) as u64),
         o.frames.as_deref(),
+        viewer.as_ref(),
     )?;
     bar.finish_and_clear();
+    drop(viewer);
     if let Some(p) = &o.report {
         crate::atomic::write(p, report_json(&report, o, &world).as_bytes())?;
     }
@@ -202,6 +227,14 @@ pub fn run(o: &SimOptions) -> Result<String> {
     }
     for stop in &report.stops {
         writeln!(s, "stop: {stop}")?;
+    }
+    if o.web.web.is_some() {
+        writeln!(
+            s,
+            "loop step with a frame: no page open {}; a page open {}",
+            Latency::describe(&latency.alone),
+            Latency::describe(&latency.watched)
+        )?;
     }
     Ok(s)
 }

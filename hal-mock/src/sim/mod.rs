@@ -21,7 +21,7 @@ use std::rc::Rc;
 
 use trajguide_core::control::RobotConfig;
 use trajguide_core::control::safety::State;
-use trajguide_core::guide::{Guide, Steer};
+use trajguide_core::guide::{Guide, Steer, StepReport};
 use trajguide_core::hal::{Camera, Captured, Drive, ErrorKind, Instant, WheelSpeeds};
 use trajguide_core::preprocess::Grid;
 use trajguide_core::{Frame, PixelFormat};
@@ -43,6 +43,23 @@ pub fn tape_colour(name: &str) -> Option<[u8; 3]> {
 
 /// A robot pose: x, y (m) and heading (rad, counter-clockwise from +x).
 pub type Pose = (f32, f32, f32);
+
+/// One step of [`World::run_observed`], after its physics.
+#[derive(Clone, Copy, Debug)]
+pub struct StepView<'a> {
+    /// The simulated time of the step.
+    pub now: Instant,
+    /// The fraction of the time limit used.
+    pub progress: f32,
+    /// What the guide did.
+    pub step: &'a StepReport,
+    /// The wheels' actual speeds (after the motor lag).
+    pub wheels: WheelSpeeds,
+    /// The robot's pose after the step (m, m, rad).
+    pub pose: Pose,
+    /// The distance to the track's centre line (m).
+    pub cte_m: f32,
+}
 
 /// Simulation settings.
 #[derive(Clone, Debug)]
@@ -571,6 +588,19 @@ impl World {
         mut on_step: impl FnMut(f32),
         on_frame: &mut dyn FnMut(u32, &[u8]),
     ) -> Report {
+        self.run_observed(guide, robot, &mut |v| on_step(v.progress), on_frame)
+    }
+
+    /// [`World::run`] with the whole of every step shown to `observe` (after the physics of
+    /// the step): what a live view or a pacing loop needs. Observing changes nothing in the
+    /// run.
+    pub fn run_observed<S: Steer, const W: usize, const C: usize, const K: usize>(
+        &mut self,
+        guide: &mut Guide<S, W, C, K>,
+        robot: &RobotConfig,
+        observe: &mut dyn FnMut(&StepView<'_>),
+        on_frame: &mut dyn FnMut(u32, &[u8]),
+    ) -> Report {
         let (w, h) = self.config.image;
         let format = if self.config.yuyv {
             PixelFormat::Yuyv422
@@ -663,7 +693,14 @@ impl World {
             report.max_cte_m = report.max_cte_m.max(cte);
             report.path.push((x, y, cte));
             step += 1;
-            on_step(step as f32 / steps as f32);
+            observe(&StepView {
+                now,
+                progress: step as f32 / steps as f32,
+                step: &r,
+                wheels: self.wheels,
+                pose: (x, y, self.pose.get().2),
+                cte_m: cte,
+            });
             report.laps = (report.progress_m / len).max(0.0) as u32;
             let stopped_long = stopped_since.is_some_and(|t| now.seconds_since(t) > STOPPED_END_S);
             if report.laps >= self.config.laps || cte > self.config.max_cte || stopped_long {

@@ -1,0 +1,267 @@
+//! The live view (`--web`, docs/live-view.md) through the binary: the page over HTTP, the
+//! snapshots over the WebSocket, the token on a non-loopback bind, and bad addresses.
+
+mod common;
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{assert_one_error_line, scratch};
+use tungstenite::Message;
+
+/// A `trajguide sim --web ...` running in the background; killed when dropped.
+struct Sim {
+    child: Child,
+    /// `host:port` of the page, as the banner printed it (0.0.0.0 replaced by 127.0.0.1).
+    addr: String,
+    token: Option<String>,
+}
+
+impl Sim {
+    fn start(web: &str, extra: &[&str]) -> Sim {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_trajguide"))
+            .args(["sim", "--web", web])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("run trajguide");
+        let mut err = BufReader::new(child.stderr.take().unwrap());
+        let mut line = String::new();
+        loop {
+            line.clear();
+            assert!(err.read_line(&mut line).unwrap() > 0, "no banner");
+            if line.starts_with("live view: ") {
+                break;
+            }
+        }
+        std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
+        let url = line["live view: http://".len()..]
+            .split_whitespace()
+            .next()
+            .unwrap();
+        let (addr, rest) = url.split_once('/').unwrap();
+        let token = rest.strip_prefix("?token=").map(str::to_owned);
+        Sim {
+            child,
+            addr: addr.replace("0.0.0.0", "127.0.0.1"),
+            token,
+        }
+    }
+
+    /// The query that carries the token, if there is one.
+    fn query(&self) -> String {
+        self.token
+            .as_ref()
+            .map_or(String::new(), |t| format!("?token={t}"))
+    }
+
+    /// What the process printed on stdout, after it ended by itself.
+    fn finish(mut self) -> String {
+        let mut out = String::new();
+        self.child
+            .stdout
+            .take()
+            .unwrap()
+            .read_to_string(&mut out)
+            .unwrap();
+        assert!(self.child.wait().unwrap().success(), "{out}");
+        out
+    }
+}
+
+impl Drop for Sim {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A GET with the given Host (and Origin): the status code and the body.
+fn get(addr: &str, path: &str, host: &str, origin: Option<&str>) -> (u16, String) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    let origin = origin.map_or(String::new(), |o| format!("Origin: {o}\r\n"));
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {host}\r\n{origin}Connection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut reply = String::new();
+    s.read_to_string(&mut reply).unwrap();
+    let code = reply[9..12].parse().unwrap();
+    let body = reply
+        .split_once("\r\n\r\n")
+        .map_or("", |(_, b)| b)
+        .to_owned();
+    (code, body)
+}
+
+/// The socket's port, from the page.
+fn ws_port(page: &str) -> u16 {
+    let i = page.find("/ws\"").expect("socket address in the page");
+    let start = page[..i].rfind(':').unwrap() + 1;
+    page[start..i].parse().unwrap()
+}
+
+type Socket = tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>>;
+
+fn socket(sim: &Sim, query: &str) -> Result<Socket, tungstenite::Error> {
+    let (code, page) = get(&sim.addr, &format!("/{}", sim.query()), &sim.addr, None);
+    assert_eq!(code, 200, "{page}");
+    let port = ws_port(&page);
+    tungstenite::connect(format!("ws://127.0.0.1:{port}/ws{query}")).map(|(ws, _)| ws)
+}
+
+/// The next status (JSON) and the JPEG that follows it.
+fn next_snapshot(ws: &mut Socket) -> (serde_json::Value, Vec<u8>) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        assert!(Instant::now() < deadline, "no snapshot");
+        if let Message::Text(t) = ws.read().unwrap() {
+            let status: serde_json::Value = serde_json::from_str(t.as_str()).unwrap();
+            let Message::Binary(jpeg) = ws.read().unwrap() else {
+                panic!("no frame after {status}");
+            };
+            return (status, jpeg.to_vec());
+        }
+    }
+}
+
+#[test]
+fn the_page_is_served_and_the_socket_streams_snapshots() {
+    let sim = Sim::start("127.0.0.1:0", &["--seconds", "30"]);
+    let (code, page) = get(&sim.addr, "/", &sim.addr, None);
+    assert_eq!(code, 200);
+    assert!(page.contains("trajguide live view") && page.contains("id=\"stop\""));
+    assert_eq!(get(&sim.addr, "/nothing", &sim.addr, None).0, 404);
+    let mut ws = socket(&sim, "").unwrap();
+    let (status, jpeg) = next_snapshot(&mut ws);
+    assert_eq!(status["mode"], "sim");
+    assert!(
+        status["state"].is_string() && status["rpm"].is_array(),
+        "{status}"
+    );
+    assert!(status["cte_m"].as_f64().unwrap().abs() < 0.2, "{status}");
+    let grid = status["grid"].as_array().unwrap();
+    assert_eq!(grid.len(), 32);
+    assert!(grid.iter().all(|r| r.as_str().unwrap().len() == 32));
+    assert!(
+        grid.iter().any(|r| r.as_str().unwrap().contains('1')),
+        "{status}"
+    );
+    let img = image::load_from_memory(&jpeg).unwrap();
+    assert_eq!((img.width(), img.height()), (320, 240));
+    // Newer snapshots keep coming, in order, about at the camera's rate (6 fps).
+    let t0 = Instant::now();
+    let (a, _) = next_snapshot(&mut ws);
+    let (b, _) = next_snapshot(&mut ws);
+    assert!(b["seq"].as_u64() > a["seq"].as_u64() && b["t_s"].as_f64() > a["t_s"].as_f64());
+    assert!(t0.elapsed() < Duration::from_secs(3));
+}
+
+#[test]
+fn a_loopback_bind_refuses_other_hosts_and_other_sites() {
+    let sim = Sim::start("127.0.0.1:0", &["--seconds", "30"]);
+    // DNS rebinding: a name that is not ours.
+    assert_eq!(get(&sim.addr, "/", "evil.example:8080", None).0, 403);
+    // A socket opened by another site's page.
+    let (_, page) = get(&sim.addr, "/", &sim.addr, None);
+    let port = ws_port(&page);
+    let mut req = tungstenite::client::IntoClientRequest::into_client_request(format!(
+        "ws://127.0.0.1:{port}/ws"
+    ))
+    .unwrap();
+    req.headers_mut()
+        .insert("Origin", "http://evil.example".parse().unwrap());
+    match tungstenite::connect(req) {
+        Err(tungstenite::Error::Http(r)) => assert_eq!(r.status(), 403),
+        other => panic!("a foreign origin was let in: {:?}", other.map(|_| ())),
+    }
+    // The page's own origin is fine.
+    let mut req = tungstenite::client::IntoClientRequest::into_client_request(format!(
+        "ws://127.0.0.1:{port}/ws"
+    ))
+    .unwrap();
+    let own = format!("http://{}", sim.addr);
+    req.headers_mut().insert("Origin", own.parse().unwrap());
+    assert!(tungstenite::connect(req).is_ok());
+}
+
+#[test]
+fn a_non_loopback_bind_needs_the_token_on_every_request_and_socket() {
+    let sim = Sim::start("0.0.0.0:0", &["--seconds", "30"]);
+    let token = sim.token.clone().expect("a token is printed");
+    assert_eq!(token.len(), 32);
+    let host = sim.addr.clone();
+    assert_eq!(get(&sim.addr, "/", &host, None).0, 403);
+    assert_eq!(get(&sim.addr, "/?token=0123", &host, None).0, 403);
+    let (code, page) = get(&sim.addr, &format!("/?token={token}"), &host, None);
+    assert_eq!(code, 200);
+    let port = ws_port(&page);
+    for query in [String::new(), "?token=wrong".into()] {
+        match tungstenite::connect(format!("ws://127.0.0.1:{port}/ws{query}")) {
+            Err(tungstenite::Error::Http(r)) => assert_eq!(r.status(), 403),
+            other => panic!("{query:?} was let in: {:?}", other.map(|_| ())),
+        }
+    }
+    let mut ws = socket(&sim, &format!("?token={token}")).unwrap();
+    let (status, _) = next_snapshot(&mut ws);
+    assert_eq!(status["mode"], "sim");
+}
+
+#[test]
+fn bad_addresses_and_a_port_in_use_are_one_error_line() {
+    let d = scratch("web-bad");
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let in_use = taken.local_addr().unwrap().to_string();
+    assert_one_error_line(
+        &[
+            (&["sim", "--web", "localhost"], "is not IP:PORT"),
+            (&["sim", "--web", "127.0.0.1:99999"], "is not IP:PORT"),
+            (&["sim", "--web", ""], "is not IP:PORT"),
+            (&["sim", "--web", in_use.as_str()], "--web"),
+            // An address this machine does not have (TEST-NET-3).
+            (&["sim", "--web", "203.0.113.7:8080"], "--web"),
+        ],
+        &d,
+    );
+    let o = common::trajguide(&["sim", "--web", "nonsense"], &d);
+    assert_eq!(o.status.code(), Some(2));
+    let o = common::trajguide(&["sim", "--web", in_use.as_str()], &d);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        common::stderr(&o).contains("in use"),
+        "{}",
+        common::stderr(&o)
+    );
+}
+
+/// The loop's step time with no page and with a page open, in one run: a page must not
+/// slow the loop (the encoder and the sockets run on their own threads). The numbers are
+/// printed; the bound is loose because tests share the machine's two cores.
+#[test]
+fn a_page_does_not_slow_the_loop() {
+    let sim = Sim::start("127.0.0.1:0", &["--seconds", "12", "--fps", "15"]);
+    std::thread::sleep(Duration::from_secs(5));
+    let mut ws = socket(&sim, "").unwrap();
+    let mut frames = 0;
+    while let Ok(m) = ws.read() {
+        frames += matches!(m, Message::Binary(_)) as u32;
+    }
+    assert!(frames > 20, "{frames} frames");
+    let out = sim.finish();
+    println!("{out}");
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("loop step with a frame"))
+        .unwrap();
+    let p99: Vec<f32> = line
+        .split("p99 ")
+        .skip(1)
+        .map(|s| s.split(' ').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(p99.len(), 2, "{line}");
+    assert!(p99[1] < 1.5 * p99[0] + 10.0, "{line}");
+}
