@@ -132,6 +132,7 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
         max_rows: None,
         output: model.clone(),
         resume: false,
+        skip_empty: false,
     })
     .unwrap();
     for side in ["loss.csv", "loss.png", "metrics.json"] {

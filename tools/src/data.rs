@@ -46,6 +46,19 @@ impl Rows {
         &self.pixels[i * self.inputs..(i + 1) * self.inputs]
     }
 
+    /// The rows whose grid has a line cell, and how many were left out.
+    pub fn without_empty(&self) -> (Rows, usize) {
+        let keep: Vec<usize> = (0..self.len())
+            .filter(|&i| self.row(i).contains(&1))
+            .collect();
+        let kept = Rows {
+            dropped: self.dropped,
+            soft_deleted: self.soft_deleted,
+            ..self.select(&keep)
+        };
+        (kept, self.len() - keep.len())
+    }
+
     /// The rows at `indices`, in that order.
     pub fn select(&self, indices: &[usize]) -> Rows {
         let mut out = Rows {

@@ -39,6 +39,7 @@ fn options(arch: Arch, epochs: usize, seed: u64) -> train::Options {
         max_rows: None,
         output: PathBuf::new(),
         resume: false,
+        skip_empty: false,
     }
 }
 

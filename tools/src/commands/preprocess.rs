@@ -33,6 +33,8 @@ pub struct Options {
     pub output: Option<PathBuf>,
     /// Directory for stage pictures.
     pub stages: Option<PathBuf>,
+    /// Print a single frame's grid as text.
+    pub show: bool,
 }
 
 /// The pixel format of a raw frame file.
@@ -92,6 +94,9 @@ pub struct Args {
     /// Directory for stage pictures (frame, blur, HSV, mask, grid, overview).
     #[arg(long)]
     pub stages: Option<PathBuf>,
+    /// Print a single frame's grid as text (`#` = line); the built-in sample always does.
+    #[arg(long)]
+    pub show: bool,
 }
 
 impl Args {
@@ -120,6 +125,7 @@ impl Args {
                 .stages
                 .clone()
                 .or_else(|| demo.then(|| PathBuf::from("trajguide-demo"))),
+            show: self.show || demo,
         })
     }
 }
@@ -284,7 +290,9 @@ pub fn run(opts: &Options) -> Result<String> {
                 grid.count_ones(),
                 grid.len()
             )?;
-            printed.push_str(&grid_text(&grid));
+            if opts.show {
+                printed.push_str(&grid_text(&grid));
+            }
             if let (Some(out), Some(OutputKind::Png)) = (&opts.output, output_kind) {
                 pictures::save_png(&pictures::grid_image(&grid, 12), out)?;
             }

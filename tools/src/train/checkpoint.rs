@@ -36,7 +36,7 @@ pub struct State {
 /// What a checkpoint must have been trained with to be resumed.
 pub fn fingerprint(o: &super::Options, data: &[u8]) -> String {
     format!(
-        "arch={} data_bytes={} data_crc32={:08x} batch={} lr={:e} seed={} mirror={} split={}/{}/{} max_rows={:?}",
+        "arch={} data_bytes={} data_crc32={:08x} batch={} lr={:e} seed={} mirror={} split={}/{}/{} max_rows={:?} skip_empty={}",
         o.arch.name(),
         data.len(),
         crc32fast::hash(data),
@@ -47,7 +47,8 @@ pub fn fingerprint(o: &super::Options, data: &[u8]) -> String {
         o.split[0],
         o.split[1],
         o.split[2],
-        o.max_rows
+        o.max_rows,
+        o.skip_empty
     )
 }
 

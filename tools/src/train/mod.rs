@@ -104,6 +104,11 @@ pub struct Options {
     /// [`checkpoint`]).
     #[arg(long)]
     pub resume: bool,
+    /// Leave out rows whose grid has no line cell: the guide never hands such a grid to the
+    /// network (the line is lost, the safety machine steers), so they only teach it to guess.
+    /// Off by default so datasets train as they did; `dataset synth` and `dagger` write none.
+    #[arg(long)]
+    pub skip_empty: bool,
 }
 
 /// Where [`fit_with`] saves a checkpoint after each epoch, and whether it starts from one.
@@ -428,6 +433,19 @@ pub fn run(o: &Options) -> Result<String> {
     if let Some(n) = o.max_rows {
         rows = rows.select(&(0..n.min(rows.len())).collect::<Vec<_>>());
     }
+    let empty = if o.skip_empty {
+        let (kept, empty) = rows.without_empty();
+        rows = kept;
+        empty
+    } else {
+        0
+    };
+    if rows.is_empty() {
+        bail!(
+            "{}: every row has an empty grid (--skip-empty)",
+            o.data.display()
+        );
+    }
     let (train, test, val) = rows.split(o.split, o.seed)?;
     let train = if o.mirror {
         train.with_mirrored()
@@ -497,7 +515,7 @@ pub fn run(o: &Options) -> Result<String> {
         "arch": o.arch.name(),
         "rows": {"train": t.sizes[0], "test": t.sizes[1], "validation": t.sizes[2],
                  "dropped_zero_targets": rows.dropped,
-                 "soft_deleted": rows.soft_deleted},
+                 "soft_deleted": rows.soft_deleted, "skipped_empty": empty},
         "epochs": t.history.len(),
         "best_epoch": t.best + 1,
         "seconds_per_epoch": per_epoch,
@@ -513,12 +531,17 @@ pub fn run(o: &Options) -> Result<String> {
     let mut s = String::new();
     writeln!(
         s,
-        "{}: {} training rows{}, {} test, {} validation; {} epochs ({:.1} s each, {:.0} s in all), best {}",
+        "{}: {} training rows{}, {} test, {} validation{}; {} epochs ({:.1} s each, {:.0} s in all), best {}",
         o.arch.name(),
         t.sizes[0],
         if o.mirror { " (with mirrored)" } else { "" },
         t.sizes[1],
         t.sizes[2],
+        if empty > 0 {
+            format!(" ({empty} rows with an empty grid left out)")
+        } else {
+            String::new()
+        },
         t.history.len(),
         per_epoch,
         started.elapsed().as_secs_f64(),

@@ -337,6 +337,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             max_rows: None,
             output: safetensors.clone(),
             resume: false,
+            skip_empty: false,
         })?;
         let mut paths = Vec::new();
         for (precision, suffix) in [(Precision::F32, "f32"), (Precision::I8, "i8")] {

@@ -33,6 +33,9 @@ pub struct Args {
     /// Seed of that split (as `train --seed`).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Also write the numbers as JSON (as `train` writes `.metrics.json`).
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 /// Predicted vs demonstrated linear and angular velocity over the rows.
@@ -87,7 +90,7 @@ pub fn run(o: &Args) -> Result<String> {
     if rows.is_empty() {
         bail!("{}: no rows to evaluate", o.data.display());
     }
-    if let Some(p) = &o.plot {
+    for p in o.plot.iter().chain(&o.json) {
         crate::paths::output(p)?;
     }
     let pred = predict(&model, &rows)?;
@@ -104,6 +107,20 @@ pub fn run(o: &Args) -> Result<String> {
         skipped_text(&rows)
     )?;
     s.push_str(&metrics::table(arch, &m));
+    if let Some(p) = &o.json {
+        let json = serde_json::json!({
+            "model": o.model.display().to_string(),
+            "arch": arch,
+            "precision": if model.is_int8() { "int8" } else { "f32" },
+            "data": o.data.display().to_string(),
+            "test_split": o.test_split.map(|s| serde_json::json!({"split": s, "seed": o.seed})),
+            "rows": {"evaluated": rows.len(), "dropped_zero_targets": rows.dropped,
+                     "soft_deleted": rows.soft_deleted},
+            "metrics": metrics::json(&m),
+        });
+        crate::atomic::write(p, serde_json::to_string_pretty(&json)?.as_bytes())?;
+        writeln!(s, "wrote {}", p.display())?;
+    }
     if let Some(p) = &o.plot {
         let n = o.plot_rows.min(rows.len());
         let name = o

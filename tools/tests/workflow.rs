@@ -1,0 +1,170 @@
+//! The learning workflow's edges: shipped model names wherever a model is taken, `model eval
+//! --json`, `train --skip-empty`, and a quiet single-frame `preprocess` unless `--show`.
+
+mod common;
+
+use common::{fixtures, scratch, stderr, trajguide};
+
+fn ok(o: &std::process::Output) -> String {
+    assert!(o.status.success(), "{}", stderr(o));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn json(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// Rows of a dataset CSV: pixels and (linear, angular).
+fn rows(text: &str) -> Vec<(Vec<u8>, [f64; 2])> {
+    text.lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let px = f[..1024].iter().map(|v| v.parse().unwrap()).collect();
+            (px, [f[1024].parse().unwrap(), f[1025].parse().unwrap()])
+        })
+        .collect()
+}
+
+/// `model eval --json` holds the metrics of the model's own predictions (`model infer`),
+/// computed here from the two CSVs; and a shipped name is a model to `infer` and `inspect`.
+#[test]
+fn eval_json_agrees_with_the_predictions_of_infer() {
+    let d = scratch("wf-eval");
+    let data = fixtures().join("nn/data_small.csv");
+    let data = data.to_str().unwrap();
+    let src = fixtures().join("nn/mlp.safetensors");
+    ok(&trajguide(
+        &[
+            "model",
+            "convert",
+            "--input",
+            src.to_str().unwrap(),
+            "--output",
+            "m.tgm",
+        ],
+        &d,
+    ));
+    ok(&trajguide(
+        &[
+            "model", "eval", "--model", "m.tgm", "--data", data, "--json", "e.json",
+        ],
+        &d,
+    ));
+    ok(&trajguide(
+        &[
+            "model", "infer", "--model", "m.tgm", "--input", data, "--output", "p.csv",
+        ],
+        &d,
+    ));
+    let truth = rows(&std::fs::read_to_string(data).unwrap());
+    let pred: Vec<[f64; 2]> = std::fs::read_to_string(d.join("p.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let (a, b) = l.split_once(',').unwrap();
+            [a.parse().unwrap(), b.parse().unwrap()]
+        })
+        .collect();
+    assert_eq!(pred.len(), truth.len());
+    let mut mae = [0f64; 2];
+    for (p, (_, t)) in pred.iter().zip(&truth) {
+        let n = t[0].hypot(t[1]);
+        for k in 0..2 {
+            mae[k] += (p[k] - t[k] / n).abs() / truth.len() as f64;
+        }
+    }
+    let e = json(&d.join("e.json"));
+    assert_eq!(e["metrics"]["rows"], truth.len());
+    assert_eq!(e["precision"], "f32");
+    for (k, name) in ["linear", "angular"].iter().enumerate() {
+        let got = e["metrics"]["mae"][name].as_f64().unwrap();
+        assert!(
+            (got - mae[k]).abs() < 1e-5,
+            "{name}: json {got}, infer {}",
+            mae[k]
+        );
+    }
+    // A shipped model by name, where a file is also taken.
+    let out = ok(&trajguide(
+        &[
+            "model", "infer", "--model", "mlp", "--input", data, "--output", "q.csv",
+        ],
+        &d,
+    ));
+    assert!(out.contains(&format!("{} rows", truth.len())), "{out}");
+    assert!(ok(&trajguide(&["model", "inspect", "--model", "cnn"], &d)).contains("int8"));
+}
+
+/// `train --skip-empty` leaves out exactly the rows without a line cell, and says so.
+#[test]
+fn train_skip_empty_leaves_out_the_empty_grids() {
+    let d = scratch("wf-skip");
+    let mut text = std::fs::read_to_string(fixtures().join("nn/data_small.csv")).unwrap();
+    let full = rows(&text).len();
+    let empty = 37;
+    for k in 0..empty {
+        text.push_str(&"0,".repeat(1024));
+        text.push_str(&format!("1,{}\n", (k as f32 - 18.0) / 20.0));
+    }
+    std::fs::write(d.join("data.csv"), &text).unwrap();
+    let train = |out: &str, extra: &[&str]| {
+        let mut args = vec![
+            "train", "--data", "data.csv", "--epochs", "1", "--output", out,
+        ];
+        args.extend(extra);
+        ok(&trajguide(&args, &d))
+    };
+    let said = train("skip.safetensors", &["--skip-empty"]);
+    assert!(
+        said.contains(&format!("{empty} rows with an empty grid left out")),
+        "{said}"
+    );
+    let m = json(&d.join("skip.metrics.json"));
+    let r = &m["rows"];
+    assert_eq!(r["skipped_empty"], empty);
+    let sum = |r: &serde_json::Value| {
+        ["train", "test", "validation"]
+            .iter()
+            .map(|k| r[k].as_u64().unwrap() as usize)
+            .sum::<usize>()
+    };
+    assert_eq!(sum(r), full);
+    train("all.safetensors", &[]);
+    let m = json(&d.join("all.metrics.json"));
+    assert_eq!(m["rows"]["skipped_empty"], 0);
+    assert_eq!(sum(&m["rows"]), full + empty);
+}
+
+/// A single frame's grid is printed only with `--show` (the built-in sample always shows it).
+#[test]
+fn single_frame_preprocess_is_quiet_unless_shown() {
+    let d = scratch("wf-show");
+    let frame = fixtures().join("frames/rr_160.png");
+    let frame = frame.to_str().unwrap();
+    let tree = fixtures().join("trees");
+    let tree = std::fs::read_dir(&tree)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "json"))
+        .unwrap();
+    let tree = tree.to_str().unwrap();
+    let grid_rows = |s: &str| {
+        s.lines()
+            .filter(|l| l.len() == 32 && l.chars().all(|c| c == '#' || c == '.'))
+            .count()
+    };
+    let quiet = ok(&trajguide(
+        &["preprocess", "--input", frame, "--tree", tree],
+        &d,
+    ));
+    assert_eq!(grid_rows(&quiet), 0, "{quiet}");
+    assert!(quiet.contains("cells set"), "{quiet}");
+    let shown = ok(&trajguide(
+        &["preprocess", "--input", frame, "--tree", tree, "--show"],
+        &d,
+    ));
+    assert_eq!(grid_rows(&shown), 32, "{shown}");
+}
