@@ -25,7 +25,7 @@ pub enum Precision {
     I8,
 }
 
-/// Options of `trajguide convert`.
+/// Options of a conversion (`trajguide model convert`, `dataset dagger`).
 #[derive(Clone, Debug)]
 pub struct ConvertOptions {
     /// Source model file.

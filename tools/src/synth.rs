@@ -243,7 +243,7 @@ pub struct SurveyOptions {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// The unvaried images of earlier versions: concrete, default noise, no vignetting, tape
-    /// in every view ([`survey::Survey`]).
+    /// in every view.
     #[arg(long)]
     pub plain: bool,
     /// Light: mixed (a gain of 0.45-1 per image), full (1) or low (0.45), as in `sim --light`.

@@ -101,8 +101,8 @@ impl Lighting {
     /// The light gain: fixed, or drawn from `uniform` (0..1) when mixed.
     pub fn gain(self, uniform: impl FnOnce() -> f32) -> f32 {
         match self {
-            Lighting::Full => 1.0,
-            Lighting::Low => 0.45,
+            Lighting::Full => Light::Full.gain(),
+            Lighting::Low => Light::Low.gain(),
             Lighting::Mixed => 0.45 + 0.55 * uniform(),
         }
     }

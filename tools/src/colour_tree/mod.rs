@@ -64,15 +64,20 @@ impl std::fmt::Display for OrAuto {
     }
 }
 
-/// Parses `auto` or a number in `range`; `what` names it in the error.
-fn parse_or_auto(s: &str, range: std::ops::RangeInclusive<usize>, what: &str) -> Result<OrAuto> {
+/// Parses `auto` or a number in `range`; `what` names it in the error, `why` explains the range.
+fn parse_or_auto(
+    s: &str,
+    range: std::ops::RangeInclusive<usize>,
+    what: &str,
+    why: &str,
+) -> Result<OrAuto> {
     if s.eq_ignore_ascii_case("auto") {
         return Ok(OrAuto::Auto);
     }
     match s.trim().parse::<usize>() {
         Ok(n) if range.contains(&n) => Ok(OrAuto::Fixed(n)),
         _ => bail!(
-            "{what} `{s}` is not {} to {} or auto",
+            "{what} `{s}` is not {} to {} or auto{why}",
             range.start(),
             range.end()
         ),
@@ -87,7 +92,11 @@ pub type Depth = OrAuto;
 /// Parses `--max-depth`: `1` to `4`, or `auto` (a colour tree has at most 31 nodes at depth 4,
 /// well inside the core's limit).
 pub fn parse_depth(s: &str) -> Result<Depth> {
-    parse_or_auto(s, 1..=MAX_DEPTH, "--max-depth")
+    let why = format!(
+        " (a colour tree has at most {} nodes)",
+        trajguide_core::tree::MAX_NODES
+    );
+    parse_or_auto(s, 1..=MAX_DEPTH, "--max-depth", &why)
 }
 
 /// How many non-line training samples to keep per line sample, 1..=100 (1 = balanced classes),
@@ -99,7 +108,7 @@ pub const AUTO_NEGATIVES: [usize; 4] = [1, 2, 4, 8];
 
 /// Parses `--negatives-per-line`: `1` to `100`, or `auto`.
 pub fn parse_negatives(s: &str) -> Result<Negatives> {
-    parse_or_auto(s, 1..=100, "--negatives-per-line")
+    parse_or_auto(s, 1..=100, "--negatives-per-line", "")
 }
 
 /// Where the held-out images come from.

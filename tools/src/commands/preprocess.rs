@@ -86,7 +86,7 @@ pub struct Args {
     #[arg(long, allow_hyphen_values = true, value_parser = crate::bounds::count::<usize>(1, 16_384))]
     pub height: Option<usize>,
     /// Raw frame format; default: from the file extension.
-    #[arg(long, value_enum)]
+    #[arg(long, value_enum, ignore_case = true)]
     pub format: Option<RawFormat>,
     /// Output: .csv (header p0,...,pN-1 and one row per frame) or .png (the grid, enlarged).
     #[arg(long)]

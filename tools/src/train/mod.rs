@@ -100,8 +100,7 @@ pub struct Options {
     #[arg(long)]
     pub output: PathBuf,
     /// Continue a stopped run from OUTPUT.checkpoint (saved after every epoch), with the same
-    /// data and options; it ends with the same model as a run never stopped (see
-    /// [`checkpoint`]).
+    /// data and options; it ends with the same model as a run never stopped.
     #[arg(long)]
     pub resume: bool,
     /// Leave out rows whose grid has no line cell: the guide never hands such a grid to the

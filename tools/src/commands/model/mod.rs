@@ -20,7 +20,7 @@ use crate::pipeline::PreprocessArgs;
 pub enum ModelCommand {
     /// Converts a trained model (trajguide .safetensors, Keras .keras or .h5, or ONNX) into a
     /// `.tgm` model file, recording the preprocessing it was trained with; int8 is calibrated
-    /// on dataset rows. The written model is checked fast against naive engine.
+    /// on dataset rows. The written model is checked: its fast engine against the naive one.
     Convert(ConvertArgs),
     /// Prints a model file's header, layers, parameters, sizes and preprocessing settings.
     Inspect(InspectArgs),
