@@ -171,7 +171,7 @@ impl Run<'_> {
             .and_then(|()| self.cycles(&mut guide, &mut stats));
         // Whatever happened, the motors stop before the command returns.
         let camera = &self.camera;
-        let stopped = self.motor.stop(&|| camera.now());
+        let stopped = self.motor.stop_and_settle(&|| camera.now());
         let now = self.camera.now();
         let tx = self.motor.take_written();
         self.status_clear();

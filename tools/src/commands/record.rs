@@ -103,7 +103,7 @@ pub fn run(o: &RecordOptions) -> Result<String> {
     let ended = rec.record();
     // Whatever happened, the motors stop and the rows are kept.
     let camera = &rec.camera;
-    let stopped = rec.motor.stop(&|| camera.now());
+    let stopped = rec.motor.stop_and_settle(&|| camera.now());
     let kept = rec.writer.finish();
     drop(rec.teleop);
     let (rows, bad) = match kept {

@@ -262,7 +262,7 @@ impl Motor {
 
     /// Stops both motors (`!MS 1`, `!MS 2`) and waits for the answers. A failure (which may
     /// be a late reply to an earlier query) is retried once, from a clean queue.
-    pub fn stop(&mut self, clock: &dyn Fn() -> Instant) -> Result<(), String> {
+    pub fn stop_and_settle(&mut self, clock: &dyn Fn() -> Instant) -> Result<(), String> {
         let once = |me: &mut Motor| {
             me.driver.stop_all(clock()).map_err(|e| me.note(&e))?;
             me.settle(clock)
