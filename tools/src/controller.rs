@@ -16,7 +16,7 @@ use trajguide_hal_mock::sim::{Expert, Report, World};
 
 use crate::pipeline;
 use crate::web::Viewer;
-use crate::web::sim::{Latency, LiveSim};
+use crate::web::sim::{Latency, LiveSim, WebSteer};
 
 /// What steers: the baseline, the expert, or a network model (`.tgm` bytes).
 #[derive(Clone, Debug)]
@@ -117,6 +117,29 @@ impl Controller {
     }
 }
 
+/// Drives `world` once steered from the page of `viewer` (`sim --controller teleop`, see
+/// [`WebSteer`]).
+pub fn drive_teleop(
+    world: &mut World,
+    pipeline: (&Config, &TreeSet),
+    robot: &RobotConfig,
+    progress: impl FnMut(f32),
+    viewer: &Viewer,
+) -> Result<(Report, Latency)> {
+    let (config, trees) = pipeline;
+    if trees.trees().is_empty() {
+        bail!("the tree set is empty");
+    }
+    let run = Run {
+        config,
+        trees,
+        robot,
+        frames: None,
+        live: Some(viewer),
+    };
+    Ok(run.drive(world, WebSteer::new(viewer.teleop()), progress))
+}
+
 /// Parses a `.tgm` model, checks it was trained with the preprocessing `config` (see
 /// [`pipeline::check_model`]; the tree is not checked), and hands `f` the fast engine of its
 /// precision (f32 or int8).
@@ -128,8 +151,8 @@ pub fn with_network<R>(
     let e = |e: trajguide_core::nn::NnError| anyhow::anyhow!("model: {e}");
     let model = Model::parse(bytes).map_err(e)?;
     pipeline::check_model(&model, config, "")?;
-    let mut scratch = crate::network::Scratch::for_model(&model)?;
-    let net = scratch.network(&model)?;
+    let mut scratch = crate::network::Scratch::for_model(&model).context("model")?;
+    let net = scratch.network(&model).context("model")?;
     Ok(f(net))
 }
 

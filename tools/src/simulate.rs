@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use image::{Rgb, RgbImage};
 use trajguide_hal_mock::sim::{Report, SimConfig, World};
 
@@ -22,7 +22,8 @@ pub struct SimOptions {
     /// chicanes).
     #[arg(long, default_value = "oval", value_parser = bounds::checked(track))]
     pub track: String,
-    /// baseline, expert, a shipped model (mlp, mlp-f32, cnn, cnn-f32) or a model file (.tgm).
+    /// baseline, expert, a shipped model (mlp, mlp-f32, cnn, cnn-f32), a model file (.tgm),
+    /// or teleop (steered from the page; needs --web).
     #[arg(long, default_value = "baseline")]
     pub controller: String,
     /// Colour tree: its tree named like the colour, or its only tree; default: the shipped
@@ -126,10 +127,20 @@ pub fn run(o: &SimOptions) -> Result<String> {
     let (mut robot, _) = crate::robot::settings::read(o.config.as_deref())?;
     robot.v_max = o.speed;
     let robot = robot.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let controller = Controller::parse(&o.controller)?;
+    // `teleop`: the page steers (through the guide, like any controller).
+    let teleop = o.controller == "teleop";
+    if teleop && o.web.web.is_none() {
+        bail!("--controller teleop is steered from the page: give --web too");
+    }
+    let controller = match teleop {
+        true => None,
+        false => Some(Controller::parse(&o.controller)?),
+    };
     let config = o.preprocess.config()?;
     pipeline::check_roi_fits(&config, sim.image.0, sim.image.1)?;
-    if let Some(note) = controller.check(&config, &trees)? {
+    if let Some(c) = &controller
+        && let Some(note) = c.check(&config, &trees)?
+    {
         crate::output::stderr(&format!("{note}\n"));
     }
     let mut world = World::new(track(&o.track)?, sim);
@@ -142,7 +153,6 @@ pub fn run(o: &SimOptions) -> Result<String> {
     let viewer = match o.web.web {
         Some(addr) => {
             let tree = trees.trees()[0].clone();
-            let teleop = false;
             let v = Viewer::start(
                 addr,
                 View {
@@ -157,14 +167,21 @@ pub fn run(o: &SimOptions) -> Result<String> {
         None => None,
     };
     let bar = crate::progress::bar(1000, "sim");
-    let (report, latency) = controller.drive_live(
-        &mut world,
-        (&config, &trees),
-        &robot,
-        |f: f32| bar.set_position((f * 1000.0) as u64),
-        o.frames.as_deref(),
-        viewer.as_ref(),
-    )?;
+    let progress = |f: f32| bar.set_position((f * 1000.0) as u64);
+    let (report, latency) = match (&controller, &viewer) {
+        (Some(c), v) => c.drive_live(
+            &mut world,
+            (&config, &trees),
+            &robot,
+            progress,
+            o.frames.as_deref(),
+            v.as_ref(),
+        )?,
+        (None, Some(v)) => {
+            crate::controller::drive_teleop(&mut world, (&config, &trees), &robot, progress, v)?
+        }
+        (None, None) => bail!("--controller teleop needs --web"),
+    };
     bar.finish_and_clear();
     drop(viewer);
     if let Some(p) = &o.report {

@@ -265,3 +265,119 @@ fn a_page_does_not_slow_the_loop() {
     assert_eq!(p99.len(), 2, "{line}");
     assert!(p99[1] < 1.5 * p99[0] + 10.0, "{line}");
 }
+
+/// Waits for a status that satisfies `want`; the status and when it came.
+fn wait_for(
+    ws: &mut Socket,
+    what: &str,
+    want: impl Fn(&serde_json::Value) -> bool,
+) -> (serde_json::Value, Instant) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        assert!(Instant::now() < deadline, "never saw {what}");
+        if let Message::Text(t) = ws.read().unwrap() {
+            let s: serde_json::Value = serde_json::from_str(t.as_str()).unwrap();
+            if want(&s) {
+                return (s, Instant::now());
+            }
+        }
+    }
+}
+
+fn now_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_millis() as u64
+}
+
+fn direction(s: &serde_json::Value) -> Option<(f64, f64)> {
+    let d = s["direction"].as_array()?;
+    Some((d[0].as_f64()?, d[1].as_f64()?))
+}
+
+fn send(ws: &mut Socket, msg: &str) {
+    ws.send(Message::text(msg.to_owned())).unwrap();
+}
+
+/// `sim --controller teleop`: keys from a page latch the command as the terminal's do; a page
+/// that goes silent is stopped by the deadman 0.4 s after its last message (and not
+/// before: within 0.5 s of its going), one that closes at once.
+#[test]
+fn teleop_drives_and_the_deadman_stops_a_page_that_goes_away() {
+    let sim = Sim::start(
+        "127.0.0.1:0",
+        &["--controller", "teleop", "--seconds", "120", "--fps", "30"],
+    );
+    let mut watch = socket(&sim, "").unwrap();
+    let mut driver = socket(&sim, "").unwrap();
+    wait_for(&mut watch, "teleop offered", |s| {
+        s["teleop"] == true && s["state"] == "following"
+    });
+    for _ in 0..3 {
+        send(&mut driver, r#"{"key":"up"}"#);
+    }
+    send(&mut driver, r#"{"key":"left"}"#);
+    let (s, _) = wait_for(&mut watch, "the latched command", |s| {
+        direction(s).is_some_and(|(l, a)| (l - 0.3).abs() < 1e-6 && (a - 0.1).abs() < 1e-6)
+    });
+    // Forward and to the left: both wheels turn, the right one faster (the shaper ramps
+    // them up at the robot's acceleration limit).
+    let left_turn = |s: &serde_json::Value| {
+        let (l, r) = (s["rpm"][0].as_f64().unwrap(), s["rpm"][1].as_f64().unwrap());
+        l > 0.5 && r > l + 0.5
+    };
+    assert!(direction(&s).is_some());
+    wait_for(&mut watch, "a left turn", left_turn);
+    // A last heartbeat, then silence: the page froze (its socket stays open). Times are the
+    // loop's own (`wall_ms`, when it made the snapshot), not when the view reached us.
+    send(&mut driver, r#"{"alive":true}"#);
+    let (silent, silent_at) = (now_ms(), Instant::now());
+    let (s, seen) = wait_for(&mut watch, "the deadman", |s| {
+        direction(s) == Some((0.0, 0.0))
+    });
+    let fired = s["wall_ms"].as_u64().unwrap() - silent;
+    let (s, _) = wait_for(&mut watch, "stopped wheels", |s| {
+        s["rpm"][0].as_f64() == Some(0.0) && s["rpm"][1].as_f64() == Some(0.0)
+    });
+    let wheels = s["wall_ms"].as_u64().unwrap() - silent;
+    println!(
+        "deadman: command zeroed {fired} ms, wheels at 0 rpm {wheels} ms after the last message \
+         (the page saw it {} ms after)",
+        (seen - silent_at).as_millis()
+    );
+    assert!(fired >= 350, "fired early: {fired} ms");
+    // 0.4 s, then at most a frame of the loop: within the 0.5 s the page may be gone.
+    assert!(fired <= 500, "{fired} ms");
+    // A page that is closed stops at once.
+    send(&mut driver, r#"{"key":"up"}"#);
+    wait_for(&mut watch, "moving again", |s| {
+        direction(s).is_some_and(|(l, _)| l > 0.05)
+    });
+    driver.close(None).unwrap();
+    let _ = driver.flush();
+    let closed = now_ms();
+    let (s, _) = wait_for(&mut watch, "the stop on close", |s| {
+        direction(s) == Some((0.0, 0.0))
+    });
+    let zeroed = s["wall_ms"].as_u64().unwrap() - closed;
+    println!("closed page: command zeroed {zeroed} ms after the close");
+    assert!(zeroed < 200, "{zeroed} ms");
+    // A watching page cannot steer a run that takes no teleop: see the unit tests of
+    // web::teleop; here, a bad message is answered, not obeyed.
+    send(&mut watch, r#"{"key":"jump"}"#);
+    let reply = loop {
+        if let Message::Text(t) = watch.read().unwrap()
+            && t.as_str().contains("error")
+        {
+            break t.to_string();
+        }
+    };
+    assert!(reply.contains("unknown key"), "{reply}");
+}
+
+#[test]
+fn teleop_needs_the_page() {
+    let d = scratch("web-teleop");
+    assert_one_error_line(&[(&["sim", "--controller", "teleop"], "--web")], &d);
+}

@@ -8,7 +8,11 @@ use trajguide_core::control::safety::State;
 use trajguide_core::hal::WheelSpeeds;
 use trajguide_hal_mock::sim::StepView;
 
-use super::{Picture, Snapshot, Status, Viewer};
+use trajguide_core::Grid;
+use trajguide_core::guide::Steer;
+
+use super::{Input, Picture, Snapshot, Status, Teleop, Viewer};
+use crate::robot::teleop::Command;
 
 /// Stops kept for the page.
 const STOPS_SHOWN: usize = 20;
@@ -128,6 +132,7 @@ impl<'a> LiveSim<'a> {
                 status: Status {
                     mode: "sim",
                     t_s: t,
+                    wall_ms: super::snapshot::wall_ms(),
                     state: state_text(v.step.state),
                     stops: self.stops.clone(),
                     v: lin,
@@ -137,6 +142,7 @@ impl<'a> LiveSim<'a> {
                     fps: self.fps,
                     latency_ms: took_ms,
                     cte_m: Some(v.cte_m),
+                    direction: v.step.direction.map(|(l, a)| [l, a]),
                     teleop: self.viewer.teleop().enabled(),
                     ..Status::default()
                 },
@@ -149,5 +155,37 @@ impl<'a> LiveSim<'a> {
             std::thread::sleep(due - now);
         }
         self.step_start = Instant::now();
+    }
+}
+
+/// Steering from the page, for `sim --controller teleop`: the page's keys latch a command as
+/// the terminal teleop's do, its joystick or gamepad sets it, and the deadman zeroes it. The
+/// direction goes through the guide like any other, so the line rule and the safety states
+/// still apply (a robot steered off the line stops).
+pub struct WebSteer<'a> {
+    teleop: &'a Teleop,
+    command: Command,
+}
+
+impl<'a> WebSteer<'a> {
+    /// Steering from `teleop`, standing still until the page says otherwise.
+    pub fn new(teleop: &'a Teleop) -> WebSteer<'a> {
+        WebSteer {
+            teleop,
+            command: Command::default(),
+        }
+    }
+}
+
+impl Steer for WebSteer<'_> {
+    fn steer(&mut self, _grid: &Grid, _now: trajguide_core::hal::Instant) -> Option<(f32, f32)> {
+        for input in self.teleop.poll() {
+            match input {
+                Input::Key(k) => self.command.apply(k),
+                Input::Set(c) => self.command = c,
+                Input::Record(_) => {}
+            }
+        }
+        Some((self.command.linear, self.command.angular))
     }
 }

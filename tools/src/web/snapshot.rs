@@ -29,6 +29,9 @@ pub struct Status {
     pub mode: &'static str,
     /// Seconds since the run started (simulated time in `sim`).
     pub t_s: f32,
+    /// When the loop made the snapshot: milliseconds since the Unix epoch (the page shows
+    /// how old its view is; tests time the loop's reactions without the trip to the page).
+    pub wall_ms: u64,
     /// The guide's safety state (or the recorder's).
     pub state: String,
     /// The latest stops, oldest first, each with its time and reason.
@@ -45,6 +48,9 @@ pub struct Status {
     pub fps: f32,
     /// Loop latency: capture to command (ms); in `sim`, the wall time of the frame's step.
     pub latency_ms: f32,
+    /// The steering direction of the newest frame (`linear, angular`, fractions of `v_max` and
+    /// `w_max`; in `sim --controller teleop` the page's command), when the line was seen.
+    pub direction: Option<[f32; 2]>,
     /// The controller's battery voltage, when one is attached.
     pub battery_v: Option<f32>,
     /// The controller's fault flags, when one is attached and reports any.
@@ -55,6 +61,13 @@ pub struct Status {
     pub recording: Option<bool>,
     /// Whether this run takes teleop commands from the page.
     pub teleop: bool,
+}
+
+/// Milliseconds since the Unix epoch, now.
+pub fn wall_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
 }
 
 /// One frame's worth of what the page shows.

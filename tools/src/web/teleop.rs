@@ -9,7 +9,9 @@
 //!
 //! **Deadman:** once a page has steered, the command is zeroed ([`Input::Key`] `Stop`) when it
 //! closes, and when no message from it came for [`DEADMAN`]: a page that froze, a phone that
-//! locked its screen, a Wi-Fi link that died.
+//! locked its screen, a Wi-Fi link that died. The page sends a message at least every 0.1 s,
+//! so 0.4 s of silence is four missed in a row, and a page that goes away at any moment is
+//! stopped within 0.5 s of its going (0.4 s after its last message, plus one loop).
 
 use std::collections::VecDeque;
 use std::sync::Mutex;
@@ -18,7 +20,7 @@ use std::time::{Duration, Instant};
 use crate::robot::teleop::{Command, Key};
 
 /// Silence from the steering page after which the command is zeroed.
-pub const DEADMAN: Duration = Duration::from_millis(500);
+pub const DEADMAN: Duration = Duration::from_millis(400);
 
 /// One thing the page asked for.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -183,17 +185,17 @@ mod tests {
     }
 
     #[test]
-    fn the_deadman_stops_after_half_a_second_of_silence_and_not_before() {
+    fn the_deadman_stops_after_0_4_s_of_silence_and_not_before() {
         let t = Teleop::new(true);
         let id = t.connect();
         let t0 = Instant::now();
         t.command_at(id, r#"{"key":"up"}"#, t0);
         assert_eq!(t.poll_at(t0), [Input::Key(Key::Up)]);
         // Heartbeats keep it alive.
-        t.command_at(id, r#"{"alive":true}"#, t0 + Duration::from_millis(400));
-        assert_eq!(t.poll_at(t0 + Duration::from_millis(800)), []);
+        t.command_at(id, r#"{"alive":true}"#, t0 + Duration::from_millis(300));
+        assert_eq!(t.poll_at(t0 + Duration::from_millis(690)), []);
         assert_eq!(
-            t.poll_at(t0 + Duration::from_millis(900)),
+            t.poll_at(t0 + Duration::from_millis(700)),
             [Input::Key(Key::Stop)]
         );
         // Once: the page is no longer steering.
