@@ -106,6 +106,7 @@ pub enum LayerKind {
 /// Why a model cannot be loaded or run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum NnError {
     /// The file is shorter than its header or than the length it declares.
     Truncated {

@@ -61,3 +61,14 @@ impl<'m, 's> Network<'m, 's> {
         }
     }
 }
+
+#[cfg(feature = "defmt")]
+impl defmt::Format for Network<'_, '_> {
+    fn format(&self, f: defmt::Formatter<'_>) {
+        defmt::write!(
+            f,
+            "{=str} network",
+            if self.is_int8() { "int8" } else { "f32" }
+        );
+    }
+}

@@ -495,3 +495,19 @@ impl<'a> Model<'a> {
         })
     }
 }
+
+/// A model in a log line: its precision and shape, never its weights.
+#[cfg(feature = "defmt")]
+impl defmt::Format for Model<'_> {
+    fn format(&self, f: defmt::Formatter<'_>) {
+        defmt::write!(
+            f,
+            "{=str} model: {=usize} inputs, {=usize} outputs, {=usize} layers, {=usize} parameters",
+            if self.is_int8() { "int8" } else { "f32" },
+            self.inputs(),
+            self.outputs(),
+            self.layers().len(),
+            self.parameters()
+        );
+    }
+}
