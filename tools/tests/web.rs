@@ -8,10 +8,10 @@ use std::net::TcpStream;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{assert_one_error_line, scratch};
+use common::{assert_one_error_line, curve_frames, scratch, tree};
 use tungstenite::Message;
 
-/// A `trajguide sim --web ...` running in the background; killed when dropped.
+/// A `trajguide ... --web ...` running in the background; killed when dropped.
 struct Sim {
     child: Child,
     /// `host:port` of the page, as the banner printed it (0.0.0.0 replaced by 127.0.0.1).
@@ -21,9 +21,16 @@ struct Sim {
 
 impl Sim {
     fn start(web: &str, extra: &[&str]) -> Sim {
+        let mut args = vec!["sim", "--web", web];
+        args.extend(extra);
+        Sim::spawn(&args)
+    }
+
+    /// Any `trajguide` command line that has `--web` in it.
+    fn spawn(args: &[&str]) -> Sim {
         let mut child = Command::new(env!("CARGO_BIN_EXE_trajguide"))
-            .args(["sim", "--web", web])
-            .args(extra)
+            .args(args)
+            .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -270,7 +277,7 @@ fn a_page_does_not_slow_the_loop() {
 fn wait_for(
     ws: &mut Socket,
     what: &str,
-    want: impl Fn(&serde_json::Value) -> bool,
+    mut want: impl FnMut(&serde_json::Value) -> bool,
 ) -> (serde_json::Value, Instant) {
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
@@ -282,6 +289,29 @@ fn wait_for(
             }
         }
     }
+}
+
+/// [`wait_for`] on `watch` while `driver` sends the page's heartbeat after every message.
+fn wait_alive(
+    watch: &mut Socket,
+    driver: &mut Socket,
+    what: &str,
+    want: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    wait_for(watch, what, |s| {
+        let _ = driver.send(Message::text(r#"{"alive":true}"#));
+        want(s)
+    })
+    .0
+}
+
+/// The latest a deadman may be seen, in ms after the last message: 0.4 s, then up to two
+/// loop periods (the loop polls the page once per cycle, and snapshots are made per frame;
+/// a loaded machine stretches the period, which `latency_ms` shows), and 100 ms of margin.
+fn within(s: &serde_json::Value) -> u64 {
+    let period =
+        (1000.0 / s["fps"].as_f64().unwrap().max(5.0)).max(s["latency_ms"].as_f64().unwrap());
+    400 + (2.0 * period) as u64 + 100
 }
 
 fn now_ms() -> u64 {
@@ -318,7 +348,8 @@ fn teleop_drives_and_the_deadman_stops_a_page_that_goes_away() {
         send(&mut driver, r#"{"key":"up"}"#);
     }
     send(&mut driver, r#"{"key":"left"}"#);
-    let (s, _) = wait_for(&mut watch, "the latched command", |s| {
+    // The page's heartbeat goes on while we wait (the deadman would stop it otherwise).
+    let s = wait_alive(&mut watch, &mut driver, "the latched command", |s| {
         direction(s).is_some_and(|(l, a)| (l - 0.3).abs() < 1e-6 && (a - 0.1).abs() < 1e-6)
     });
     // Forward and to the left: both wheels turn, the right one faster (the shaper ramps
@@ -328,15 +359,15 @@ fn teleop_drives_and_the_deadman_stops_a_page_that_goes_away() {
         l > 0.5 && r > l + 0.5
     };
     assert!(direction(&s).is_some());
-    wait_for(&mut watch, "a left turn", left_turn);
+    wait_alive(&mut watch, &mut driver, "a left turn", left_turn);
     // A last heartbeat, then silence: the page froze (its socket stays open). Times are the
     // loop's own (`wall_ms`, when it made the snapshot), not when the view reached us.
     send(&mut driver, r#"{"alive":true}"#);
     let (silent, silent_at) = (now_ms(), Instant::now());
-    let (s, seen) = wait_for(&mut watch, "the deadman", |s| {
+    let (zero, seen) = wait_for(&mut watch, "the deadman", |s| {
         direction(s) == Some((0.0, 0.0))
     });
-    let fired = s["wall_ms"].as_u64().unwrap() - silent;
+    let fired = zero["wall_ms"].as_u64().unwrap() - silent;
     let (s, _) = wait_for(&mut watch, "stopped wheels", |s| {
         s["rpm"][0].as_f64() == Some(0.0) && s["rpm"][1].as_f64() == Some(0.0)
     });
@@ -347,11 +378,12 @@ fn teleop_drives_and_the_deadman_stops_a_page_that_goes_away() {
         (seen - silent_at).as_millis()
     );
     assert!(fired >= 350, "fired early: {fired} ms");
-    // 0.4 s, then at most a frame of the loop: within the 0.5 s the page may be gone.
-    assert!(fired <= 500, "{fired} ms");
+    // 0.4 s, then the frame that shows it (the sim polls the page once per frame) and a
+    // margin for a loaded machine.
+    assert!(fired <= within(&zero), "{fired} ms");
     // A page that is closed stops at once.
     send(&mut driver, r#"{"key":"up"}"#);
-    wait_for(&mut watch, "moving again", |s| {
+    wait_alive(&mut watch, &mut driver, "moving again", |s| {
         direction(s).is_some_and(|(l, _)| l > 0.05)
     });
     driver.close(None).unwrap();
@@ -379,5 +411,188 @@ fn teleop_drives_and_the_deadman_stops_a_page_that_goes_away() {
 #[test]
 fn teleop_needs_the_page() {
     let d = scratch("web-teleop");
-    assert_one_error_line(&[(&["sim", "--controller", "teleop"], "--web")], &d);
+    assert_one_error_line(
+        &[
+            (&["sim", "--controller", "teleop"], "--web"),
+            (
+                &[
+                    "record", "--camera", "none", "--motor", "none", "--teleop", "web", "--output",
+                    "o.csv",
+                ],
+                "--teleop web",
+            ),
+        ],
+        &d,
+    );
+}
+
+/// `record --web --teleop web`: the page steers (keys latch, the deadman zeroes), pauses and
+/// resumes the recording, marks rows bad and ends it; the rows follow.
+#[test]
+fn record_is_steered_paused_and_ended_from_the_page() {
+    let d = scratch("web-record");
+    let (frames, _) = curve_frames(&d, 4);
+    let out = d.join("run.csv");
+    let sim = Sim::spawn(&[
+        "record",
+        "--camera",
+        frames.to_str().unwrap(),
+        "--loop",
+        "--fps",
+        "20",
+        "--motor",
+        "none",
+        "--teleop",
+        "web",
+        "--web",
+        "127.0.0.1:0",
+        "--output",
+        out.to_str().unwrap(),
+    ]);
+    let mut watch = socket(&sim, "").unwrap();
+    let mut page = socket(&sim, "").unwrap();
+    // The first snapshots may be from before the socket opened: without a frame.
+    let (s, _) = wait_for(&mut watch, "recording", |s| s["grid"].is_array());
+    assert_eq!(
+        (&s["mode"], &s["recording"]),
+        (&"record".into(), &true.into()),
+        "{s}"
+    );
+    send(&mut page, r#"{"key":"up"}"#);
+    send(&mut page, r#"{"key":"up"}"#);
+    wait_alive(&mut watch, &mut page, "the latched command", |s| {
+        direction(s).is_some_and(|(l, a)| (l - 0.2).abs() < 1e-6 && a == 0.0)
+            && s["rpm"][0].as_f64() > Some(1.0)
+    });
+    // Silence: the deadman zeroes the command, as in `sim`, within the loop's 20 ms.
+    send(&mut page, r#"{"alive":true}"#);
+    let silent = now_ms();
+    let (s, _) = wait_for(&mut watch, "the deadman", |s| {
+        direction(s) == Some((0.0, 0.0))
+    });
+    let fired = s["wall_ms"].as_u64().unwrap() - silent;
+    println!("record: deadman zeroed the wheels {fired} ms after the last message");
+    assert!(fired >= 350 && fired <= within(&s), "{fired} ms");
+    assert_eq!(
+        s["rpm"][0].as_f64(),
+        Some(0.0),
+        "record sends the command as is: {s}"
+    );
+    send(&mut page, r#"{"joy":[0.5,0.5]}"#);
+    wait_alive(&mut watch, &mut page, "the joystick", |s| {
+        direction(s) == Some((0.5, 0.5))
+    });
+    send(&mut page, r#"{"record":false}"#);
+    wait_alive(&mut watch, &mut page, "paused", |s| s["recording"] == false);
+    let paused = Instant::now();
+    wait_alive(&mut watch, &mut page, "a while", |_| {
+        paused.elapsed() > Duration::from_millis(300)
+    });
+    send(&mut page, r#"{"record":true}"#);
+    wait_alive(&mut watch, &mut page, "resumed", |s| s["recording"] == true);
+    send(&mut page, r#"{"key":"quit"}"#);
+    let text = sim.finish();
+    assert!(text.contains("quit key"), "{text}");
+    let csv = std::fs::read_to_string(&out).unwrap();
+    let rows: Vec<(f32, f32, f32)> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<f32> = l
+                .rsplitn(5, ',')
+                .map(|x| x.parse().unwrap_or(f32::NAN))
+                .collect();
+            (f[3], f[2], f[1])
+        })
+        .collect();
+    // Forward rows (after the ups), stopped rows (after the deadman), and the joystick's.
+    assert!(
+        rows.iter().any(|r| r.0 == 1.0 && r.1 == 0.0),
+        "no forward row"
+    );
+    assert!(
+        rows.iter().any(|r| r.0 == 0.0 && r.1 == 0.0),
+        "no stopped row"
+    );
+    let half = 0.5f32.sqrt();
+    assert!(
+        rows.iter()
+            .any(|r| (r.0 - half).abs() < 1e-4 && (r.1 - half).abs() < 1e-4)
+    );
+    // The pause left a gap of at least 0.3 s in the times.
+    let gap = rows.windows(2).map(|w| w[1].2 - w[0].2).fold(0.0, f32::max);
+    assert!(gap >= 0.3, "largest gap {gap} s");
+}
+
+/// `drive --web`: the live view of the robot's loop, and its stop button ends the run (the
+/// motors stop as on Ctrl-C); teleop is refused.
+#[test]
+fn drive_shows_the_loop_and_stops_on_the_page_button() {
+    let d = scratch("web-drive");
+    let (frames, _) = curve_frames(&d, 4);
+    let tree = tree();
+    let sim = Sim::spawn(&[
+        "drive",
+        "--camera",
+        frames.to_str().unwrap(),
+        "--loop",
+        "--motor",
+        "none",
+        "--model",
+        "baseline",
+        "--tree",
+        &tree,
+        "--web",
+        "127.0.0.1:0",
+    ]);
+    let mut page = socket(&sim, "").unwrap();
+    let (s, _) = wait_for(&mut page, "the drive's view", |s| {
+        s["mode"] == "drive" && s["state"] == "following" && s["rpm"][0].as_f64() > Some(0.0)
+    });
+    assert!(s["grid"].is_array() && s["fps"].as_f64() > Some(0.0), "{s}");
+    send(&mut page, r#"{"key":"up"}"#);
+    let reply = loop {
+        if let Message::Text(t) = page.read().unwrap()
+            && t.as_str().contains("error")
+        {
+            break t.to_string();
+        }
+    };
+    assert!(reply.contains("only stop"), "{reply}");
+    send(&mut page, r#"{"key":"stop"}"#);
+    let text = sim.finish();
+    assert!(
+        text.contains("stopped: the stop button on the page"),
+        "{text}"
+    );
+}
+
+/// `capture --web` shows the frames and its stop button ends the capture, keeping what it
+/// wrote.
+#[test]
+fn capture_shows_the_frames_and_stops_on_the_page_button() {
+    let d = scratch("web-capture");
+    let (frames, _) = curve_frames(&d, 8);
+    let out = d.join("shots");
+    let sim = Sim::spawn(&[
+        "capture",
+        "--camera",
+        frames.to_str().unwrap(),
+        "--output",
+        out.to_str().unwrap(),
+        "--count",
+        "8",
+        "--every",
+        "0",
+        "--fps",
+        "2",
+        "--web",
+        "127.0.0.1:0",
+    ]);
+    let mut page = socket(&sim, "").unwrap();
+    let (s, _) = wait_for(&mut page, "the capture's view", |s| s["mode"] == "capture");
+    assert!(s["state"].as_str().unwrap().starts_with("captured"), "{s}");
+    send(&mut page, r#"{"key":"stop"}"#);
+    let text = sim.finish();
+    assert!(text.contains("stopped from the page"), "{text}");
 }

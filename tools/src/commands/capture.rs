@@ -16,7 +16,7 @@ use trajguide_core::Config;
 use trajguide_core::hal::Camera as _;
 use trajguide_hal_linux::camera::{self, CameraConfig};
 
-use crate::progress;
+use crate::{progress, web};
 
 /// Options of `trajguide capture`.
 #[derive(clap::Args, Clone, Debug)]
@@ -37,6 +37,10 @@ pub struct CaptureOptions {
     /// Camera frame rate (6, 15 or 30 for the D415).
     #[arg(long, allow_hyphen_values = true, default_value_t = 15.0, value_parser = crate::bounds::positive(1000.0))]
     pub fps: f32,
+    /// The live view (docs/live-view.md): every frame, the shipped yellow tree's mask, and
+    /// a stop button that ends the capture.
+    #[command(flatten)]
+    pub web: crate::web::WebArgs,
 }
 
 /// Runs the command; returns the summary.
@@ -58,13 +62,46 @@ pub fn run(o: &CaptureOptions) -> Result<String> {
             o.output.display()
         );
     }
+    let tree = crate::assets::default_tree("yellow")?;
+    let tree = tree.trees().first().context("the tree set is empty")?;
+    let web = web::robot::start(&o.web, Config::new(), tree, false)?;
     let bar = progress::bar(o.count as u64, "capturing");
     let mut kept = 0;
     let mut last = None;
+    let mut rate = web::robot::Rate::default();
     while kept < o.count {
+        if let Some(v) = &web
+            && v.teleop()
+                .poll()
+                .contains(&web::Input::Key(crate::robot::teleop::Key::Stop))
+        {
+            bar.finish_and_clear();
+            return Ok(match kept {
+                0 => "stopped from the page before the first frame\n".to_owned(),
+                _ => format!(
+                    "{kept} frames -> {}/frame_{first:04}.png .. frame_{:04}.png (stopped from the page)\n",
+                    o.output.display(),
+                    first + kept - 1
+                ),
+            });
+        }
         let now = camera.now();
         match camera.poll_frame(now) {
             Ok(c) => {
+                rate.frame(c.timestamp);
+                if let Some(v) = &web {
+                    let picture =
+                        web::robot::watched(Some(v)).then(|| web::robot::picture(&c.frame));
+                    let status = web::Status {
+                        mode: "capture",
+                        t_s: c.timestamp.seconds_since(trajguide_core::hal::Instant(0)),
+                        wall_ms: web::snapshot::wall_ms(),
+                        state: format!("captured {kept} of {}", o.count),
+                        fps: rate.fps(),
+                        ..web::Status::default()
+                    };
+                    v.publish(web::Snapshot { picture, status });
+                }
                 if last.is_some_and(|t| c.timestamp.seconds_since(t) < o.every) {
                     continue;
                 }

@@ -24,7 +24,7 @@ use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use trajguide_core::control::RobotConfig;
 use trajguide_core::control::baseline::Baseline;
 use trajguide_core::control::safety::{Reason, State};
@@ -39,6 +39,7 @@ use crate::controller::{self, Controller};
 use crate::robot::interrupt::{INTERRUPTED, Interrupt};
 use crate::robot::motor::{self, Motor};
 use crate::robot::{RobotArgs, settings};
+use crate::web::{self, Viewer};
 
 /// Longest sleep between two steps: the safety checks (stale frames) run at least this often.
 const MAX_IDLE: Duration = Duration::from_millis(50);
@@ -106,6 +107,8 @@ pub fn run(o: &DriveOptions) -> Result<String> {
     let camera = o.robot.open_camera()?;
     let motor = Motor::open(&o.robot.motor, o.dry_run, &motor_settings)?;
     let log = o.log.as_deref().map(open_log).transpose()?;
+    let tree = trees.trees().first().context("the tree set is empty")?;
+    let web = web::robot::start(&o.robot.web, config, tree, false)?;
     let mut run = Run {
         o,
         robot,
@@ -115,6 +118,8 @@ pub fn run(o: &DriveOptions) -> Result<String> {
         log,
         status: std::io::stderr().is_terminal(),
         last_state_line: None,
+        web,
+        stops: Vec::new(),
     };
     match controller {
         Controller::Baseline | Controller::Expert => {
@@ -144,6 +149,10 @@ struct Run<'a> {
     status: bool,
     /// The last state change printed, to not repeat it as the final reason.
     last_state_line: Option<String>,
+    /// The live view (`--web`): its stop button ends the run.
+    web: Option<Viewer>,
+    /// The stops so far, for the page.
+    stops: Vec<String>,
 }
 
 /// Figures of a run, for the status line and the summary.
@@ -255,9 +264,18 @@ impl Run<'_> {
             if self.interrupt.raised() {
                 return Ok(End::Done(INTERRUPTED.into()));
             }
+            if self.stop_pressed() {
+                return Ok(End::Done("the stop button on the page".into()));
+            }
             let now = self.camera.now();
             self.motor.tick(now);
-            let r = guide.step(now, &mut self.camera, &mut self.motor, &mut estop);
+            let mut camera = web::robot::Tap {
+                inner: &mut self.camera,
+                copy: web::robot::watched(self.web.as_ref()),
+                taken: None,
+            };
+            let r = guide.step(now, &mut camera, &mut self.motor, &mut estop);
+            let picture = camera.taken.take();
             let done = self.camera.now();
             self.print_tx(now)?;
             let latency_ms = match (r.new_frame, self.camera.last_timestamp()) {
@@ -282,10 +300,16 @@ impl Run<'_> {
                     text = format!("{text} ({sight})");
                 }
                 writeln!(lines, "{} {text}", secs(now))?;
+                if let State::Stopped(_) = t.to {
+                    self.stops.push(format!("{} {text}", secs(now)));
+                }
                 self.last_state_line = Some(text);
             }
             self.print(&lines)?;
             self.log_cycle(now, &r, latency_ms)?;
+            if r.new_frame {
+                self.publish(now, &r, picture, stats);
+            }
             self.status_line(done, &r.state, r.command, stats);
             match r.state {
                 State::Stopped(Reason::Camera(_)) => return Ok(self.camera_end()),
@@ -466,6 +490,47 @@ impl Run<'_> {
             cmd.right_rpm,
             motor::status_text(self.motor.telemetry()),
         ));
+    }
+
+    /// Whether a page pressed stop since the last look (its other messages are refused:
+    /// `drive` takes no teleop).
+    fn stop_pressed(&self) -> bool {
+        self.web.as_ref().is_some_and(|v| {
+            v.teleop()
+                .poll()
+                .contains(&web::Input::Key(crate::robot::teleop::Key::Stop))
+        })
+    }
+
+    /// The frame's snapshot for the page.
+    fn publish(
+        &self,
+        now: Instant,
+        r: &trajguide_core::guide::StepReport,
+        picture: Option<web::Picture>,
+        stats: &Stats,
+    ) {
+        let Some(v) = &self.web else {
+            return;
+        };
+        let (lin, ang) = body_speeds(r.command, &self.robot);
+        let first = self.stops.len().saturating_sub(20);
+        let mut status = web::Status {
+            mode: "drive",
+            t_s: now.seconds_since(Instant(0)),
+            wall_ms: web::snapshot::wall_ms(),
+            state: state_text(r.state),
+            stops: self.stops[first..].to_vec(),
+            v: lin,
+            w: ang,
+            rpm: [r.command.left_rpm, r.command.right_rpm],
+            fps: stats.frame_interval_s.map_or(0.0, |dt| 1.0 / dt.max(1e-6)),
+            latency_ms: stats.latency_ms,
+            direction: r.direction.map(|(l, a)| [l, a]),
+            ..web::Status::default()
+        };
+        web::robot::telemetry(&mut status, self.motor.telemetry());
+        v.publish(web::Snapshot { picture, status });
     }
 
     fn status_clear(&self) {

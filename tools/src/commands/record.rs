@@ -35,6 +35,7 @@ use crate::robot::interrupt::{INTERRUPTED, Interrupt};
 use crate::robot::motor::Motor;
 use crate::robot::teleop::{Command, Key, Teleop};
 use crate::robot::{RobotArgs, settings};
+use crate::web::{self, Input, Viewer};
 
 /// Longest time between two wheel commands (keeps the controller's watchdog fed).
 const COMMAND_EVERY: Duration = Duration::from_millis(50);
@@ -51,8 +52,8 @@ pub struct RecordOptions {
     /// Camera, motor, robot.json, frame rate and limits.
     #[command(flatten)]
     pub robot: RobotArgs,
-    /// `keyboard` (the terminal, raw mode) or `script:FILE` (timed keys, one `SECONDS KEY`
-    /// per line).
+    /// `keyboard` (the terminal, raw mode), `script:FILE` (timed keys, one `SECONDS KEY`
+    /// per line) or `web` (only the page of --web, which steers with any of them).
     #[arg(long, default_value = "keyboard")]
     pub teleop: String,
     /// The dataset CSV to write (written as OUTPUT.part, renamed at the end).
@@ -85,10 +86,15 @@ pub fn run(o: &RecordOptions) -> Result<String> {
             );
         }
     }
+    if o.teleop == "web" && o.robot.web.web.is_none() {
+        bail!("--teleop web is the page's: give --web too");
+    }
     let camera = o.robot.open_camera()?;
     let motor = Motor::open(&o.robot.motor, false, &motor_settings)?;
     let interrupt = Interrupt::install()?;
     let teleop = Teleop::open(&o.teleop)?;
+    let tree = trees.trees().first().context("the tree set is empty")?;
+    let web = web::robot::start(&o.robot.web, o.robot.preprocess.config()?, tree, true)?;
     let writer = Rows::create(&part, o.bad_seconds)?;
     let mut rec = Recorder {
         o,
@@ -99,6 +105,7 @@ pub fn run(o: &RecordOptions) -> Result<String> {
         teleop,
         interrupt,
         writer,
+        web,
     };
     let ended = rec.record();
     // Whatever happened, the motors stop and the rows are kept.
@@ -158,6 +165,9 @@ struct Recorder<'a> {
     teleop: Teleop,
     interrupt: Interrupt,
     writer: Rows,
+    /// The live view (`--web`): a second source of keys, with the joystick, the gamepad,
+    /// the recording switch and the deadman (`crate::web::teleop`).
+    web: Option<Viewer>,
 }
 
 impl Recorder<'_> {
@@ -170,6 +180,8 @@ impl Recorder<'_> {
         let mut pre: Box<Preprocessor<640, 1, 5>> = Box::default();
         let config = self.o.robot.preprocess.config()?;
         let mut command = Command::default();
+        let mut recording = true;
+        let mut rate = web::robot::Rate::default();
         let mut last_sent: Option<Instant> = None;
         let nl = self.teleop.newline();
         let start = self.camera.now();
@@ -186,7 +198,32 @@ impl Recorder<'_> {
             let now = self.camera.now();
             let seconds = now.seconds_since(start);
             let mut changed = false;
-            for key in self.teleop.poll(seconds)? {
+            let mut inputs: Vec<Input> = self
+                .teleop
+                .poll(seconds)?
+                .into_iter()
+                .map(Input::Key)
+                .collect();
+            if let Some(v) = &self.web {
+                inputs.extend(v.teleop().poll());
+            }
+            for input in inputs {
+                let key = match input {
+                    Input::Key(k) => k,
+                    Input::Set(c) => {
+                        changed |= c != command;
+                        command = c;
+                        continue;
+                    }
+                    Input::Record(on) => {
+                        if on != recording {
+                            recording = on;
+                            let word = if on { "resumed" } else { "paused" };
+                            self.say(&format!("{seconds:.3} s recording {word}{nl}"));
+                        }
+                        continue;
+                    }
+                };
                 match key {
                     Key::Quit => return Ok("quit key".into()),
                     Key::Bad => {
@@ -228,12 +265,39 @@ impl Recorder<'_> {
             }
             match self.camera.poll_frame(now) {
                 Ok(captured) => {
-                    let t = captured.timestamp.seconds_since(start);
-                    if let Ok(out) = pre.process(&captured.frame, &self.trees.trees()[..1], &config)
+                    let ts = captured.timestamp;
+                    let t = ts.seconds_since(start);
+                    rate.frame(ts);
+                    let picture = web::robot::watched(self.web.as_ref())
+                        .then(|| web::robot::picture(&captured.frame));
+                    if recording
+                        && let Ok(out) =
+                            pre.process(&captured.frame, &self.trees.trees()[..1], &config)
                         && let Some(grid) = out.grid(0)
                     {
                         let (l, a) = command.unit();
                         self.writer.push(grid, l, a, t)?;
+                    }
+                    if let Some(v) = &self.web {
+                        let wheels = wheel_targets(command.linear, command.angular, &self.robot);
+                        let (lin, ang) = web::sim::twist(wheels, &self.robot);
+                        let mut status = web::Status {
+                            mode: "record",
+                            t_s: seconds,
+                            wall_ms: web::snapshot::wall_ms(),
+                            state: if recording { "recording" } else { "paused" }.into(),
+                            v: lin,
+                            w: ang,
+                            rpm: [wheels.left_rpm, wheels.right_rpm],
+                            fps: rate.fps(),
+                            latency_ms: self.camera.now().seconds_since(ts) * 1e3,
+                            direction: Some([command.linear, command.angular]),
+                            recording: Some(recording),
+                            teleop: true,
+                            ..web::Status::default()
+                        };
+                        web::robot::telemetry(&mut status, self.motor.telemetry());
+                        v.publish(web::Snapshot { picture, status });
                     }
                 }
                 Err(nb::Error::WouldBlock) => {}

@@ -48,6 +48,9 @@ pub struct RobotArgs {
     /// The preprocessing (must match the model's; `inspect` shows a model's).
     #[command(flatten)]
     pub preprocess: crate::pipeline::PreprocessArgs,
+    /// The live view and its stop button (docs/live-view.md).
+    #[command(flatten)]
+    pub web: crate::web::WebArgs,
 }
 
 impl RobotArgs {

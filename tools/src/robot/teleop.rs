@@ -100,15 +100,18 @@ pub enum Teleop {
     Keyboard(Keyboard),
     /// A file of timed keys.
     Script(Script),
+    /// None here: the page of `--web` is the only source (`crate::web::teleop`).
+    Web,
 }
 
 impl Teleop {
-    /// `keyboard` or `script:FILE`.
+    /// `keyboard`, `script:FILE` or `web`.
     pub fn open(spec: &str) -> Result<Teleop> {
         match spec.strip_prefix("script:") {
             Some(path) => Ok(Teleop::Script(Script::read(Path::new(path))?)),
             None if spec == "keyboard" => Ok(Teleop::Keyboard(Keyboard::open()?)),
-            None => bail!("--teleop `{spec}`: expected keyboard or script:FILE"),
+            None if spec == "web" => Ok(Teleop::Web),
+            None => bail!("--teleop `{spec}`: expected keyboard, script:FILE or web"),
         }
     }
 
@@ -117,6 +120,7 @@ impl Teleop {
         match self {
             Teleop::Keyboard(k) => k.poll(),
             Teleop::Script(s) => Ok(s.poll(seconds)),
+            Teleop::Web => Ok(Vec::new()),
         }
     }
 
@@ -124,7 +128,7 @@ impl Teleop {
     pub fn newline(&self) -> &'static str {
         match self {
             Teleop::Keyboard(_) => "\r\n",
-            Teleop::Script(_) => "\n",
+            Teleop::Script(_) | Teleop::Web => "\n",
         }
     }
 }

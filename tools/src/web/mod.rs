@@ -6,6 +6,7 @@
 //! - [`snapshot`] — what the loop shows, and the slot that keeps only the newest;
 //! - [`auth`] — the token and the checks every request and socket pass;
 //! - [`teleop`] — the page's keys, joystick and switches, and the deadman;
+//! - [`robot`] — the live view of `drive`, `record` and `capture` (frame copies, telemetry);
 //! - [`sim`] — the live view of a simulated run (real-time pacing, latency);
 //! - `encode` — one thread that turns the newest snapshot into the page's JSON and JPEG;
 //! - `server` — the page over HTTP (tiny_http), the data over a WebSocket (tungstenite) on a
@@ -13,6 +14,7 @@
 
 pub mod auth;
 mod encode;
+pub mod robot;
 mod server;
 pub mod sim;
 pub mod snapshot;
