@@ -218,7 +218,7 @@ impl Run<'_> {
             self.robot,
             &mut |v| {
                 progress(v.progress);
-                live.step(v, rendered.borrow_mut().take());
+                live.step(v, rendered.borrow_mut().take())
             },
             &mut on_frame,
         );

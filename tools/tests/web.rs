@@ -166,6 +166,11 @@ fn the_page_is_served_and_the_socket_streams_snapshots() {
     let (b, _) = next_snapshot(&mut ws);
     assert!(b["seq"].as_u64() > a["seq"].as_u64() && b["t_s"].as_f64() > a["t_s"].as_f64());
     assert!(t0.elapsed() < Duration::from_secs(3));
+    // The stop button ends a run that takes no teleop, long before its 30 s.
+    send(&mut ws, r#"{"key":"stop"}"#);
+    let text = sim.finish();
+    assert!(text.contains("stopped by the observer"), "{text}");
+    assert!(t0.elapsed() < Duration::from_secs(10));
 }
 
 #[test]

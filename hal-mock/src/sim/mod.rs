@@ -588,17 +588,26 @@ impl World {
         mut on_step: impl FnMut(f32),
         on_frame: &mut dyn FnMut(u32, &[u8]),
     ) -> Report {
-        self.run_observed(guide, robot, &mut |v| on_step(v.progress), on_frame)
+        self.run_observed(
+            guide,
+            robot,
+            &mut |v| {
+                on_step(v.progress);
+                true
+            },
+            on_frame,
+        )
     }
 
     /// [`World::run`] with the whole of every step shown to `observe` (after the physics of
     /// the step): what a live view or a pacing loop needs. Observing changes nothing in the
-    /// run.
+    /// run, except that `observe` returning `false` ends it there (a stop button), with a
+    /// stop `stopped by the observer` in the report.
     pub fn run_observed<S: Steer, const W: usize, const C: usize, const K: usize>(
         &mut self,
         guide: &mut Guide<S, W, C, K>,
         robot: &RobotConfig,
-        observe: &mut dyn FnMut(&StepView<'_>),
+        observe: &mut dyn FnMut(&StepView<'_>) -> bool,
         on_frame: &mut dyn FnMut(u32, &[u8]),
     ) -> Report {
         let (w, h) = self.config.image;
@@ -693,7 +702,7 @@ impl World {
             report.max_cte_m = report.max_cte_m.max(cte);
             report.path.push((x, y, cte));
             step += 1;
-            observe(&StepView {
+            let go_on = observe(&StepView {
                 now,
                 progress: step as f32 / steps as f32,
                 step: &r,
@@ -701,6 +710,14 @@ impl World {
                 pose: (x, y, self.pose.get().2),
                 cte_m: cte,
             });
+            if !go_on {
+                report.stops.push(format!(
+                    "{:.1} s: stopped by the observer",
+                    now.seconds_since(Instant(0))
+                ));
+                report.laps = (report.progress_m / len).max(0.0) as u32;
+                break;
+            }
             report.laps = (report.progress_m / len).max(0.0) as u32;
             let stopped_long = stopped_since.is_some_and(|t| now.seconds_since(t) > STOPPED_END_S);
             if report.laps >= self.config.laps || cte > self.config.max_cte || stopped_long {

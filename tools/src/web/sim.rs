@@ -12,7 +12,7 @@ use trajguide_core::Grid;
 use trajguide_core::guide::Steer;
 
 use super::{Input, Picture, Snapshot, Status, Teleop, Viewer};
-use crate::robot::teleop::Command;
+use crate::robot::teleop::{Command, Key};
 
 /// Stops kept for the page.
 const STOPS_SHOWN: usize = 20;
@@ -94,7 +94,13 @@ impl<'a> LiveSim<'a> {
     }
 
     /// After each step: `frame` holds the RGB frame the step rendered, if it rendered one.
-    pub fn step(&mut self, v: &StepView<'_>, frame: Option<Vec<u8>>) {
+    /// `false` when a page pressed stop in a run that takes no teleop (the run ends there;
+    /// with teleop, [`WebSteer`] takes the stop).
+    pub fn step(&mut self, v: &StepView<'_>, frame: Option<Vec<u8>>) -> bool {
+        let teleop = self.viewer.teleop();
+        if !teleop.enabled() && teleop.poll().contains(&Input::Key(Key::Stop)) {
+            return false;
+        }
         let t = v.now.seconds_since(trajguide_core::hal::Instant(0));
         let took_ms = self.step_start.elapsed().as_secs_f32() * 1e3;
         if let Some(tr) = v.step.transition
@@ -155,6 +161,7 @@ impl<'a> LiveSim<'a> {
             std::thread::sleep(due - now);
         }
         self.step_start = Instant::now();
+        true
     }
 }
 
