@@ -40,6 +40,18 @@ impl Steer for Baseline {
 
 pub use crate::nn::Network;
 
+/// A network's two outputs as a direction on the unit circle (it is trained on unit-length
+/// targets), or `None` when they have no direction (zero, or not finite).
+pub fn unit_direction([l, a]: [f32; 2]) -> Option<(f32, f32)> {
+    let sq = l * l + a * a;
+    if !(sq.is_finite() && sq > 1e-12) {
+        return None;
+    }
+    let approx = micromath::F32Ext::sqrt(sq);
+    let n = 0.5 * (approx + sq / approx);
+    Some((l / n, a / n))
+}
+
 /// A network steers with its output renormalised onto the unit circle; an empty grid (or an
 /// output without a direction) means the line is lost.
 impl Steer for Network<'_, '_> {
@@ -49,15 +61,7 @@ impl Steer for Network<'_, '_> {
         }
         let mut out = [0f32; 2];
         self.run(grid, &mut out).ok()?;
-        let [l, a] = out;
-        // The net is trained on unit-length targets; renormalise its output onto the circle.
-        let sq = l * l + a * a;
-        if !(sq.is_finite() && sq > 1e-12) {
-            return None;
-        }
-        let approx = micromath::F32Ext::sqrt(sq);
-        let n = 0.5 * (approx + sq / approx);
-        Some((l / n, a / n))
+        unit_direction(out)
     }
 
     fn reference(&self) -> Option<(f32, f32)> {

@@ -8,7 +8,7 @@
 //! - colour: `threshold train|score`;
 //! - data: `capture`, `record`, `preprocess`, `dataset synth|survey|dagger`;
 //! - learning: `train`, `model convert|inspect|infer|eval`;
-//! - driving: `drive`;
+//! - driving: `drive`, and `stream` (the guide for another program);
 //! - simulation: `sim`, `suite`, `transfer`.
 
 pub mod capture;
@@ -19,6 +19,7 @@ pub mod model;
 pub mod preprocess;
 pub mod record;
 pub mod sim;
+pub mod stream;
 pub mod suite;
 pub mod threshold;
 pub mod train;
@@ -63,6 +64,10 @@ pub enum Command {
     /// printed with its reason, and the end of the frames or any fault stops the motors
     /// before exit.
     Drive(drive::DriveOptions),
+    /// The robot's guide for another program: frames on stdin (a header line, then the
+    /// bytes), one JSON line per frame on stdout with the network's output, the direction, the
+    /// line rule's verdict, the safety state and the wheel command.
+    Stream(stream::Args),
     /// Runs the closed loop in the simulated world, headless, and reports how it drove.
     Sim(sim::Args),
     /// Closed-loop acceptance: each controller on many unseen generated tracks in each
@@ -110,6 +115,7 @@ pub fn run(command: &Command) -> Result<String> {
         Command::Train(o) => train::run(o),
         Command::Model(c) => model::run(c),
         Command::Drive(o) => drive::run(o),
+        Command::Stream(a) => stream::run(a),
         Command::Sim(o) => sim::run(o),
         Command::Suite(o) => suite::run(o),
         Command::Transfer(o) => transfer::run(o),
