@@ -14,6 +14,7 @@ use trajguide_core::tree::Follow;
 use trajguide_core::{Config, TreeSet};
 use trajguide_hal_mock::sim::{Expert, Report, World};
 
+use crate::animation::Animation;
 use crate::pipeline;
 use crate::web::Viewer;
 use crate::web::sim::{Latency, LiveSim, WebSteer};
@@ -78,12 +79,13 @@ impl Controller {
         progress: impl FnMut(f32),
         frames: Option<&std::path::Path>,
     ) -> Result<Report> {
-        self.drive_live(world, pipeline, robot, progress, frames, None)
+        self.drive_live(world, pipeline, robot, progress, frames, Watch::default())
             .map(|(report, _)| report)
     }
 
-    /// [`Controller::drive`], shown on `live` when given: the run is then paced to real
-    /// time (its results are the same) and the step times are returned too.
+    /// [`Controller::drive`], watched: shown on a live view (the run is then paced to real
+    /// time; its results are the same, and the step times are returned too) and recorded
+    /// into an animation.
     pub fn drive_live(
         &self,
         world: &mut World,
@@ -91,7 +93,7 @@ impl Controller {
         robot: &RobotConfig,
         progress: impl FnMut(f32),
         frames: Option<&std::path::Path>,
-        live: Option<&Viewer>,
+        watch: Watch<'_>,
     ) -> Result<(Report, Latency)> {
         let (config, trees) = pipeline;
         if trees.trees().is_empty() {
@@ -102,7 +104,7 @@ impl Controller {
             trees,
             robot,
             frames,
-            live,
+            watch,
         };
         Ok(match self {
             Controller::Baseline => run.drive(world, Baseline::default(), progress),
@@ -117,6 +119,15 @@ impl Controller {
     }
 }
 
+/// Who watches a simulated run besides its report.
+#[derive(Clone, Copy, Default)]
+pub struct Watch<'a> {
+    /// The live view.
+    pub live: Option<&'a Viewer>,
+    /// An animation being recorded.
+    pub animation: Option<&'a RefCell<Animation>>,
+}
+
 /// Drives `world` once steered from the page of `viewer` (`sim --controller teleop`, see
 /// [`WebSteer`]).
 pub fn drive_teleop(
@@ -125,6 +136,7 @@ pub fn drive_teleop(
     robot: &RobotConfig,
     progress: impl FnMut(f32),
     viewer: &Viewer,
+    animation: Option<&RefCell<Animation>>,
 ) -> Result<(Report, Latency)> {
     let (config, trees) = pipeline;
     if trees.trees().is_empty() {
@@ -135,7 +147,10 @@ pub fn drive_teleop(
         trees,
         robot,
         frames: None,
-        live: Some(viewer),
+        watch: Watch {
+            live: Some(viewer),
+            animation,
+        },
     };
     Ok(run.drive(world, WebSteer::new(viewer.teleop()), progress))
 }
@@ -162,7 +177,7 @@ struct Run<'a> {
     trees: &'a TreeSet,
     robot: &'a RobotConfig,
     frames: Option<&'a std::path::Path>,
-    live: Option<&'a Viewer>,
+    watch: Watch<'a>,
 }
 
 impl Run<'_> {
@@ -200,28 +215,40 @@ impl Run<'_> {
                     crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}_grid.png")));
             }
         };
-        let Some(viewer) = self.live else {
+        if self.watch.live.is_none() && self.watch.animation.is_none() {
             return (
                 world.run(&mut guide, self.robot, progress, &mut save),
                 Latency::default(),
             );
-        };
-        // The frame a step rendered, kept for the page.
-        let rendered: RefCell<Option<Vec<u8>>> = RefCell::new(None);
+        }
+        // The frame a step rendered (its number and RGB bytes), kept for the watchers.
+        let rendered: RefCell<Option<(u32, Vec<u8>)>> = RefCell::new(None);
         let mut on_frame = |n: u32, rgb: &[u8]| {
             save(n, rgb);
-            *rendered.borrow_mut() = Some(rgb.to_vec());
+            *rendered.borrow_mut() = Some((n, rgb.to_vec()));
         };
-        let mut live = LiveSim::new(viewer, *self.robot, (w, h));
+        let mut live = self
+            .watch
+            .live
+            .map(|v| LiveSim::new(v, *self.robot, (w, h)));
+        let mut driven = 0;
         let report = world.run_observed(
             &mut guide,
             self.robot,
             &mut |v| {
                 progress(v.progress);
-                live.step(v, rendered.borrow_mut().take())
+                driven += 1;
+                let frame = rendered.borrow_mut().take();
+                if let (Some(a), Some((n, rgb))) = (self.watch.animation, &frame) {
+                    a.borrow_mut().frame(*n, rgb, (w, h), driven);
+                }
+                match &mut live {
+                    Some(l) => l.step(v, frame.map(|(_, rgb)| rgb)),
+                    None => true,
+                }
             },
             &mut on_frame,
         );
-        (report, live.latency)
+        (report, live.map(|l| l.latency).unwrap_or_default())
     }
 }

@@ -8,6 +8,7 @@
 //! - [`world`] — simulated worlds: tracks by name, test conditions, speeds, tape colours,
 //!   light, and the world options (`--gaps`, `--camera-height`, ...).
 //! - [`controller`] — what steers a simulated run (baseline, expert, model) and one drive.
+//! - [`animation`] — the animated GIF of a simulated run (camera, grid, top view).
 //! - [`simulate`] — one closed-loop run with its report and picture (`sim`, `demo`).
 //! - [`suite`] — many runs on all cores, grouped into the acceptance table.
 //! - [`synth`] — generated demonstrations and survey images.
@@ -34,6 +35,7 @@
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod animation;
 pub mod assets;
 pub mod atomic;
 pub mod bounds;

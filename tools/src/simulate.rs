@@ -1,6 +1,7 @@
 //! One closed-loop run in the simulated world, headless: the work of `trajguide sim` and
 //! `trajguide demo`, with its report (JSON) and top-view picture.
 
+use std::cell::RefCell;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -8,8 +9,9 @@ use anyhow::{Result, bail};
 use image::{Rgb, RgbImage};
 use trajguide_hal_mock::sim::{Report, SimConfig, World};
 
+use crate::animation::Animation;
 use crate::bounds;
-use crate::controller::Controller;
+use crate::controller::{Controller, Watch};
 use crate::pipeline::{self, PreprocessArgs};
 use crate::web::sim::Latency;
 use crate::web::{View, Viewer};
@@ -69,6 +71,10 @@ pub struct SimOptions {
     /// Save every sixth camera frame of the first minute, with its grid, into this directory.
     #[arg(long)]
     pub frames: Option<PathBuf>,
+    /// Write an animation of the run (GIF): the camera view with the line mask, the grid and
+    /// the top view, side by side, at 5x speed.
+    #[arg(long)]
+    pub animation: Option<PathBuf>,
     /// The robot's preprocessing (must match the model's).
     #[command(flatten)]
     pub preprocess: PreprocessArgs,
@@ -100,6 +106,7 @@ impl Default for SimOptions {
             report: None,
             plot: None,
             frames: None,
+            animation: None,
             preprocess: PreprocessArgs::default(),
             config: None,
             web: crate::web::WebArgs::default(),
@@ -144,7 +151,7 @@ pub fn run(o: &SimOptions) -> Result<String> {
         crate::output::stderr(&format!("{note}\n"));
     }
     let mut world = World::new(track(&o.track)?, sim);
-    for out in o.report.iter().chain(&o.plot) {
+    for out in o.report.iter().chain(&o.plot).chain(&o.animation) {
         crate::paths::output(out)?;
     }
     if let Some(dir) = &o.frames {
@@ -166,6 +173,10 @@ pub fn run(o: &SimOptions) -> Result<String> {
         }
         None => None,
     };
+    let animation = o
+        .animation
+        .as_ref()
+        .map(|_| RefCell::new(Animation::new(config, trees.trees()[0].clone(), o.fps)));
     let bar = crate::progress::bar(1000, "sim");
     let progress = |f: f32| bar.set_position((f * 1000.0) as u64);
     let (report, latency) = match (&controller, &viewer) {
@@ -175,11 +186,19 @@ pub fn run(o: &SimOptions) -> Result<String> {
             &robot,
             progress,
             o.frames.as_deref(),
-            v.as_ref(),
+            Watch {
+                live: v.as_ref(),
+                animation: animation.as_ref(),
+            },
         )?,
-        (None, Some(v)) => {
-            crate::controller::drive_teleop(&mut world, (&config, &trees), &robot, progress, v)?
-        }
+        (None, Some(v)) => crate::controller::drive_teleop(
+            &mut world,
+            (&config, &trees),
+            &robot,
+            progress,
+            v,
+            animation.as_ref(),
+        )?,
         (None, None) => bail!("--controller teleop needs --web"),
     };
     bar.finish_and_clear();
@@ -187,8 +206,13 @@ pub fn run(o: &SimOptions) -> Result<String> {
     if let Some(p) = &o.report {
         crate::atomic::write(p, report_json(&report, o, &world).as_bytes())?;
     }
+    if let (Some(p), Some(a)) = (&o.animation, &animation) {
+        a.borrow().write(p, &world, |w, n| {
+            plot(w, &report.path[..n.min(report.path.len())])
+        })?;
+    }
     if let Some(p) = &o.plot {
-        let mut img = plot(&world, &report);
+        let mut img = plot(&world, &report.path);
         let lines = [
             format!(
                 "{} on {}: {}",
@@ -279,9 +303,9 @@ pub fn report_json(r: &Report, o: &SimOptions, world: &World) -> String {
     .to_string()
 }
 
-/// Top view: the track in grey, the driven path coloured from green (on the line) to red
-/// (10 cm or more off).
-fn plot(world: &World, r: &Report) -> RgbImage {
+/// Top view: the track in grey, the driven `path` coloured from green (on the line) to red
+/// (10 cm or more off), the robot where it ends as a blue dot.
+fn plot(world: &World, path: &[(f32, f32, f32)]) -> RgbImage {
     let (x0, y0, x1, y1) = world.track.bounds();
     let scale = 150.0;
     let (w, h) = (
@@ -312,7 +336,7 @@ fn plot(world: &World, r: &Report) -> RgbImage {
     for &(x, y) in world.track.points() {
         dot(x, y, Rgb([190, 190, 190]), 3);
     }
-    for &(x, y, e) in &r.path {
+    for &(x, y, e) in path {
         let t = (e / 0.1).min(1.0);
         dot(
             x,
@@ -320,6 +344,9 @@ fn plot(world: &World, r: &Report) -> RgbImage {
             Rgb([(255.0 * t) as u8, (180.0 * (1.0 - t)) as u8, 40]),
             1,
         );
+    }
+    if let Some(&(x, y, _)) = path.last() {
+        dot(x, y, Rgb([30, 90, 230]), 6);
     }
     img
 }

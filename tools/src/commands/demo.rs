@@ -1,5 +1,6 @@
 //! `trajguide demo`: the main job on built-in defaults. The shipped int8 MLP drives the
-//! simulator on a track it was not trained on, in low light with objects across the tape.
+//! simulator on a track it was not trained on, in low light with objects across the tape;
+//! the report, a top view of the lap and an animation of it are written.
 
 use std::path::PathBuf;
 
@@ -18,7 +19,7 @@ pub struct Args {
     /// Controller: mlp, mlp-f32, cnn, cnn-f32 (shipped), baseline, expert or a .tgm file.
     #[arg(long, default_value = "mlp")]
     pub controller: String,
-    /// Output directory (report.json and run.png).
+    /// Output directory (report.json, run.png and run.gif).
     #[arg(long, default_value = "trajguide-demo")]
     pub output: PathBuf,
 }
@@ -31,6 +32,7 @@ pub fn run(a: &Args) -> Result<String> {
     crate::paths::create_output_dir(&a.output)?;
     let c = world::condition("low+occlusion")?;
     let (report, plot) = (a.output.join("report.json"), a.output.join("run.png"));
+    let animation = a.output.join("run.gif");
     let text = simulate::run(&SimOptions {
         track: a.track.clone(),
         controller: a.controller.clone(),
@@ -39,13 +41,15 @@ pub fn run(a: &Args) -> Result<String> {
         occlusion: c.occlusion,
         report: Some(report.clone()),
         plot: Some(plot.clone()),
+        animation: Some(animation.clone()),
         ..SimOptions::default()
     })?;
     Ok(format!(
-        "demo: low light, {} objects across the tape, {}\n{text}wrote {} and {}\n",
+        "demo: low light, {} objects across the tape, {}\n{text}wrote {}, {} and {}\n",
         c.occlusion,
         a.track,
         plot.display(),
+        animation.display(),
         report.display()
     ))
 }
