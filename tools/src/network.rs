@@ -5,6 +5,9 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
+use trajguide_core::control::baseline::Baseline;
+use trajguide_core::guide::{LABEL_SPEEDS, Steer, unit_direction};
+use trajguide_core::hal::Instant;
 use trajguide_core::nn::format::PreprocessSettings;
 use trajguide_core::nn::{LayerKind, Model, Network, ScratchLen, int8, naive};
 use trajguide_core::preprocess::Grid;
@@ -136,4 +139,67 @@ pub fn predict(model: &Model<'_>, rows: &data::Rows) -> Result<Vec<[f32; 2]>> {
         out.push(y);
     }
     Ok(out)
+}
+
+/// What steers on the robot (the baseline, or a network as the core steers with it),
+/// remembering the grid it read and the network's raw outputs, for logs (`drive --log`,
+/// `stream`).
+pub struct Steering<'m, 's> {
+    net: Option<Network<'m, 's>>,
+    baseline: Baseline,
+    /// The network's outputs for the last grid it ran on.
+    raw: Option<[f32; 2]>,
+    /// The last grid steered on (the line rule's output: what the network reads).
+    grid: Option<Grid>,
+}
+
+impl<'m, 's> Steering<'m, 's> {
+    /// A network steers.
+    pub fn network(net: Network<'m, 's>) -> Self {
+        Steering {
+            net: Some(net),
+            ..Steering::baseline()
+        }
+    }
+
+    /// The PID baseline steers.
+    pub fn baseline() -> Self {
+        Steering {
+            net: None,
+            baseline: Baseline::default(),
+            raw: None,
+            grid: None,
+        }
+    }
+
+    /// The network's outputs for the last grid it ran on, once.
+    pub fn take_raw(&mut self) -> Option<[f32; 2]> {
+        self.raw.take()
+    }
+
+    /// The last grid steered on (after the line rule), once.
+    pub fn take_grid(&mut self) -> Option<Grid> {
+        self.grid.take()
+    }
+}
+
+impl Steer for Steering<'_, '_> {
+    fn steer(&mut self, grid: &Grid, now: Instant) -> Option<(f32, f32)> {
+        self.grid = Some(*grid);
+        let Some(net) = &mut self.net else {
+            return self.baseline.steer(grid, now);
+        };
+        // As the core's network steering: an empty grid means the line is lost.
+        if grid.count_ones() == 0 {
+            return None;
+        }
+        let mut out = [0f32; 2];
+        net.run(grid, &mut out).ok()?;
+        self.raw = Some(out);
+        unit_direction(out)
+    }
+
+    fn reference(&self) -> Option<(f32, f32)> {
+        self.net.as_ref().map(|_| LABEL_SPEEDS)
+    }
 }

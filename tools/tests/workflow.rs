@@ -168,3 +168,78 @@ fn single_frame_preprocess_is_quiet_unless_shown() {
     ));
     assert_eq!(grid_rows(&shown), 32, "{shown}");
 }
+
+/// `drive --log` records each frame's number and the network's raw outputs: the same as
+/// `stream` gives for the same frames.
+#[test]
+fn drive_log_has_the_networks_raw_outputs_as_stream_gives_them() {
+    let d = scratch("wf-drive-log");
+    let (left, _) = common::curve_frames(&d, 5);
+    let log = d.join("run.jsonl");
+    let tree = common::tree();
+    ok(&trajguide(
+        &[
+            "drive",
+            "--camera",
+            left.to_str().unwrap(),
+            "--motor",
+            "none",
+            "--model",
+            "mlp",
+            "--tree",
+            &tree,
+            "--fps",
+            "5",
+            "--dry-run",
+            "--log",
+            log.to_str().unwrap(),
+        ],
+        &d,
+    ));
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let mut files: Vec<_> = std::fs::read_dir(&left)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let mut input = Vec::new();
+    for f in &files {
+        let bytes = std::fs::read(f).unwrap();
+        input.extend(format!("png {}\n", bytes.len()).as_bytes());
+        input.extend(bytes);
+    }
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_trajguide"))
+        .args(["stream", "--model", "mlp", "--tree", &tree, "--fps", "5"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::io::Write::write_all(&mut child.stdin.take().unwrap(), &input).unwrap();
+    let streamed = child.wait_with_output().unwrap();
+    assert!(streamed.status.success());
+    let streamed: Vec<serde_json::Value> = String::from_utf8_lossy(&streamed.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(streamed.len(), files.len());
+    let framed: Vec<&serde_json::Value> = rows.iter().filter(|r| !r["frame"].is_null()).collect();
+    assert_eq!(framed.len(), files.len(), "every frame numbered once");
+    let mut compared = 0;
+    for (k, r) in framed.iter().enumerate() {
+        assert_eq!(r["frame"], k + 1);
+        let s = &streamed[k];
+        assert_eq!(r["raw"].is_null(), s["raw"].is_null(), "{r}\n{s}");
+        if let (Some(a), Some(b)) = (r["raw"].as_array(), s["raw"].as_array()) {
+            for i in 0..2 {
+                let (a, b) = (a[i].as_f64().unwrap(), b[i].as_f64().unwrap());
+                assert!((a - b).abs() < 1e-6, "{r}\n{s}");
+            }
+            compared += 1;
+        }
+    }
+    assert!(compared >= 3, "only {compared} frames steered");
+}

@@ -26,7 +26,6 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use trajguide_core::control::RobotConfig;
-use trajguide_core::control::baseline::Baseline;
 use trajguide_core::control::safety::{Reason, State};
 use trajguide_core::guide::{Guide, Steer};
 use trajguide_core::hal::{Camera as _, Instant, WheelSpeeds};
@@ -36,6 +35,7 @@ use trajguide_hal_linux::camera::Source;
 
 use crate::assets;
 use crate::controller::{self, Controller};
+use crate::network::Steering;
 use crate::robot::interrupt::{INTERRUPTED, Interrupt};
 use crate::robot::motor::{self, Motor};
 use crate::robot::{RobotArgs, settings};
@@ -123,11 +123,11 @@ pub fn run(o: &DriveOptions) -> Result<String> {
     };
     match controller {
         Controller::Baseline | Controller::Expert => {
-            run.drive(Baseline::default(), (&config, &trees))
+            run.drive(Steering::baseline(), (&config, &trees))
         }
-        Controller::Model(bytes) => {
-            controller::with_network(&bytes, &config, |net| run.drive(net, (&config, &trees)))?
-        }
+        Controller::Model(bytes) => controller::with_network(&bytes, &config, |net| {
+            run.drive(Steering::network(net), (&config, &trees))
+        })?,
     }
 }
 
@@ -168,9 +168,9 @@ struct Stats {
 }
 
 impl Run<'_> {
-    fn drive<S: Steer>(&mut self, steer: S, pipeline: (&Config, &TreeSet)) -> Result<String> {
+    fn drive(&mut self, steer: Steering<'_, '_>, pipeline: (&Config, &TreeSet)) -> Result<String> {
         let (config, trees) = pipeline;
-        let mut guide: Box<Guide<S, 640, 1, 5>> = Box::new(
+        let mut guide: Box<Guide<Steering<'_, '_>, 640, 1, 5>> = Box::new(
             Guide::new(*config, trees.clone(), Follow::Index(0), steer, self.robot)
                 .with_drive_watchdog(self.motor.watchdog_s()),
         );
@@ -254,12 +254,14 @@ impl Run<'_> {
     }
 
     /// Steps until the run ends.
-    fn cycles<S: Steer>(
+    fn cycles(
         &mut self,
-        guide: &mut Guide<S, 640, 1, 5>,
+        guide: &mut Guide<Steering<'_, '_>, 640, 1, 5>,
         stats: &mut Stats,
     ) -> Result<End> {
         let mut estop = NoEStop;
+        // Frames the guide has taken, numbered from 1 in the log.
+        let mut frames = 0u64;
         loop {
             if self.interrupt.raised() {
                 return Ok(End::Done(INTERRUPTED.into()));
@@ -306,7 +308,9 @@ impl Run<'_> {
                 self.last_state_line = Some(text);
             }
             self.print(&lines)?;
-            self.log_cycle(now, &r, latency_ms)?;
+            let raw = guide.steering().take_raw();
+            frames += u64::from(r.new_frame);
+            self.log_cycle(now, &r, latency_ms, raw, frames)?;
             if r.new_frame {
                 self.publish(now, &r, picture, stats);
             }
@@ -445,6 +449,8 @@ impl Run<'_> {
         now: Instant,
         r: &trajguide_core::guide::StepReport,
         latency_ms: Option<f32>,
+        raw: Option<[f32; 2]>,
+        frames: u64,
     ) -> Result<()> {
         let Some(log) = &mut self.log else {
             return Ok(());
@@ -460,7 +466,10 @@ impl Run<'_> {
             "rpm_right": r.command.right_rpm,
             "latency_ms": latency_ms,
             "new_frame": r.new_frame,
+            "frame": r.new_frame.then_some(frames),
             "sight": r.sight.map(|s| s.to_string()),
+            "raw": raw,
+            "direction": r.direction.map(|(l, a)| [l, a]),
         });
         if let Some(fields) = line.as_object_mut() {
             fields.extend(motor::log_fields(t));

@@ -10,14 +10,14 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use trajguide_core::PixelFormat;
-use trajguide_core::control::baseline::Baseline;
-use trajguide_core::guide::{Guide, LABEL_SPEEDS, Network, Steer, unit_direction};
+use trajguide_core::guide::Guide;
 use trajguide_core::hal::{Camera, Captured, Drive, ErrorKind, Instant, WheelSpeeds};
 use trajguide_core::preprocess::Grid;
 use trajguide_core::tree::Follow;
 use trajguide_hal_linux::files::{self, OwnedFrame};
 
 use crate::controller::{self, Controller};
+use crate::network::Steering;
 use crate::pipeline::{MAX_WIDTH, PreprocessArgs};
 use crate::{assets, bounds, output};
 
@@ -82,8 +82,8 @@ pub fn run(a: &Args) -> Result<String> {
             let now = Instant((n as f64 * 1e6 / f64::from(a.fps)) as u64);
             camera.next = Some(frame);
             let r = guide.step(now, &mut camera, &mut wheels, &mut Released);
-            let raw = guide.steering().raw.take();
-            let grid = guide.steering().grid.take();
+            let raw = guide.steering().take_raw();
+            let grid = guide.steering().take_grid();
             let line = serde_json::json!({
                 "frame": n,
                 "t": now.seconds_since(Instant(0)),
@@ -110,55 +110,6 @@ pub fn run(a: &Args) -> Result<String> {
     };
     output::stderr(&format!("stream: {frames} frames\n"));
     Ok(String::new())
-}
-
-/// What steers, recording the network's raw outputs for the frame's JSON line.
-struct Steering<'m, 's> {
-    net: Option<Network<'m, 's>>,
-    baseline: Baseline,
-    /// The network's outputs for the last grid it ran on.
-    raw: Option<[f32; 2]>,
-    /// The last grid steered on (the line rule's output: what the network reads).
-    grid: Option<Grid>,
-}
-
-impl<'m, 's> Steering<'m, 's> {
-    fn network(net: Network<'m, 's>) -> Self {
-        Steering {
-            net: Some(net),
-            ..Steering::baseline()
-        }
-    }
-
-    fn baseline() -> Self {
-        Steering {
-            net: None,
-            baseline: Baseline::default(),
-            raw: None,
-            grid: None,
-        }
-    }
-}
-
-impl Steer for Steering<'_, '_> {
-    fn steer(&mut self, grid: &Grid, now: Instant) -> Option<(f32, f32)> {
-        self.grid = Some(*grid);
-        let Some(net) = &mut self.net else {
-            return self.baseline.steer(grid, now);
-        };
-        // As the core's network steering: an empty grid means the line is lost.
-        if grid.count_ones() == 0 {
-            return None;
-        }
-        let mut out = [0f32; 2];
-        net.run(grid, &mut out).ok()?;
-        self.raw = Some(out);
-        unit_direction(out)
-    }
-
-    fn reference(&self) -> Option<(f32, f32)> {
-        self.net.as_ref().map(|_| LABEL_SPEEDS)
-    }
 }
 
 /// A grid as text, row-major from the top-left cell, `1` = line.
