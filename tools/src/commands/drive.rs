@@ -18,7 +18,6 @@
 //! come back: it reopens it with backoff, sets the controller up again, and the guide resumes
 //! when it sees the line. Every other controller error ends the run.
 
-use std::convert::Infallible;
 use std::fmt::Write as _;
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
@@ -38,7 +37,7 @@ use crate::controller::{self, Controller};
 use crate::network::Steering;
 use crate::robot::interrupt::{INTERRUPTED, Interrupt};
 use crate::robot::motor::{self, Motor};
-use crate::robot::{RobotArgs, settings};
+use crate::robot::{NoEStop, RobotArgs, settings};
 use crate::web::{self, Viewer};
 
 /// Longest sleep between two steps: the safety checks (stale frames) run at least this often.
@@ -584,21 +583,4 @@ fn body_speeds(c: WheelSpeeds, robot: &RobotConfig) -> (f32, f32) {
     let to_mps = std::f32::consts::PI * robot.wheel_diameter / 60.0;
     let (l, r) = (c.left_rpm * to_mps, c.right_rpm * to_mps);
     ((l + r) / 2.0, (r - l) / robot.track_width)
-}
-
-/// No e-stop input wired: never pressed.
-struct NoEStop;
-
-impl embedded_hal::digital::ErrorType for NoEStop {
-    type Error = Infallible;
-}
-
-impl embedded_hal::digital::InputPin for NoEStop {
-    fn is_high(&mut self) -> Result<bool, Infallible> {
-        Ok(false)
-    }
-
-    fn is_low(&mut self) -> Result<bool, Infallible> {
-        Ok(true)
-    }
 }

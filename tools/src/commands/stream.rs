@@ -18,6 +18,7 @@ use trajguide_hal_linux::files::{self, OwnedFrame};
 
 use crate::controller::{self, Controller};
 use crate::network::Steering;
+use crate::robot::NoEStop;
 use crate::pipeline::{MAX_WIDTH, PreprocessArgs};
 use crate::{assets, bounds, output};
 
@@ -81,7 +82,7 @@ pub fn run(a: &Args) -> Result<String> {
         while let Some(frame) = read_frame(&mut input, n)? {
             let now = Instant((n as f64 * 1e6 / f64::from(a.fps)) as u64);
             camera.next = Some(frame);
-            let r = guide.step(now, &mut camera, &mut wheels, &mut Released);
+            let r = guide.step(now, &mut camera, &mut wheels, &mut NoEStop);
             let raw = guide.steering().take_raw();
             let grid = guide.steering().take_grid();
             let line = serde_json::json!({
@@ -158,23 +159,6 @@ impl Drive for LastCommand {
     fn stop(&mut self, _now: Instant) -> Result<(), ErrorKind> {
         self.0 = WheelSpeeds::ZERO;
         Ok(())
-    }
-}
-
-/// No e-stop input.
-struct Released;
-
-impl embedded_hal::digital::ErrorType for Released {
-    type Error = core::convert::Infallible;
-}
-
-impl embedded_hal::digital::InputPin for Released {
-    fn is_high(&mut self) -> Result<bool, Self::Error> {
-        Ok(false)
-    }
-
-    fn is_low(&mut self) -> Result<bool, Self::Error> {
-        Ok(true)
     }
 }
 

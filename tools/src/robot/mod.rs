@@ -92,3 +92,20 @@ impl RobotArgs {
         (delivered >= n).then(|| format!("--frames {n} reached"))
     }
 }
+
+/// No e-stop input wired: never pressed (`drive` without one, `stream`).
+pub struct NoEStop;
+
+impl embedded_hal::digital::ErrorType for NoEStop {
+    type Error = std::convert::Infallible;
+}
+
+impl embedded_hal::digital::InputPin for NoEStop {
+    fn is_high(&mut self) -> Result<bool, Self::Error> {
+        Ok(false)
+    }
+
+    fn is_low(&mut self) -> Result<bool, Self::Error> {
+        Ok(true)
+    }
+}
