@@ -18,8 +18,8 @@ use trajguide_hal_linux::files::{self, OwnedFrame};
 
 use crate::controller::{self, Controller};
 use crate::network::Steering;
-use crate::robot::NoEStop;
 use crate::pipeline::{MAX_WIDTH, PreprocessArgs};
+use crate::robot::NoEStop;
 use crate::{assets, bounds, output};
 
 /// Largest encoded (PNG or JPEG) frame accepted, bytes.
