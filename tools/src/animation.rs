@@ -41,9 +41,14 @@ impl Animation {
         }
     }
 
+    /// Whether camera frame number `n` goes into the animation.
+    pub fn wants(&self, n: u32) -> bool {
+        n.is_multiple_of(EVERY)
+    }
+
     /// Camera frame number `n` (RGB, `w` x `h`), rendered when `driven` path points were done.
     pub fn frame(&mut self, n: u32, rgb: &[u8], (w, h): (usize, usize), driven: usize) {
-        if !n.is_multiple_of(EVERY) {
+        if !self.wants(n) {
             return;
         }
         let Some(cam) = RgbImage::from_raw(w as u32, h as u32, rgb.to_vec()) else {

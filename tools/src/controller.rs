@@ -221,11 +221,14 @@ impl Run<'_> {
                 Latency::default(),
             );
         }
-        // The frame a step rendered (its number and RGB bytes), kept for the watchers.
-        let rendered: RefCell<Option<(u32, Vec<u8>)>> = RefCell::new(None);
+        // The frame a step rendered: its number, and its RGB bytes when a watcher takes it.
+        let rendered: RefCell<Option<(u32, Option<Vec<u8>>)>> = RefCell::new(None);
+        let live_view = self.watch.live;
         let mut on_frame = |n: u32, rgb: &[u8]| {
             save(n, rgb);
-            *rendered.borrow_mut() = Some((n, rgb.to_vec()));
+            let wanted = live_view.is_some_and(|v| v.wants_frame())
+                || self.watch.animation.is_some_and(|a| a.borrow().wants(n));
+            *rendered.borrow_mut() = Some((n, wanted.then(|| rgb.to_vec())));
         };
         let mut live = self
             .watch
@@ -239,11 +242,18 @@ impl Run<'_> {
                 progress(v.progress);
                 driven += 1;
                 let frame = rendered.borrow_mut().take();
-                if let (Some(a), Some((n, rgb))) = (self.watch.animation, &frame) {
+                if let (Some(a), Some((n, Some(rgb)))) = (self.watch.animation, &frame) {
                     a.borrow_mut().frame(*n, rgb, (w, h), driven);
                 }
+                let (shown, frame) = match frame {
+                    Some((_, rgb)) => (
+                        true,
+                        rgb.filter(|_| live_view.is_some_and(|v| v.wants_frame())),
+                    ),
+                    None => (false, None),
+                };
                 match &mut live {
-                    Some(l) => l.step(v, frame.map(|(_, rgb)| rgb)),
+                    Some(l) => l.step(v, shown, frame),
                     None => true,
                 }
             },

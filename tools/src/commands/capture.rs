@@ -89,7 +89,7 @@ pub fn run(o: &CaptureOptions) -> Result<String> {
         match camera.poll_frame(now) {
             Ok(c) => {
                 rate.frame(c.timestamp);
-                if let Some(v) = &web {
+                if let Some(v) = web.as_ref().filter(|v| v.wants_frame()) {
                     let picture =
                         web::robot::watched(Some(v)).then(|| web::robot::picture(&c.frame));
                     let status = web::Status {

@@ -310,7 +310,7 @@ impl Run<'_> {
             let raw = guide.steering().take_raw();
             frames += u64::from(r.new_frame);
             self.log_cycle(now, &r, latency_ms, raw, frames)?;
-            if r.new_frame {
+            if let Some(picture) = picture.filter(|_| r.new_frame) {
                 self.publish(now, &r, picture, stats);
             }
             self.status_line(done, &r.state, r.command, stats);
@@ -515,7 +515,7 @@ impl Run<'_> {
         &self,
         now: Instant,
         r: &trajguide_core::guide::StepReport,
-        picture: Option<web::Picture>,
+        picture: web::Picture,
         stats: &Stats,
     ) {
         let Some(v) = &self.web else {
@@ -538,7 +538,10 @@ impl Run<'_> {
             ..web::Status::default()
         };
         web::robot::telemetry(&mut status, self.motor.telemetry());
-        v.publish(web::Snapshot { picture, status });
+        v.publish(web::Snapshot {
+            picture: Some(picture),
+            status,
+        });
     }
 
     fn status_clear(&self) {

@@ -278,7 +278,7 @@ impl Recorder<'_> {
                         let (l, a) = command.unit();
                         self.writer.push(grid, l, a, t)?;
                     }
-                    if let Some(v) = &self.web {
+                    if let Some(v) = self.web.as_ref().filter(|_| picture.is_some()) {
                         let wheels = wheel_targets(command.linear, command.angular, &self.robot);
                         let (lin, ang) = web::sim::twist(wheels, &self.robot);
                         let mut status = web::Status {

@@ -1,8 +1,10 @@
 //! The encoder thread: the newest snapshot, when a page is open, to the JSON and JPEG the
-//! pages are sent. It runs at most once per snapshot, so no faster than the camera.
+//! pages are sent. It runs at most once per snapshot (no faster than the camera) and at most
+//! [`MAX_VIEW_FPS`] times a second: on a 2-core robot at 30 fps, encoding every frame took
+//! CPU time the loop needed.
 
 use std::sync::atomic::Ordering;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use image::codecs::jpeg::JpegEncoder;
 use trajguide_core::{Frame, Preprocessor};
@@ -23,6 +25,9 @@ pub struct Encoded {
     pub jpeg: Option<Bytes>,
 }
 
+/// The most snapshots encoded per second.
+pub const MAX_VIEW_FPS: f32 = 10.0;
+
 pub(super) fn run(shared: &Shared) {
     let mut pre: Box<Preprocessor<640, 1, 5>> = Box::default();
     let mut seen = 0;
@@ -37,10 +42,16 @@ pub(super) fn run(shared: &Shared) {
         if shared.viewers.load(Ordering::Relaxed) == 0 {
             continue;
         }
+        shared.ready.store(false, Ordering::Relaxed);
+        let started = Instant::now();
         let viewers = shared.viewers.load(Ordering::Relaxed);
         shared
             .encoded
             .publish(encode(&snap, &shared.view, &mut pre, n, viewers));
+        // The snapshots that come meanwhile are skipped: the next encoded is the newest then.
+        let next = Duration::from_secs_f32(1.0 / MAX_VIEW_FPS);
+        std::thread::sleep(next.saturating_sub(started.elapsed()));
+        shared.ready.store(true, Ordering::Relaxed);
     }
 }
 

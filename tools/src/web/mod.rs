@@ -104,6 +104,12 @@ impl Viewer {
         self.server.shared.snapshots.publish(snap);
     }
 
+    /// Whether a snapshot published now would be shown: a page is open and the encoder is
+    /// free. The loop copies a frame only then (at most 10 a second, not one per frame).
+    pub fn wants_frame(&self) -> bool {
+        self.viewers() > 0 && self.server.shared.ready.load(Ordering::Relaxed)
+    }
+
     /// Pages open now.
     pub fn viewers(&self) -> usize {
         self.server.shared.viewers.load(Ordering::Relaxed)

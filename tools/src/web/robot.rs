@@ -40,9 +40,10 @@ pub fn picture(frame: &Frame<'_>) -> Picture {
     }
 }
 
-/// Whether a page is open to look at a frame (copying it costs the loop otherwise nothing).
+/// Whether to copy a frame for the page and publish it ([`Viewer::wants_frame`]): otherwise
+/// the live view costs the loop nothing.
 pub fn watched(viewer: Option<&Viewer>) -> bool {
-    viewer.is_some_and(|v| v.viewers() > 0)
+    viewer.is_some_and(|v| v.wants_frame())
 }
 
 /// The controller's measured speeds, battery voltage and fault flags into `status`.

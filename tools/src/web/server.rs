@@ -29,6 +29,8 @@ pub(super) struct Shared {
     pub snapshots: Slot<Snapshot>,
     pub encoded: Slot<Encoded>,
     pub viewers: AtomicUsize,
+    /// The encoder will take the next snapshot (it is not busy, nor pausing between two).
+    pub ready: AtomicBool,
     pub stop: AtomicBool,
     pub access: Access,
     pub view: View,
@@ -57,6 +59,7 @@ impl Server {
             snapshots: Slot::default(),
             encoded: Slot::default(),
             viewers: AtomicUsize::new(0),
+            ready: AtomicBool::new(true),
             stop: AtomicBool::new(false),
             access,
             teleop: Teleop::new(view.teleop),

@@ -93,10 +93,11 @@ impl<'a> LiveSim<'a> {
         }
     }
 
-    /// After each step: `frame` holds the RGB frame the step rendered, if it rendered one.
+    /// After each step: `rendered` whether the step rendered a frame, `frame` the frame when
+    /// it was copied for the page ([`Viewer::wants_frame`]).
     /// `false` when a page pressed stop in a run that takes no teleop (the run ends there;
     /// with teleop, [`WebSteer`] takes the stop).
-    pub fn step(&mut self, v: &StepView<'_>, frame: Option<Vec<u8>>) -> bool {
+    pub fn step(&mut self, v: &StepView<'_>, rendered: bool, frame: Option<Vec<u8>>) -> bool {
         let teleop = self.viewer.teleop();
         if !teleop.enabled() && teleop.poll().contains(&Input::Key(Key::Stop)) {
             return false;
@@ -111,12 +112,14 @@ impl<'a> LiveSim<'a> {
                 self.stops.remove(0);
             }
         }
-        if let Some(data) = frame {
+        if rendered {
             if self.viewer.viewers() > 0 {
                 self.latency.watched.push(took_ms);
             } else {
                 self.latency.alone.push(took_ms);
             }
+        }
+        if let Some(data) = frame {
             if let Some(t0) = self.last_frame_s.replace(t)
                 && t > t0
             {
