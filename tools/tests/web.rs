@@ -311,8 +311,8 @@ fn wait_alive(
 }
 
 /// The latest a deadman may be seen, in ms after the last message: 0.4 s, then up to two
-/// loop periods (the loop polls the page once per cycle, and snapshots are made per frame;
-/// a loaded machine stretches the period, which `latency_ms` shows), and 100 ms of margin.
+/// loop periods (the loop polls the page once per cycle; a loaded machine stretches the
+/// period, which `latency_ms` shows) and 100 ms of margin.
 fn within(s: &serde_json::Value) -> u64 {
     let period =
         (1000.0 / s["fps"].as_f64().unwrap().max(5.0)).max(s["latency_ms"].as_f64().unwrap());
@@ -366,13 +366,13 @@ fn teleop_drives_and_the_deadman_stops_a_page_that_goes_away() {
     assert!(direction(&s).is_some());
     wait_alive(&mut watch, &mut driver, "a left turn", left_turn);
     // A last heartbeat, then silence: the page froze (its socket stays open). Times are the
-    // loop's own (`wall_ms`, when it made the snapshot), not when the view reached us.
+    // loop's own (`command_ms`, when it changed the command), not when the view reached us.
     send(&mut driver, r#"{"alive":true}"#);
     let (silent, silent_at) = (now_ms(), Instant::now());
     let (zero, seen) = wait_for(&mut watch, "the deadman", |s| {
         direction(s) == Some((0.0, 0.0))
     });
-    let fired = zero["wall_ms"].as_u64().unwrap() - silent;
+    let fired = zero["command_ms"].as_u64().unwrap() - silent;
     let (s, _) = wait_for(&mut watch, "stopped wheels", |s| {
         s["rpm"][0].as_f64() == Some(0.0) && s["rpm"][1].as_f64() == Some(0.0)
     });
@@ -397,7 +397,7 @@ fn teleop_drives_and_the_deadman_stops_a_page_that_goes_away() {
     let (s, _) = wait_for(&mut watch, "the stop on close", |s| {
         direction(s) == Some((0.0, 0.0))
     });
-    let zeroed = s["wall_ms"].as_u64().unwrap() - closed;
+    let zeroed = s["command_ms"].as_u64().unwrap() - closed;
     println!("closed page: command zeroed {zeroed} ms after the close");
     assert!(zeroed < 200, "{zeroed} ms");
     // A watching page cannot steer a run that takes no teleop: see the unit tests of
@@ -475,7 +475,7 @@ fn record_is_steered_paused_and_ended_from_the_page() {
     let (s, _) = wait_for(&mut watch, "the deadman", |s| {
         direction(s) == Some((0.0, 0.0))
     });
-    let fired = s["wall_ms"].as_u64().unwrap() - silent;
+    let fired = s["command_ms"].as_u64().unwrap() - silent;
     println!("record: deadman zeroed the wheels {fired} ms after the last message");
     assert!(fired >= 350 && fired <= within(&s), "{fired} ms");
     assert_eq!(

@@ -181,6 +181,8 @@ impl Recorder<'_> {
         let config = self.o.robot.preprocess.config()?;
         let mut command = Command::default();
         let mut recording = true;
+        // When the command last changed, for the page (`web::Status::command_ms`).
+        let mut command_ms = 0;
         let mut rate = web::robot::Rate::default();
         let mut last_sent: Option<Instant> = None;
         let nl = self.teleop.newline();
@@ -257,6 +259,7 @@ impl Recorder<'_> {
                     .map_err(|e| anyhow!("stopped on a motor fault: {e}"))?;
                 last_sent = Some(now);
                 if changed {
+                    command_ms = web::snapshot::wall_ms();
                     self.say(&format!(
                         "{seconds:.3} s command: linear {:+.1}, angular {:+.1} (rpm L {:.0} R {:.0}){nl}",
                         command.linear, command.angular, wheels.left_rpm, wheels.right_rpm
@@ -285,6 +288,7 @@ impl Recorder<'_> {
                             mode: "record",
                             t_s: seconds,
                             wall_ms: web::snapshot::wall_ms(),
+                            command_ms,
                             state: if recording { "recording" } else { "paused" }.into(),
                             v: lin,
                             w: ang,

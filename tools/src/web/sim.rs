@@ -56,6 +56,8 @@ pub struct LiveSim<'a> {
     stops: Vec<String>,
     last_frame_s: Option<f32>,
     fps: f32,
+    /// The last direction steered, and when it was first steered.
+    direction: (Option<(f32, f32)>, u64),
     /// The step times measured.
     pub latency: Latency,
 }
@@ -89,6 +91,7 @@ impl<'a> LiveSim<'a> {
             stops: Vec::new(),
             last_frame_s: None,
             fps: 0.0,
+            direction: (None, 0),
             latency: Latency::default(),
         }
     }
@@ -111,6 +114,9 @@ impl<'a> LiveSim<'a> {
             if self.stops.len() > STOPS_SHOWN {
                 self.stops.remove(0);
             }
+        }
+        if v.step.direction.is_some() && v.step.direction != self.direction.0 {
+            self.direction = (v.step.direction, super::snapshot::wall_ms());
         }
         if rendered {
             if self.viewer.viewers() > 0 {
@@ -142,6 +148,7 @@ impl<'a> LiveSim<'a> {
                     mode: "sim",
                     t_s: t,
                     wall_ms: super::snapshot::wall_ms(),
+                    command_ms: self.direction.1,
                     state: state_text(v.step.state),
                     stops: self.stops.clone(),
                     v: lin,

@@ -32,6 +32,10 @@ pub struct Status {
     /// When the loop made the snapshot: milliseconds since the Unix epoch (the page shows
     /// how old its view is; tests time the loop's reactions without the trip to the page).
     pub wall_ms: u64,
+    /// When the loop last changed the commanded direction (teleop runs: `record`, `sim
+    /// --controller teleop`), on the same clock as `wall_ms`; 0 when it never did. Tests time
+    /// the deadman by it, without the view's delay.
+    pub command_ms: u64,
     /// The guide's safety state (or the recorder's).
     pub state: String,
     /// The latest stops, oldest first, each with its time and reason.
