@@ -83,8 +83,12 @@ pub fn layer_table(model: &Model<'_>) -> String {
     s
 }
 
-/// The model file's bytes as a `.tgm` (a safetensors model is converted to f32 in memory).
+/// A model by shipped name (`mlp`, `cnn`, ...) or file, as `.tgm` bytes (a safetensors model is
+/// converted to f32 in memory).
 pub fn load_model(path: &Path) -> Result<Vec<u8>> {
+    if let Some(bytes) = path.to_str().and_then(crate::assets::shipped_model) {
+        return Ok(bytes.to_vec());
+    }
     let ext = path.extension().and_then(|e| e.to_str());
     if !matches!(ext, Some("tgm" | "safetensors")) {
         bail!("{}: expected a .tgm or .safetensors model", path.display());

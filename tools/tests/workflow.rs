@@ -96,6 +96,14 @@ fn eval_json_agrees_with_the_predictions_of_infer() {
     ));
     assert!(out.contains(&format!("{} rows", truth.len())), "{out}");
     assert!(ok(&trajguide(&["model", "inspect", "--model", "cnn"], &d)).contains("int8"));
+    let said = ok(&trajguide(
+        &["model", "eval", "--model", "mlp", "--data", data],
+        &d,
+    ));
+    assert!(
+        said.contains(&format!("mlp (mlp, int8) on {data} ({} rows", truth.len())),
+        "{said}"
+    );
 }
 
 /// `train --skip-empty` leaves out exactly the rows without a line cell, and says so.
