@@ -52,16 +52,25 @@ pub fn unit_direction([l, a]: [f32; 2]) -> Option<(f32, f32)> {
     Some((l / n, a / n))
 }
 
-/// A network steers with its output renormalised onto the unit circle; an empty grid (or an
-/// output without a direction) means the line is lost.
-impl Steer for Network<'_, '_> {
-    fn steer(&mut self, grid: &Grid, _now: Instant) -> Option<(f32, f32)> {
+impl Network<'_, '_> {
+    /// The network's raw outputs `(linear, angular)` for `grid` as steering sees them: `None`
+    /// for an empty grid, which the network is never run on (the line is lost), or when the
+    /// engine fails.
+    pub fn steering_output(&mut self, grid: &Grid) -> Option<[f32; 2]> {
         if grid.count_ones() == 0 {
             return None;
         }
         let mut out = [0f32; 2];
         self.run(grid, &mut out).ok()?;
-        unit_direction(out)
+        Some(out)
+    }
+}
+
+/// A network steers with its output renormalised onto the unit circle; an empty grid (or an
+/// output without a direction) means the line is lost ([`Network::steering_output`]).
+impl Steer for Network<'_, '_> {
+    fn steer(&mut self, grid: &Grid, _now: Instant) -> Option<(f32, f32)> {
+        self.steering_output(grid).and_then(unit_direction)
     }
 
     fn reference(&self) -> Option<(f32, f32)> {

@@ -95,17 +95,8 @@ impl Controller {
         frames: Option<&std::path::Path>,
         watch: Watch<'_>,
     ) -> Result<(Report, Latency)> {
-        let (config, trees) = pipeline;
-        if trees.trees().is_empty() {
-            bail!("the tree set is empty");
-        }
-        let run = Run {
-            config,
-            trees,
-            robot,
-            frames,
-            watch,
-        };
+        let config = pipeline.0;
+        let run = Run::new(pipeline, robot, frames, watch)?;
         Ok(match self {
             Controller::Baseline => run.drive(world, Baseline::default(), progress),
             Controller::Expert => {
@@ -138,20 +129,11 @@ pub fn drive_teleop(
     viewer: &Viewer,
     animation: Option<&RefCell<Animation>>,
 ) -> Result<(Report, Latency)> {
-    let (config, trees) = pipeline;
-    if trees.trees().is_empty() {
-        bail!("the tree set is empty");
-    }
-    let run = Run {
-        config,
-        trees,
-        robot,
-        frames: None,
-        watch: Watch {
-            live: Some(viewer),
-            animation,
-        },
+    let watch = Watch {
+        live: Some(viewer),
+        animation,
     };
+    let run = Run::new(pipeline, robot, None, watch)?;
     Ok(run.drive(world, WebSteer::new(viewer.teleop()), progress))
 }
 
@@ -180,7 +162,26 @@ struct Run<'a> {
     watch: Watch<'a>,
 }
 
-impl Run<'_> {
+impl<'a> Run<'a> {
+    /// Refuses an empty tree set, which the guide could not follow.
+    fn new(
+        (config, trees): (&'a Config, &'a TreeSet),
+        robot: &'a RobotConfig,
+        frames: Option<&'a std::path::Path>,
+        watch: Watch<'a>,
+    ) -> Result<Self> {
+        if trees.trees().is_empty() {
+            bail!("the tree set is empty");
+        }
+        Ok(Run {
+            config,
+            trees,
+            robot,
+            frames,
+            watch,
+        })
+    }
+
     fn drive<S: Steer>(
         &self,
         world: &mut World,
@@ -205,12 +206,8 @@ impl Run<'_> {
                 let _ = crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}.png")));
             }
             // The grid the robot sees in that frame, through the same preprocessing.
-            if let Ok(frame) =
-                trajguide_core::Frame::new(rgb, w, h, trajguide_core::PixelFormat::Rgb888)
-                && let Ok(out) = pre.process(&frame, &self.trees.trees()[..1], self.config)
-                && let Some(grid) = out.grid(0)
-            {
-                let img = crate::pictures::grid_image(grid, 12);
+            if let Some(grid) = pipeline::grid_of(&mut pre, rgb, (w, h), self.trees, self.config) {
+                let img = crate::pictures::grid_image(&grid, 12);
                 let _ =
                     crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}_grid.png")));
             }

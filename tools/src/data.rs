@@ -195,11 +195,7 @@ pub fn parse(text: &str, inputs: usize) -> Result<Rows> {
         width,
         ..Rows::default()
     };
-    for (r, line) in lines.enumerate() {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let row = r + 1;
+    for (row, line) in data_rows(lines) {
         if let Some(b) = bad_column {
             match line.split(',').nth(b).map(str::trim) {
                 Some("1") => {
@@ -243,6 +239,15 @@ pub fn parse(text: &str, inputs: usize) -> Result<Rows> {
         bail!("no labelled rows");
     }
     Ok(rows)
+}
+
+/// The data rows after the header, numbered from 1 as errors name them (by line, so a blank
+/// line, which is skipped, still counts).
+fn data_rows(lines: std::str::Lines<'_>) -> impl Iterator<Item = (usize, &str)> {
+    lines
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(r, l)| (r + 1, l))
 }
 
 /// Whether a header starts with the pixel columns `p0..p{inputs-1}`.
@@ -292,12 +297,12 @@ pub fn parse_grids(text: &str, inputs: usize) -> Result<(Vec<Grid>, Option<Vec<S
     };
     let frame_column = cols.iter().position(|&c| c == "frame");
     let (mut grids, mut frames) = (Vec::new(), Vec::new());
-    for (r, line) in lines.filter(|l| !l.trim().is_empty()).enumerate() {
+    for (row, line) in data_rows(lines) {
         if let Some(c) = frame_column {
             frames.push(line.split(',').nth(c).unwrap_or("").trim().to_owned());
         }
         let mut grid = Grid::new(gw, gh);
-        pixels(&mut line.split(','), inputs, r + 1, |i, on| {
+        pixels(&mut line.split(','), inputs, row, |i, on| {
             grid.set_bit(i, on)
         })?;
         grids.push(grid);

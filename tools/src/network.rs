@@ -193,14 +193,12 @@ impl Steer for Steering<'_, '_> {
         let Some(net) = &mut self.net else {
             return self.baseline.steer(grid, now);
         };
-        // As the core's network steering: an empty grid means the line is lost.
-        if grid.count_ones() == 0 {
-            return None;
+        // The core's network steering, keeping the outputs it steered from.
+        let out = net.steering_output(grid);
+        if out.is_some() {
+            self.raw = out;
         }
-        let mut out = [0f32; 2];
-        net.run(grid, &mut out).ok()?;
-        self.raw = Some(out);
-        unit_direction(out)
+        out.and_then(unit_direction)
     }
 
     fn reference(&self) -> Option<(f32, f32)> {

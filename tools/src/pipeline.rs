@@ -8,10 +8,10 @@
 //! gets a note (`docs/models.md`).
 
 use anyhow::{Context, Result, bail};
-use trajguide_core::Config;
 use trajguide_core::nn::format::{PreprocessSettings, Setting};
 use trajguide_core::nn::{Model, NnError};
 use trajguide_core::preprocess::{Blur, MAX_GRID_SIDE, Roi};
+use trajguide_core::{Config, Frame, Grid, PixelFormat, Preprocessor, TreeSet};
 
 /// Widest frame the CLI accepts.
 pub const MAX_WIDTH: usize = 4096;
@@ -165,4 +165,17 @@ pub fn check_model(model: &Model<'_>, config: &Config, tree: &str) -> Result<Opt
             model.tree()
         )
     }))
+}
+
+/// The grid of a rendered RGB frame through the robot's preprocessing and the first tree.
+pub fn grid_of(
+    pre: &mut Preprocessor<640, 1, 5>,
+    rgb: &[u8],
+    (w, h): (usize, usize),
+    trees: &TreeSet,
+    config: &Config,
+) -> Option<Grid> {
+    let frame = Frame::new(rgb, w, h, PixelFormat::Rgb888).ok()?;
+    let out = pre.process(&frame, &trees.trees()[..1], config).ok()?;
+    out.grid(0).copied()
 }

@@ -12,7 +12,7 @@ use trajguide_core::control::RobotConfig;
 use trajguide_core::guide::Guide;
 use trajguide_core::preprocess::Grid;
 use trajguide_core::tree::Follow;
-use trajguide_core::{Config, Frame, PixelFormat, Preprocessor, TreeSet};
+use trajguide_core::{Config, Preprocessor, TreeSet};
 use trajguide_hal_mock::sim::render::Material;
 use trajguide_hal_mock::sim::track::Track;
 use trajguide_hal_mock::sim::{Expert, SimConfig, World, survey, uniform as rng};
@@ -71,19 +71,6 @@ pub(crate) fn row(out: &mut String, grid: &Grid, l: f32, a: f32, run: usize, mir
         }
     }
     let _ = writeln!(out, "{l},{},{run}", if mirror { -a } else { a });
-}
-
-/// The grid of a rendered RGB frame through the robot's preprocessing and the first tree.
-pub(crate) fn grid_of(
-    pre: &mut Preprocessor<640, 1, 5>,
-    rgb: &[u8],
-    (w, h): (usize, usize),
-    trees: &TreeSet,
-    config: &Config,
-) -> Option<Grid> {
-    let frame = Frame::new(rgb, w, h, PixelFormat::Rgb888).ok()?;
-    let out = pre.process(&frame, &trees.trees()[..1], config).ok()?;
-    out.grid(0).copied()
 }
 
 /// Rows (CSV text) for track number `k`.
@@ -163,7 +150,7 @@ fn one_track(o: &SynthOptions, k: usize, frames: usize, trees: &TreeSet, tape: [
     let mut text = String::new();
     let rule = robot.line;
     let mut record = |_: u32, rgb: &[u8]| {
-        let Some(grid) = grid_of(&mut pre, rgb, (w, h), trees, &config) else {
+        let Some(grid) = crate::pipeline::grid_of(&mut pre, rgb, (w, h), trees, &config) else {
             return;
         };
         // Only what the network would read: the guide steers only by a grid the line rule

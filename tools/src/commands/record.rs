@@ -246,9 +246,6 @@ impl Recorder<'_> {
                         "stopped on a motor fault: the port was reopened, and setup failed: {e}"
                     )
                 })?;
-                // Setup waits for replies; `Motor` judges a command stale against the wall
-                // clock of the latest tick, so this cycle's command is ticked again after it.
-                self.motor.tick(now);
             }
             if changed
                 || last_sent.is_none_or(|t| now.seconds_since(t) >= COMMAND_EVERY.as_secs_f32())

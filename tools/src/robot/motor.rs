@@ -224,6 +224,11 @@ impl Motor {
         // Counted after the answers: a closed port reopens when setup first writes to it, and
         // every answer came through the port opened then.
         self.set_up_at = Some(self.reconnects());
+        // The wait for the answers is not a frozen loop: the latest tick's time stays valid
+        // for the command that follows in the same cycle.
+        if let Some((now, _)) = self.ticked {
+            self.ticked = Some((now, std::time::Instant::now()));
+        }
         Ok(())
     }
 

@@ -168,7 +168,7 @@ fn collect(model: &[u8], seed: u64, trees: &TreeSet, run: usize) -> Result<Colle
         let mut pre: Box<Preprocessor<640, 1, 5>> = Box::default();
         let mut rows = Vec::new();
         let mut record = |_: u32, rgb: &[u8]| {
-            let Some(grid) = dataset::grid_of(&mut pre, rgb, (w, h), trees, &config) else {
+            let Some(grid) = crate::pipeline::grid_of(&mut pre, rgb, (w, h), trees, &config) else {
                 return;
             };
             // What the network would read: the grid after the line rule, when it sees a line.

@@ -7,7 +7,42 @@ use anyhow::{Result, anyhow, ensure};
 
 use super::{Cursor, File, utf8};
 
+/// The two kinds of v1 B-tree node.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Node {
+    Group = 0,
+    Chunk = 1,
+}
+
 impl<'a> File<'a> {
+    /// Reads the header of a v1 B-tree node of `kind` at `addr`, expected at `level` (any
+    /// level for the root), and refuses a node reached twice. Returns a cursor at its first
+    /// key, its level and its number of entries.
+    fn btree_node(
+        &self,
+        addr: u64,
+        level: Option<u8>,
+        kind: Node,
+        seen: &mut HashSet<u64>,
+    ) -> Result<(Cursor<'a>, u8, u16)> {
+        let what = match kind {
+            Node::Group => "group",
+            Node::Chunk => "chunk",
+        };
+        ensure!(seen.insert(addr), "B-tree node {addr:#x} is reached twice");
+        let mut c = self.cursor(addr)?;
+        c.expect(b"TREE", &format!("{what} B-tree node"))?;
+        ensure!(c.u8()? == kind as u8, "B-tree node is not a {what} node");
+        let node_level = c.u8()?;
+        ensure!(
+            level.is_none_or(|l| l == node_level),
+            "B-tree node level {node_level} where {level:?} was expected"
+        );
+        let entries = c.u16()?;
+        c.skip(2 * self.offset_size as usize)?; // siblings
+        Ok((c, node_level, entries))
+    }
+
     /// The data segment of a local heap.
     pub(super) fn local_heap(&self, addr: u64) -> Result<&'a [u8]> {
         let mut c = self.cursor(addr)?;
@@ -28,17 +63,7 @@ impl<'a> File<'a> {
         seen: &mut HashSet<u64>,
         out: &mut Vec<(String, u64)>,
     ) -> Result<()> {
-        ensure!(seen.insert(addr), "B-tree node {addr:#x} is reached twice");
-        let mut c = self.cursor(addr)?;
-        c.expect(b"TREE", "group B-tree node")?;
-        ensure!(c.u8()? == 0, "B-tree node is not a group node");
-        let node_level = c.u8()?;
-        ensure!(
-            level.is_none_or(|l| l == node_level),
-            "B-tree node level {node_level} where {level:?} was expected"
-        );
-        let entries = c.u16()?;
-        c.skip(2 * self.offset_size as usize)?; // siblings
+        let (mut c, node_level, entries) = self.btree_node(addr, level, Node::Group, seen)?;
         let mut children = Vec::new();
         for _ in 0..entries {
             self.length(&mut c)?; // key
@@ -114,17 +139,7 @@ impl<'a> File<'a> {
         seen: &mut HashSet<u64>,
         out: &mut Vec<(Vec<u64>, u32, u64)>,
     ) -> Result<()> {
-        ensure!(seen.insert(addr), "B-tree node {addr:#x} is reached twice");
-        let mut c = self.cursor(addr)?;
-        c.expect(b"TREE", "chunk B-tree node")?;
-        ensure!(c.u8()? == 1, "B-tree node is not a chunk node");
-        let node_level = c.u8()?;
-        ensure!(
-            level.is_none_or(|l| l == node_level),
-            "B-tree node level {node_level} where {level:?} was expected"
-        );
-        let entries = c.u16()?;
-        c.skip(2 * self.offset_size as usize)?; // siblings
+        let (mut c, node_level, entries) = self.btree_node(addr, level, Node::Chunk, seen)?;
         for _ in 0..entries {
             let size = c.u32()?;
             let mask = c.u32()?;
