@@ -167,6 +167,19 @@ pub fn check_model(model: &Model<'_>, config: &Config, tree: &str) -> Result<Opt
     }))
 }
 
+/// The pipeline configuration a model records it was trained with
+/// ([`Model::preprocess`]).
+pub fn config_of(settings: &PreprocessSettings) -> Result<Config> {
+    Ok(Config::new()
+        .with_blur(parse_blur(usize::from(settings.blur))?)
+        .with_threshold(settings.threshold)
+        .with_grid(
+            usize::from(settings.grid_width),
+            usize::from(settings.grid_height),
+        )
+        .with_roi(settings.roi))
+}
+
 /// The grid of a rendered RGB frame through the robot's preprocessing and the first tree.
 pub fn grid_of(
     pre: &mut Preprocessor<640, 1, 5>,

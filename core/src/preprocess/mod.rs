@@ -259,9 +259,10 @@ pub struct Preprocessor<
     const MAX_COLORS: usize = 4,
     const MAX_K: usize = 7,
 > {
-    /// The last `k` source rows as planar RGB.
+    /// The last `k` source rows as planar RGB; a slot's planes are packed at stride `w`, the
+    /// region's width, so the blur's vertical pass reads only what a row holds.
     ring: [[[u8; MAX_W]; 3]; MAX_K],
-    /// Vertical blur sums of one channel.
+    /// Vertical blur sums of the three channels, packed as the ring's slots.
     vsum: [[u16; MAX_W]; 3],
     /// The blurred row, planar RGB.
     rgb: [[u8; MAX_W]; 3],
@@ -512,8 +513,10 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             return;
         };
         let w = roi.width;
-        let [r, g, b] = &mut self.ring[slot];
-        let planes = [&mut r[..w], &mut g[..w], &mut b[..w]];
+        // The slot's three planes are packed at stride `w` (see `blur_row`).
+        let (r, rest) = self.ring[slot].as_flattened_mut().split_at_mut(w);
+        let (g, rest) = rest.split_at_mut(w);
+        let planes = [r, g, &mut rest[..w]];
         match frame.format() {
             PixelFormat::Rgb888 => {
                 rows::interleaved_to_planar(&src[roi.x * 3..], [0, 1, 2], planes)
@@ -536,12 +539,15 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         let k = blur.size();
         let r = blur.radius();
         if k == 1 {
-            self.rgb = self.ring[y % k];
+            let slot = self.ring[0].as_flattened();
+            for (c, out) in self.rgb.iter_mut().enumerate() {
+                out[..w].copy_from_slice(&slot[c * w..(c + 1) * w]);
+            }
             return;
         }
-        // One vertical pass over all three planes of each ring slot (they are contiguous; past
-        // `w` it sums stale bytes that nothing reads), then a horizontal pass per channel.
-        let span = 2 * MAX_W + w;
+        // A slot's three planes are packed at stride `w`, so one vertical pass covers them
+        // all (3w values, whatever `MAX_W` is), then a horizontal pass per channel.
+        let span = 3 * w;
         let row = |i: usize| {
             let src = blur::reflect101(y as isize + i as isize - r as isize, h);
             &self.ring[src % k].as_flattened()[..span]
@@ -557,8 +563,9 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             }
             Blur::None => {}
         }
-        for (vsum, out) in self.vsum.iter().zip(&mut self.rgb) {
-            let (vsum, out) = (&vsum[..w], &mut out[..w]);
+        let vsum = &self.vsum.as_flattened()[..span];
+        for (vsum, out) in vsum.chunks_exact(w).zip(&mut self.rgb) {
+            let out = &mut out[..w];
             match blur {
                 Blur::K3 => rows::horizontal_blur::<u16, 3>(vsum, [1, 2, 1], 4, out),
                 Blur::K5 => rows::horizontal_blur::<u16, 5>(vsum, [1, 4, 6, 4, 1], 8, out),

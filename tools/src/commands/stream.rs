@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use trajguide_core::PixelFormat;
 use trajguide_core::guide::Guide;
-use trajguide_core::hal::{Camera, Captured, Drive, ErrorKind, Instant, WheelSpeeds};
+use trajguide_core::hal::{Camera, Captured, ErrorKind, Instant};
 use trajguide_core::preprocess::Grid;
 use trajguide_core::tree::Follow;
 use trajguide_hal_linux::files::{self, OwnedFrame};
@@ -19,7 +19,7 @@ use trajguide_hal_linux::files::{self, OwnedFrame};
 use crate::controller::{self, Controller};
 use crate::network::Steering;
 use crate::pipeline::{MAX_WIDTH, PreprocessArgs};
-use crate::robot::NoEStop;
+use crate::robot::{LastCommand, NoEStop};
 use crate::{assets, bounds, output};
 
 /// Largest encoded (PNG or JPEG) frame accepted, bytes.
@@ -141,24 +141,6 @@ impl Camera for OneFrame {
                 .map_err(|_| nb::Error::Other(ErrorKind::Other))?,
             timestamp: now,
         })
-    }
-}
-
-/// The drive: remembers the command (reported in the JSON line, never sent anywhere).
-#[derive(Default)]
-struct LastCommand(WheelSpeeds);
-
-impl Drive for LastCommand {
-    type Error = ErrorKind;
-
-    fn set_wheels(&mut self, speeds: WheelSpeeds, _now: Instant) -> Result<(), ErrorKind> {
-        self.0 = speeds;
-        Ok(())
-    }
-
-    fn stop(&mut self, _now: Instant) -> Result<(), ErrorKind> {
-        self.0 = WheelSpeeds::ZERO;
-        Ok(())
     }
 }
 

@@ -11,6 +11,7 @@ pub mod teleop;
 use std::path::PathBuf;
 
 use anyhow::Result;
+use trajguide_core::hal::{Drive, ErrorKind, Instant, WheelSpeeds};
 use trajguide_hal_linux::camera::{self, CameraConfig, Source};
 use trajguide_hal_linux::files::RawSpec;
 
@@ -90,6 +91,25 @@ impl RobotArgs {
     pub fn frame_limit(&self, delivered: u64) -> Option<String> {
         let n = self.frames?;
         (delivered >= n).then(|| format!("--frames {n} reached"))
+    }
+}
+
+/// A drive that only remembers the last command (`stream` and the Python `Guide` report it;
+/// nothing is sent anywhere).
+#[derive(Default)]
+pub struct LastCommand(pub WheelSpeeds);
+
+impl Drive for LastCommand {
+    type Error = ErrorKind;
+
+    fn set_wheels(&mut self, speeds: WheelSpeeds, _now: Instant) -> Result<(), ErrorKind> {
+        self.0 = speeds;
+        Ok(())
+    }
+
+    fn stop(&mut self, _now: Instant) -> Result<(), ErrorKind> {
+        self.0 = WheelSpeeds::ZERO;
+        Ok(())
     }
 }
 
