@@ -36,14 +36,24 @@ pub struct ConvertOptions {
     pub precision: Precision,
     /// Dataset CSV whose rows calibrate int8 activation ranges.
     pub calibration: Option<PathBuf>,
-    /// Tree file whose (first) colour name is recorded.
-    pub tree: Option<PathBuf>,
+    /// The colour tree's name, recorded for information ([`tree_name`] of a tree file).
+    pub tree: String,
     /// Preprocessing the model was trained with.
     pub preprocess: PreprocessSettings,
 }
 
 fn err(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::anyhow!("{e}")
+}
+
+/// The name of the (first) tree of tree file `path`, as a model records it.
+pub fn tree_name(path: &Path) -> Result<String> {
+    let set = crate::assets::read_tree(path)?;
+    let first = set
+        .trees()
+        .first()
+        .with_context(|| format!("{}: the tree set is empty", path.display()))?;
+    Ok(first.name().to_owned())
 }
 
 /// Largest difference `convert` accepts between the fast and the naive engine on its own
@@ -84,15 +94,7 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
             o.input.display()
         ),
     };
-    let tree = match &o.tree {
-        Some(p) => {
-            let b = crate::paths::read(p)?;
-            let set = trajguide_core::TreeSet::from_json(&b)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
-            set.trees()[0].name().to_owned()
-        }
-        None => String::new(),
-    };
+    let tree = &o.tree;
     let layers = lower::lower(&source).with_context(|| o.input.display().to_string())?;
     let name = o
         .input
@@ -104,7 +106,7 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
         crc32fast::hash(&bytes),
         env!("CARGO_PKG_VERSION")
     );
-    let f32_file = lower::encode(&layers, source.inputs, o.preprocess, &tree, &provenance)?;
+    let f32_file = lower::encode(&layers, source.inputs, o.preprocess, tree, &provenance)?;
     let mut calibration_report = String::new();
     let file = if quantised {
         let path = o.calibration.as_deref().unwrap_or(Path::new(""));
@@ -114,7 +116,7 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
         let (fit, held) = grids.split_at(cut);
         let q = crate::model::quantize::quantize(&layers, &f32_file, fit)?;
         let file =
-            crate::model::quantize::encode(&q, source.inputs, o.preprocess, &tree, &provenance)?;
+            crate::model::quantize::encode(&q, source.inputs, o.preprocess, tree, &provenance)?;
         let held = if held.is_empty() { fit } else { held };
         let err = int8_error(&f32_file, &file, held)?;
         writeln!(

@@ -7,6 +7,8 @@
 //! adapter, so following another tape colour with a newly learned tree is expected, and only
 //! gets a note (`docs/models.md`).
 
+use std::path::{Path, PathBuf};
+
 use anyhow::{Context, Result, bail};
 use trajguide_core::nn::format::{PreprocessSettings, Setting};
 use trajguide_core::nn::{Model, NnError};
@@ -191,4 +193,93 @@ pub fn grid_of(
     let frame = Frame::new(rgb, w, h, PixelFormat::Rgb888).ok()?;
     let out = pre.process(&frame, &trees.trees()[..1], config).ok()?;
     out.grid(0).copied()
+}
+
+/// How a dataset's grids were made, recorded beside its CSV as `NAME.preprocess.json`
+/// (`docs/dataset.md`): `preprocess` writes it, `train` carries it into the model's metadata,
+/// and `model convert` reads it from there, so the settings are typed once.
+#[derive(serde::Serialize, serde::Deserialize, Clone, Debug, PartialEq, Eq)]
+#[serde(deny_unknown_fields)]
+pub struct Recorded {
+    /// The colour tree's name.
+    pub tree: String,
+    /// Gaussian kernel size.
+    pub blur: usize,
+    /// Binarisation threshold.
+    pub binarize: u8,
+    /// Grid size, `WxH`.
+    pub grid: String,
+    /// Region of interest, `x,y,w,h`, or `None` for the whole frame.
+    pub roi: Option<String>,
+}
+
+impl Recorded {
+    /// The record of `config` with the tree named `tree`.
+    pub fn of(config: &Config, tree: &str) -> Recorded {
+        Recorded {
+            tree: tree.to_owned(),
+            blur: config.blur.size(),
+            binarize: config.threshold,
+            grid: format!("{}x{}", config.grid_width, config.grid_height),
+            roi: config
+                .roi
+                .map(|r| format!("{},{},{},{}", r.x, r.y, r.width, r.height)),
+        }
+    }
+
+    /// The options that make the same grids (checked as the command line checks them).
+    pub fn args(&self) -> Result<PreprocessArgs> {
+        let a = PreprocessArgs {
+            blur: self.blur,
+            binarize: self.binarize,
+            grid: self.grid.clone(),
+            roi: self.roi.clone(),
+        };
+        a.config()?;
+        Ok(a)
+    }
+
+    /// Where the record of dataset `csv` lives: `NAME.preprocess.json` beside it.
+    pub fn beside(csv: &Path) -> PathBuf {
+        csv.with_extension("preprocess.json")
+    }
+
+    /// Writes the record of dataset `csv` beside it.
+    pub fn write_beside(&self, csv: &Path) -> Result<PathBuf> {
+        let path = Recorded::beside(csv);
+        let json = serde_json::to_string_pretty(self)? + "\n";
+        crate::atomic::write(&path, json.as_bytes())?;
+        Ok(path)
+    }
+
+    /// The record beside dataset `csv`, if there is one.
+    pub fn read_beside(csv: &Path) -> Result<Option<(Recorded, PathBuf)>> {
+        let path = Recorded::beside(csv);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = crate::paths::read_to_string(&path)?;
+        let r = Recorded::parse(&text).with_context(|| path.display().to_string())?;
+        Ok(Some((r, path)))
+    }
+
+    /// Parses a record (the sidecar's JSON, or a model's `trajguide.preprocess` metadata).
+    pub fn parse(json: &str) -> Result<Recorded> {
+        let r: Recorded = serde_json::from_str(json).context("not a preprocessing record")?;
+        r.args()?;
+        Ok(r)
+    }
+
+    /// One line for the user: `tree "yellow", blur 5, binarize 127, grid 32x32`.
+    pub fn describe(&self) -> String {
+        let roi = self
+            .roi
+            .as_deref()
+            .map(|r| format!(", roi {r}"))
+            .unwrap_or_default();
+        format!(
+            "tree \"{}\", blur {}, binarize {}, grid {}{roi}",
+            self.tree, self.blur, self.binarize, self.grid
+        )
+    }
 }

@@ -210,6 +210,9 @@ pub fn synth(o: &SynthOptions) -> Result<String> {
         csv.push_str(p);
     }
     crate::atomic::write(&o.output, csv.as_bytes())?;
+    // The robot's default preprocessing; the tree of the first colour (one per colour).
+    let tree = colours[0].1.trees().first().map_or("", |t| t.name());
+    crate::pipeline::Recorded::of(&Config::new(), tree).write_beside(&o.output)?;
     Ok(format!(
         "{rows} rows from {} tracks -> {}\n",
         o.tracks,

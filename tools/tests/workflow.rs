@@ -251,3 +251,89 @@ fn drive_log_has_the_networks_raw_outputs_as_stream_gives_them() {
     }
     assert!(compared >= 3, "only {compared} frames steered");
 }
+
+/// The preprocessing is typed once: `preprocess` records it beside its CSV, `train` carries the
+/// record into the model, and `model convert` uses it with no options; an explicit option
+/// still wins, with a note.
+#[test]
+fn preprocessing_settings_travel_from_the_dataset_to_the_model() {
+    let d = scratch("wf-sidecar");
+    let frame = fixtures().join("frames/rr_170.png");
+    let tree = fixtures().join("trees/rr_line.json");
+    let out = ok(&trajguide(
+        &[
+            "preprocess",
+            "--input",
+            frame.to_str().unwrap(),
+            "--tree",
+            tree.to_str().unwrap(),
+            "--blur",
+            "3",
+            "--binarize",
+            "90",
+            "--output",
+            "g.csv",
+        ],
+        &d,
+    ));
+    assert!(out.contains("g.preprocess.json"), "{out}");
+    let record = json(&d.join("g.preprocess.json"));
+    assert_eq!(
+        record,
+        serde_json::json!({"tree": "rr_line", "blur": 3, "binarize": 90, "grid": "32x32", "roi": null})
+    );
+    // A labelled dataset made that way carries the same record.
+    std::fs::copy(fixtures().join("nn/data_small.csv"), d.join("data.csv")).unwrap();
+    std::fs::copy(d.join("g.preprocess.json"), d.join("data.preprocess.json")).unwrap();
+    let train = |data: &str, output: &str| {
+        ok(&trajguide(
+            &[
+                "train", "--data", data, "--epochs", "1", "--output", output, "--split", "60/20/20",
+            ],
+            &d,
+        ))
+    };
+    let out = train("data.csv", "m.safetensors");
+    assert!(
+        out.contains("preprocessing recorded in the model") && out.contains("blur 3, binarize 90"),
+        "{out}"
+    );
+    let convert = |extra: &[&str], output: &str| {
+        let mut args = vec![
+            "model",
+            "convert",
+            "--input",
+            "m.safetensors",
+            "--output",
+            output,
+        ];
+        args.extend_from_slice(extra);
+        let o = trajguide(&args, &d);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let inspected = ok(&trajguide(&["model", "inspect", "--model", output], &d));
+        (stderr(&o), inspected)
+    };
+    let (note, inspected) = convert(&[], "m.tgm");
+    assert!(
+        note.contains("preprocessing as recorded in m.safetensors"),
+        "{note}"
+    );
+    assert!(
+        inspected.contains("grid 32x32, blur 3, binarize 90, region whole frame")
+            && inspected.contains("\"rr_line\""),
+        "{inspected}"
+    );
+    let (note, inspected) = convert(&["--blur", "5"], "m5.tgm");
+    assert!(note.contains("--blur 5 (was 3) override"), "{note}");
+    assert!(inspected.contains("blur 5, binarize 90"), "{inspected}");
+    // Without a record, train says what to do.
+    std::fs::copy(fixtures().join("nn/data_small.csv"), d.join("bare.csv")).unwrap();
+    let out = train("bare.csv", "b.safetensors");
+    assert!(
+        out.contains("no bare.preprocess.json beside the data"),
+        "{out}"
+    );
+    let (note, inspected) = convert(&[], "m.tgm");
+    assert!(!note.contains("override"), "{note}");
+    assert!(inspected.contains("blur 3"), "{inspected}");
+}

@@ -300,14 +300,25 @@ pub fn run(opts: &Options) -> Result<String> {
         bar.inc(1);
     }
     bar.finish_and_clear();
+    let mut sidecar = None;
     if let (Some(out), Some(OutputKind::Csv)) = (&opts.output, output_kind) {
         crate::atomic::write(out, csv.as_bytes())?;
+        // With `--color auto` the record names the first candidate: the grids' trees differ.
+        let record = crate::pipeline::Recorded::of(&opts.config, selected[0].name());
+        sidecar = Some(record.write_beside(out)?);
     }
     if inputs.len() > 1 {
         writeln!(printed, "{} frames preprocessed", inputs.len())?;
     }
     if let Some(out) = &opts.output {
         writeln!(printed, "wrote {}", out.display())?;
+    }
+    if let Some(path) = sidecar {
+        writeln!(
+            printed,
+            "wrote {} (how the grids were made)",
+            path.display()
+        )?;
     }
     if let Some(dir) = &opts.stages {
         writeln!(printed, "stage pictures in {}", dir.display())?;

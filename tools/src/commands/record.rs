@@ -94,6 +94,7 @@ pub fn run(o: &RecordOptions) -> Result<String> {
     let interrupt = Interrupt::install()?;
     let teleop = Teleop::open(&o.teleop)?;
     let tree = trees.trees().first().context("the tree set is empty")?;
+    let tree_name = tree.name().to_owned();
     let web = web::robot::start(&o.robot.web, o.robot.preprocess.config()?, tree, true)?;
     let writer = Rows::create(&part, o.bad_seconds)?;
     let mut rec = Recorder {
@@ -132,9 +133,12 @@ pub fn run(o: &RecordOptions) -> Result<String> {
     std::fs::rename(&part, &o.output)
         .with_context(|| format!("cannot rename {} to {}", part.display(), o.output.display()))?;
     sync_dir(&o.output)?;
+    let record = crate::pipeline::Recorded::of(&o.robot.preprocess.config()?, &tree_name);
+    let sidecar = record.write_beside(&o.output)?;
     let summary = format!(
-        "recorded {rows} frames ({bad} marked bad) to {}",
-        o.output.display()
+        "recorded {rows} frames ({bad} marked bad) to {} (+ {})",
+        o.output.display(),
+        sidecar.display()
     );
     match (ended, stopped) {
         (Ok(reason), Ok(())) => Ok(format!("{summary}; stopped: {reason}\n")),

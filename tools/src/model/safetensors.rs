@@ -3,6 +3,8 @@
 //! Metadata (string values):
 //! - `trajguide.format`: `"1"`;
 //! - `trajguide.arch`: `"mlp"`, `"cnn"` or anything else (informational);
+//! - `trajguide.preprocess` (optional): how the training grids were made, the data's
+//!   `.preprocess.json` ([`crate::pipeline::Recorded`]);
 //! - `trajguide.layers`: a JSON array of the layers in order, each one of
 //!   `{"type": "dense", "name": N, "activation": "relu"|"softsign"|"linear"}` (Dense on the last
 //!   axis), `{"type": "conv1d", "name": N, "activation": A, "data_format": "channels_first" |
@@ -42,6 +44,19 @@ fn activation(v: &Value, what: &str) -> Result<Activation> {
         "softsign" => Ok(Activation::Softsign),
         other => bail!("{what}: activation `{other}` is not supported (linear, relu, softsign)"),
     }
+}
+
+/// The preprocessing record a trajguide safetensors file carries (`trajguide.preprocess`,
+/// written by `train` from the data's `.preprocess.json`), if any.
+pub fn recorded_preprocess(bytes: &[u8]) -> Result<Option<crate::pipeline::Recorded>> {
+    let (_, meta) = SafeTensors::read_metadata(bytes).context("not a safetensors file")?;
+    meta.metadata()
+        .as_ref()
+        .and_then(|m| m.get("trajguide.preprocess"))
+        .map(|json| {
+            crate::pipeline::Recorded::parse(json).context("metadata `trajguide.preprocess`")
+        })
+        .transpose()
 }
 
 /// Reads a safetensors file's bytes into a source model.

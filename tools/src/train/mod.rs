@@ -304,18 +304,26 @@ pub fn fit_with(
 }
 
 /// The safetensors file of a trained network, in trajguide's naming scheme.
-pub fn safetensors_bytes(net: &Net, provenance: &str) -> Result<Vec<u8>> {
+/// `recorded`: how the data's grids were made, kept as `trajguide.preprocess` for `convert`.
+pub fn safetensors_bytes(
+    net: &Net,
+    provenance: &str,
+    recorded: Option<&crate::pipeline::Recorded>,
+) -> Result<Vec<u8>> {
     let (tensors, layers) = net.named_tensors()?;
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .into_iter()
         .map(|(n, s, v)| (n, s, v.iter().flat_map(|x| x.to_le_bytes()).collect()))
         .collect();
-    let meta = std::collections::HashMap::from([
+    let mut meta = std::collections::HashMap::from([
         ("trajguide.format".to_owned(), "1".to_owned()),
         ("trajguide.arch".to_owned(), net.arch.name().to_owned()),
         ("trajguide.layers".to_owned(), layers),
         ("trajguide.provenance".to_owned(), provenance.to_owned()),
     ]);
+    if let Some(r) = recorded {
+        meta.insert("trajguide.preprocess".to_owned(), serde_json::to_string(r)?);
+    }
     f32_safetensors(&bytes, meta)
 }
 
@@ -404,6 +412,7 @@ pub fn run(o: &Options) -> Result<String> {
     // Read once: parsed into rows, and fingerprinted for the checkpoint.
     let text = crate::paths::read_to_string(&o.data)?;
     let mut rows = data::parse_at(&o.data, &text, 1024)?;
+    let recorded = crate::pipeline::Recorded::read_beside(&o.data)?;
     // Every output is checked before the first epoch, not found unwritable after the last.
     let saved = beside(&o.output, "checkpoint");
     for out in [
@@ -500,7 +509,10 @@ pub fn run(o: &Options) -> Result<String> {
         t.best + 1,
         t.history.len()
     );
-    crate::atomic::write(&o.output, &safetensors_bytes(&t.net, &provenance)?)?;
+    crate::atomic::write(
+        &o.output,
+        &safetensors_bytes(&t.net, &provenance, recorded.as_ref().map(|(r, _)| r))?,
+    )?;
     crate::atomic::write(
         &beside(&o.output, "loss.csv"),
         history_csv(&t.history).as_bytes(),
@@ -553,6 +565,19 @@ pub fn run(o: &Options) -> Result<String> {
         "wrote {} (+ .loss.csv, .loss.png, .metrics.json)",
         o.output.display()
     )?;
+    match &recorded {
+        Some((r, path)) => writeln!(
+            s,
+            "preprocessing recorded in the model, from {}: {}",
+            path.display(),
+            r.describe()
+        )?,
+        None => writeln!(
+            s,
+            "no {} beside the data: give `model convert` the preprocessing options",
+            crate::pipeline::Recorded::beside(&o.data).display()
+        )?,
+    }
     Ok(s)
 }
 

@@ -347,7 +347,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
                 output: out.clone(),
                 precision,
                 calibration: Some(data.clone()),
-                tree: Some(tree_file.clone()),
+                tree: convert::tree_name(&tree_file)?,
                 preprocess: settings,
             })?;
             paths.push(out);

@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use trajguide_core::nn::format::Setting;
 use trajguide_core::nn::{Model, fast, int8, naive};
 
@@ -35,14 +35,17 @@ pub enum ModelCommand {
 /// Runs a `model` subcommand.
 pub fn run(c: &ModelCommand) -> Result<String> {
     match c {
-        ModelCommand::Convert(a) => convert::convert(&ConvertOptions {
-            input: a.input.clone(),
-            output: a.output.clone(),
-            precision: a.precision,
-            calibration: a.calibration.clone(),
-            tree: a.tree.clone(),
-            preprocess: a.preprocess.settings()?,
-        }),
+        ModelCommand::Convert(a) => {
+            let (tree, preprocess) = a.preprocessing()?;
+            convert::convert(&ConvertOptions {
+                input: a.input.clone(),
+                output: a.output.clone(),
+                precision: a.precision,
+                calibration: a.calibration.clone(),
+                tree,
+                preprocess: preprocess.settings()?,
+            })
+        }
         ModelCommand::Inspect(a) => inspect(
             a.model
                 .as_ref()
@@ -69,12 +72,99 @@ pub struct ConvertArgs {
     /// Dataset CSV for int8 calibration.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
-    /// Colour tree the training data was made with (its name is recorded).
+    /// Colour tree the training data was made with (its name is recorded); default: the name
+    /// a trajguide safetensors file recorded.
     #[arg(long)]
     pub tree: Option<PathBuf>,
     /// The preprocessing of the training data (recorded; the robot must use the same).
+    /// Default: what a trajguide safetensors file recorded from its data's
+    /// `.preprocess.json`, else blur 5, binarize 127, grid 32x32, the whole frame.
     #[command(flatten)]
-    pub preprocess: PreprocessArgs,
+    pub preprocess: PreprocessOverrides,
+}
+
+/// `--blur`, `--binarize`, `--grid` and `--roi` of `model convert`: each overrides what the
+/// source model recorded, with a note when it differs.
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct PreprocessOverrides {
+    /// Gaussian blur kernel size: 1 (none), 3, 5 or 7.
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::bounds::blur)]
+    pub blur: Option<usize>,
+    /// A grid cell is 1 when its 8-bit area mean is greater than this.
+    #[arg(long, allow_hyphen_values = true)]
+    pub binarize: Option<u8>,
+    /// Grid size, WxH.
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::bounds::checked(crate::pipeline::parse_grid))]
+    pub grid: Option<String>,
+    /// Region of interest, x,y,w,h in pixels, or `full` for the whole frame.
+    #[arg(long, allow_hyphen_values = true)]
+    pub roi: Option<String>,
+}
+
+impl ConvertArgs {
+    /// The tree name and preprocessing to record: the options given, over what the source
+    /// recorded, over the defaults. Notes on stderr say where they came from.
+    fn preprocessing(&self) -> Result<(String, PreprocessArgs)> {
+        let is_safetensors = self
+            .input
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("safetensors"));
+        let recorded = if is_safetensors && self.input.is_file() {
+            let bytes = crate::paths::read(&self.input)?;
+            crate::model::safetensors::recorded_preprocess(&bytes)
+                .with_context(|| self.input.display().to_string())?
+        } else {
+            None
+        };
+        let mut args = match &recorded {
+            Some(r) => {
+                crate::output::stderr(&format!(
+                    "note: preprocessing as recorded in {}: {}\n",
+                    self.input.display(),
+                    r.describe()
+                ));
+                r.args()?
+            }
+            None => PreprocessArgs::default(),
+        };
+        let o = &self.preprocess;
+        let mut overridden = Vec::new();
+        if let Some(b) = o.blur.filter(|&b| b != args.blur) {
+            overridden.push(format!("--blur {b} (was {})", args.blur));
+            args.blur = b;
+        }
+        if let Some(t) = o.binarize.filter(|&t| t != args.binarize) {
+            overridden.push(format!("--binarize {t} (was {})", args.binarize));
+            args.binarize = t;
+        }
+        if let Some(g) = o.grid.as_ref().filter(|&g| *g != args.grid) {
+            overridden.push(format!("--grid {g} (was {})", args.grid));
+            args.grid = g.clone();
+        }
+        if let Some(r) = &o.roi {
+            let roi = (r != "full").then(|| r.clone());
+            if let Some(r) = &roi {
+                crate::pipeline::parse_roi(r).context("--roi")?;
+            }
+            if roi != args.roi {
+                let was = args.roi.as_deref().unwrap_or("full");
+                overridden.push(format!("--roi {r} (was {was})"));
+                args.roi = roi;
+            }
+        }
+        if recorded.is_some() && !overridden.is_empty() {
+            crate::output::stderr(&format!(
+                "note: {} override what the model recorded\n",
+                overridden.join(", ")
+            ));
+        }
+        let tree = match (&self.tree, &recorded) {
+            (Some(p), _) => convert::tree_name(p)?,
+            (None, Some(r)) => r.tree.clone(),
+            (None, None) => String::new(),
+        };
+        Ok((tree, args))
+    }
 }
 
 /// Options of `trajguide model inspect`.
