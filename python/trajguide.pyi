@@ -97,7 +97,7 @@ class Model:
 
     def __init__(self, path_or_name: Path) -> None: ...
     def infer(self, grid: npt.NDArray[np.uint8]) -> tuple[float, float]:
-        """The network's raw outputs (linear, angular) for a grid of 0 and 1, (height,
+        """The network's raw outputs (linear, angular) for a grid of 0 and 1 (uint8 or bool), (height,
         width) or flat. As `trajguide model infer`."""
     @property
     def info(self) -> ModelInfo: ...

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use numpy::PyUntypedArrayMethods;
+use numpy::{PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use trajguide_core::nn::Model as Parsed;
@@ -127,6 +127,14 @@ impl Model {
 fn grid_of(model: &Parsed<'_>, value: &Bound<'_, PyAny>) -> PyResult<Grid> {
     let p = model.preprocess();
     let (w, h) = (usize::from(p.grid_width), usize::from(p.grid_height));
+    // A bool grid is the same grid.
+    if let Ok(bits) = value.extract::<numpy::PyReadonlyArrayDyn<'_, bool>>() {
+        let cells: Vec<u8> = bits.as_array().iter().map(|&b| u8::from(b)).collect();
+        let array = numpy::PyArray1::from_vec(value.py(), cells)
+            .reshape(bits.shape().to_vec())?
+            .into_any();
+        return grid_of(model, &array);
+    }
     let array = uint8_array(value, "grid")?;
     let shape = array.shape();
     if shape != [h, w] && shape != [w * h] {

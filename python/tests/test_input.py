@@ -88,6 +88,10 @@ def test_bad_models_and_grids(tmp_path):
     grid[3, 4] = 2
     raises("cell 100 is 2, expected 0 or 1", m.infer, grid)
     raises("model must be", trajguide.Guide, 3.5)
+    # A bool grid is the same grid.
+    grid[3, 4] = 1
+    assert m.infer(grid.astype(bool)) == m.infer(grid)
+    raises("must be a numpy uint8 array; got a numpy array of float32", m.infer, grid.astype(np.float32))
 
 
 def test_bad_times(rr):
