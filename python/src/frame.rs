@@ -60,6 +60,21 @@ impl<'a> Pixels<'a> {
         })
     }
 
+    /// Runs `f` on these pixels' frame: without the GIL when they are a copy, with it when
+    /// they are the caller's array read in place (another Python thread could write into it
+    /// meanwhile otherwise).
+    pub(crate) fn with_frame<T: Send>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(Frame<'_>) -> T + Send,
+    ) -> PyResult<T> {
+        let frame = self.frame()?;
+        Ok(match self.data {
+            Cow::Borrowed(_) => f(frame),
+            Cow::Owned(_) => py.detach(|| f(frame)),
+        })
+    }
+
     /// The core's view of these pixels.
     pub(crate) fn frame(&self) -> PyResult<Frame<'_>> {
         Frame::new(&self.data, self.width, self.height, self.format)

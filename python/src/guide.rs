@@ -49,8 +49,8 @@ impl Guide {
     ) -> PyResult<Self> {
         let loaded = match model {
             None => Some(Arc::new(Loaded::read("mlp").map_err(error)?)),
-            Some(m) => match m.extract::<PyRef<'_, Model>>() {
-                Ok(m) => Some(m.loaded.clone()),
+            Some(m) => match m.cast::<Model>() {
+                Ok(m) => Some(m.try_borrow()?.loaded.clone()),
                 Err(_) => {
                     let what = "model must be a trajguide.Model, a shipped name, a .tgm path \
                                 or \"baseline\"";
@@ -95,28 +95,28 @@ impl Guide {
     ) -> PyResult<Bound<'py, PyDict>> {
         if !(now_s.is_finite() && (0.0..1.8e13).contains(&now_s)) {
             return Err(fail(format!(
-                "now_s is {now_s}, not a time of 0 s or later"
+                "now_s is {now_s:?}, out of range (0 s up to 1.8e13 s)"
             )));
         }
-        let now = (now_s * 1e6) as u64;
+        // Rounded, as `stream` times frame n at exactly n / fps seconds.
+        let now = (now_s * 1e6).round() as u64;
         if let Some(last) = self.last_now.filter(|&l| now < l) {
             return Err(fail(format!(
-                "now_s went back: {now_s} s after {} s",
+                "now_s went back: {now_s:?} s after {:?} s",
                 last as f64 / 1e6
             )));
         }
         let array = uint8_array(frame, "frame")?;
         let pixels = Pixels::of(&array, format)?;
-        let frame = pixels.frame()?;
         self.last_now = Some(now);
         let guide = &mut self.guide;
-        let (r, raw, grid) = py.detach(|| {
+        let (r, raw, grid) = pixels.with_frame(py, |frame| {
             let mut camera = OneFrame(Some(frame));
             let mut wheels = LastCommand::default();
             let r = guide.step(Instant(now), &mut camera, &mut wheels, &mut NoEStop);
             let s = guide.steering();
             (r, s.raw.take(), s.grid.take())
-        });
+        })?;
         let d = PyDict::new(py);
         d.set_item("wheels_rpm", (r.command.left_rpm, r.command.right_rpm))?;
         d.set_item("state", format!("{:?}", r.state))?;

@@ -135,7 +135,7 @@ fn grid_of(model: &Parsed<'_>, value: &Bound<'_, PyAny>) -> PyResult<Grid> {
             .into_any();
         return grid_of(model, &array);
     }
-    let array = uint8_array(value, "grid")?;
+    let array = uint8_array(value, "grid (or a bool array)")?;
     let shape = array.shape();
     if shape != [h, w] && shape != [w * h] {
         return Err(fail(format!(

@@ -68,10 +68,10 @@ impl Preprocessor {
         let frame = pixels.frame()?;
         pipeline::check_roi_fits(&self.config, frame.width(), frame.height()).map_err(error)?;
         let (pre, tree, config) = (&mut self.pre, &self.tree, &self.config);
-        let grid = py.detach(|| {
+        let grid = pixels.with_frame(py, |frame| {
             pre.process(&frame, core::slice::from_ref(tree), config)
                 .map(|out| out.grid(0).copied())
-        });
+        })?;
         let grid = grid
             .map_err(|e| fail(format!("preprocess: {e}")))?
             .ok_or_else(|| fail("preprocess: no grid"))?;

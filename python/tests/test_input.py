@@ -97,8 +97,9 @@ def test_bad_models_and_grids(tmp_path):
 def test_bad_times(rr):
     guide = trajguide.Guide("baseline", tree=FIXTURES / "trees" / "rr_line.json")
     guide.step(rr, 1.0)
-    raises("went back", guide.step, rr, 0.5)
-    raises("not a time", guide.step, rr, float("nan"))
-    raises("not a time", guide.step, rr, -1.0)
-    # The failed steps changed nothing: time goes on from 1.0 s.
+    raises("now_s went back: 0.5 s after 1.0 s", guide.step, rr, 0.5)
+    raises("now_s is NaN, out of range", guide.step, rr, float("nan"))
+    raises("now_s is -1.0, out of range", guide.step, rr, -1.0)
+    # The failed steps changed nothing: 1.0 s is still the latest time.
+    raises("went back", guide.step, rr, 0.9)
     assert guide.step(rr, 1.1)["state"]

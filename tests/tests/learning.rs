@@ -178,7 +178,7 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
             output: dir.join(file),
             precision,
             calibration: Some(dir.join("train.csv")),
-            tree: Some(tree.clone()),
+            tree: convert::tree_name(&tree).unwrap(),
             preprocess: settings,
         })
         .unwrap();

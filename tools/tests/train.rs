@@ -67,7 +67,7 @@ fn grid(row: &[u8]) -> Grid {
 
 fn converted_agrees(arch: Arch, epochs: usize) {
     let (mut t, test) = fit(arch, epochs, 3);
-    let bytes = train::safetensors_bytes(&t.net, "test").unwrap();
+    let bytes = train::safetensors_bytes(&t.net, "test", None).unwrap();
     let source = safetensors::read(&bytes).unwrap();
     assert_eq!(
         source.keras_parameters(),

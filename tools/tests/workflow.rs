@@ -298,22 +298,15 @@ fn preprocessing_settings_travel_from_the_dataset_to_the_model() {
         out.contains("preprocessing recorded in the model") && out.contains("blur 3, binarize 90"),
         "{out}"
     );
-    let convert = |extra: &[&str], output: &str| {
-        let mut args = vec![
-            "model",
-            "convert",
-            "--input",
-            "m.safetensors",
-            "--output",
-            output,
-        ];
+    let convert = |input: &str, extra: &[&str], output: &str| {
+        let mut args = vec!["model", "convert", "--input", input, "--output", output];
         args.extend_from_slice(extra);
         let o = trajguide(&args, &d);
         assert!(o.status.success(), "{}", stderr(&o));
         let inspected = ok(&trajguide(&["model", "inspect", "--model", output], &d));
         (stderr(&o), inspected)
     };
-    let (note, inspected) = convert(&[], "m.tgm");
+    let (note, inspected) = convert("m.safetensors", &[], "m.tgm");
     assert!(
         note.contains("preprocessing as recorded in m.safetensors"),
         "{note}"
@@ -323,9 +316,27 @@ fn preprocessing_settings_travel_from_the_dataset_to_the_model() {
             && inspected.contains("\"rr_line\""),
         "{inspected}"
     );
-    let (note, inspected) = convert(&["--blur", "5"], "m5.tgm");
+    let (note, inspected) = convert("m.safetensors", &["--blur", "5"], "m5.tgm");
     assert!(note.contains("--blur 5 (was 3) override"), "{note}");
     assert!(inspected.contains("blur 5, binarize 90"), "{inspected}");
+    // The same values written differently are no override; another tree is.
+    let (note, _) = convert(
+        "m.safetensors",
+        &["--grid", "32X32", "--roi", "full"],
+        "same.tgm",
+    );
+    assert!(!note.contains("override"), "{note}");
+    let magenta = fixtures().join("trees/magenta.json");
+    let (note, inspected) = convert(
+        "m.safetensors",
+        &["--tree", magenta.to_str().unwrap()],
+        "t.tgm",
+    );
+    assert!(
+        note.contains("--tree") && note.contains("(was rr_line)"),
+        "{note}"
+    );
+    assert!(inspected.contains("\"magenta\""), "{inspected}");
     // Without a record, train says what to do.
     std::fs::copy(fixtures().join("nn/data_small.csv"), d.join("bare.csv")).unwrap();
     let out = train("bare.csv", "b.safetensors");
@@ -333,7 +344,34 @@ fn preprocessing_settings_travel_from_the_dataset_to_the_model() {
         out.contains("no bare.preprocess.json beside the data"),
         "{out}"
     );
-    let (note, inspected) = convert(&[], "m.tgm");
-    assert!(!note.contains("override"), "{note}");
-    assert!(inspected.contains("blur 3"), "{inspected}");
+    let (note, inspected) = convert("b.safetensors", &[], "b.tgm");
+    assert!(!note.contains("recorded"), "{note}");
+    assert!(
+        inspected.contains("grid 32x32, blur 5, binarize 127, region whole frame"),
+        "{inspected}"
+    );
+    // A record that cannot describe the data is refused by train.
+    std::fs::write(
+        d.join("bare.preprocess.json"),
+        r#"{"tree": "t", "blur": 5, "binarize": 127, "grid": "24x16", "roi": null}"#,
+    )
+    .unwrap();
+    let o = trajguide(
+        &[
+            "train",
+            "--data",
+            "bare.csv",
+            "--epochs",
+            "1",
+            "--output",
+            "c.safetensors",
+        ],
+        &d,
+    );
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("bare.preprocess.json: grid 24x16 is not the data's 1024 pixels"),
+        "{}",
+        stderr(&o)
+    );
 }

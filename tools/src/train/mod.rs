@@ -413,6 +413,17 @@ pub fn run(o: &Options) -> Result<String> {
     let text = crate::paths::read_to_string(&o.data)?;
     let mut rows = data::parse_at(&o.data, &text, 1024)?;
     let recorded = crate::pipeline::Recorded::read_beside(&o.data)?;
+    if let Some((r, path)) = &recorded {
+        let (w, h) = crate::pipeline::parse_grid(&r.grid)?;
+        if w * h != rows.inputs {
+            bail!(
+                "{}: grid {} is not the data's {} pixels per row (a stale or copied record?)",
+                path.display(),
+                r.grid,
+                rows.inputs
+            );
+        }
+    }
     // Every output is checked before the first epoch, not found unwritable after the last.
     let saved = beside(&o.output, "checkpoint");
     for out in [

@@ -149,15 +149,18 @@ fn serve_http(server: &tiny_http::Server, shared: &Shared) {
     }
 }
 
-/// Lowers the calling web thread's priority (nice 10 on Linux, where a thread has its own
-/// nice value), so that on a busy machine the scheduler runs the control loop first: the
-/// page is allowed to lag, the wheels are not (`docs/live-view.md`, loop latency). Best
-/// effort: where it is refused, the thread runs at the loop's priority.
+/// Lowers the calling web thread's priority by 10 nice levels below the process's (on
+/// Linux, where a thread has its own nice value), so that on a busy machine the scheduler
+/// runs the control loop first: the page is allowed to lag, the wheels are not
+/// (`docs/live-view.md`, loop latency). Best effort: where it is refused, the thread runs at
+/// the loop's priority. tiny_http's own accept thread keeps the loop's priority.
 fn yield_to_the_loop() {
     #[cfg(target_os = "linux")]
     {
         let me = rustix::thread::gettid();
-        let _ = rustix::process::setpriority_process(Some(me), 10);
+        if let Ok(now) = rustix::process::getpriority_process(Some(me)) {
+            let _ = rustix::process::setpriority_process(Some(me), (now + 10).min(19));
+        }
     }
 }
 

@@ -323,6 +323,11 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
         )?;
         let data = o.output.join(format!("data_{round}.csv"));
         crate::atomic::write(&data, aggregate.as_bytes())?;
+        crate::pipeline::Recorded::of(
+            &trajguide_core::Config::new(),
+            &convert::tree_name(&tree_file)?,
+        )
+        .write_beside(&data)?;
         let safetensors = o.output.join(format!("model_{round}.safetensors"));
         train::run(&train::Options {
             arch: o.arch,

@@ -137,20 +137,36 @@ impl ConvertArgs {
             overridden.push(format!("--binarize {t} (was {})", args.binarize));
             args.binarize = t;
         }
-        if let Some(g) = o.grid.as_ref().filter(|&g| *g != args.grid) {
+        let parse_grid = crate::pipeline::parse_grid;
+        if let Some(g) = o.grid.as_ref()
+            && parse_grid(g)? != parse_grid(&args.grid)?
+        {
             overridden.push(format!("--grid {g} (was {})", args.grid));
             args.grid = g.clone();
         }
         if let Some(r) = &o.roi {
+            let parse = |r: Option<&str>| -> Result<_> {
+                r.map(crate::pipeline::parse_roi)
+                    .transpose()
+                    .context("--roi")
+            };
             let roi = (r != "full").then(|| r.clone());
-            if let Some(r) = &roi {
-                crate::pipeline::parse_roi(r).context("--roi")?;
-            }
-            if roi != args.roi {
+            if parse(roi.as_deref())? != parse(args.roi.as_deref())? {
                 let was = args.roi.as_deref().unwrap_or("full");
                 overridden.push(format!("--roi {r} (was {was})"));
                 args.roi = roi;
             }
+        }
+        let tree = match (&self.tree, &recorded) {
+            (Some(p), _) => convert::tree_name(p)?,
+            (None, Some(r)) => r.tree.clone(),
+            (None, None) => String::new(),
+        };
+        if let Some(r) = recorded
+            .as_ref()
+            .filter(|r| r.tree != tree && self.tree.is_some())
+        {
+            overridden.push(format!("--tree {tree} (was {})", r.tree));
         }
         if recorded.is_some() && !overridden.is_empty() {
             crate::output::stderr(&format!(
@@ -158,11 +174,6 @@ impl ConvertArgs {
                 overridden.join(", ")
             ));
         }
-        let tree = match (&self.tree, &recorded) {
-            (Some(p), _) => convert::tree_name(p)?,
-            (None, Some(r)) => r.tree.clone(),
-            (None, None) => String::new(),
-        };
         Ok((tree, args))
     }
 }
