@@ -69,10 +69,7 @@ impl Server {
         let spawn = |name: &str, f: Box<dyn FnOnce() + Send>| {
             std::thread::Builder::new()
                 .name(name.into())
-                .spawn(move || {
-                    yield_to_the_loop();
-                    f()
-                })
+                .spawn(f)
                 .context("cannot start a web thread")
         };
         let s = shared.clone();
@@ -149,21 +146,6 @@ fn serve_http(server: &tiny_http::Server, shared: &Shared) {
     }
 }
 
-/// Lowers the calling web thread's priority by 10 nice levels below the process's (on
-/// Linux, where a thread has its own nice value), so that on a busy machine the scheduler
-/// runs the control loop first: the page is allowed to lag, the wheels are not
-/// (`docs/live-view.md`, loop latency). Best effort: where it is refused, the thread runs at
-/// the loop's priority. tiny_http's own accept thread keeps the loop's priority.
-fn yield_to_the_loop() {
-    #[cfg(target_os = "linux")]
-    {
-        let me = rustix::thread::gettid();
-        if let Ok(now) = rustix::process::getpriority_process(Some(me)) {
-            let _ = rustix::process::setpriority_process(Some(me), (now + 10).min(19));
-        }
-    }
-}
-
 fn accept_sockets(listener: &TcpListener, shared: &Arc<Shared>) {
     while !shared.stop.load(Ordering::Relaxed) {
         match listener.accept() {
@@ -171,10 +153,7 @@ fn accept_sockets(listener: &TcpListener, shared: &Arc<Shared>) {
                 let s = shared.clone();
                 let _ = std::thread::Builder::new()
                     .name("web-page".into())
-                    .spawn(move || {
-                        yield_to_the_loop();
-                        page(stream, &s)
-                    });
+                    .spawn(move || page(stream, &s));
             }
             Err(_) => std::thread::sleep(Duration::from_millis(50)),
         }
