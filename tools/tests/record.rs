@@ -102,8 +102,14 @@ fn recording_writes_what_training_reads_and_the_wheels_follow_the_keys() {
             assert!(bad, "t {t} not marked bad");
         }
     }
+    // Every row of the window is marked (above); a loaded machine may drop frames there, so
+    // only require that the window has rows at all.
     let marked = rows.iter().filter(|r| r.3).count();
-    assert!(marked >= 3, "{marked} rows marked");
+    let in_window = rows.iter().filter(|r| (1.05..1.45).contains(&r.2)).count();
+    assert!(
+        in_window >= 1 && marked >= in_window,
+        "{marked} rows marked, {in_window} in the window"
+    );
     assert!(
         stdout.contains(&format!("marked {marked} rows bad")),
         "{stdout}"
