@@ -8,7 +8,11 @@ use std::process::{Command, Stdio};
 
 use common::{fixtures, scratch, stderr};
 
-fn stream(args: &[&str], input: &[u8]) -> std::process::Output {
+/// `trajguide stream ARGS` started with `input` written to its stdin by a thread.
+fn spawn_stream(
+    args: &[&str],
+    input: Vec<u8>,
+) -> (std::process::Child, std::thread::JoinHandle<()>) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_trajguide"))
         .arg("stream")
         .args(args)
@@ -18,10 +22,14 @@ fn stream(args: &[&str], input: &[u8]) -> std::process::Output {
         .spawn()
         .unwrap();
     let mut stdin = child.stdin.take().unwrap();
-    let input = input.to_vec();
     let writer = std::thread::spawn(move || {
         let _ = stdin.write_all(&input);
     });
+    (child, writer)
+}
+
+fn stream(args: &[&str], input: &[u8]) -> std::process::Output {
+    let (child, writer) = spawn_stream(args, input.to_vec());
     let out = child.wait_with_output().unwrap();
     writer.join().unwrap();
     out
@@ -184,17 +192,7 @@ fn a_closed_stdout_ends_the_stream_quietly() {
     for _ in 0..300 {
         input.extend(&one);
     }
-    let mut child = Command::new(env!("CARGO_BIN_EXE_trajguide"))
-        .args(["stream", "--model", "mlp", "--tree", &tree])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stdin = child.stdin.take().unwrap();
-    let writer = std::thread::spawn(move || {
-        let _ = stdin.write_all(&input);
-    });
+    let (mut child, writer) = spawn_stream(&["--model", "mlp", "--tree", &tree], input);
     let mut out = child.stdout.take().unwrap();
     let mut first = [0u8; 16];
     std::io::Read::read_exact(&mut out, &mut first).unwrap();
