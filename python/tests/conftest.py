@@ -13,8 +13,8 @@ FIXTURES = REPO / "tests" / "fixtures"
 
 @pytest.fixture(scope="session")
 def cli():
-    """The `trajguide` binary: $TRAJGUIDE_CLI, or the workspace's release build (`.ci/run`
-    builds it before the Python tests)."""
+    """The `trajguide` binary: $TRAJGUIDE_CLI (`.ci/run` points it at the test build's
+    binary), or the workspace's release build."""
     path = pathlib.Path(
         os.environ.get("TRAJGUIDE_CLI", REPO / "target" / "release" / "trajguide")
     )
