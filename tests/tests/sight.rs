@@ -149,15 +149,15 @@ const COLORS: [&str; 5] = ["yellow", "blue", "red", "green", "black"];
 fn survey_scenes_with_and_without_tape() {
     let learned = trees(root().join("../assets/trees/learned.json"));
     let hand = trees(root().join("../assets/trees/sim_colors.json"));
-    for (name, r, min_seen, max_phantom) in [
-        ("learned", rates(|c| only(&learned, c), &COLORS), 99, 5),
-        (
-            "hand-made",
-            rates(|c| only(&hand, &format!("sim_{c}")), &COLORS),
-            95,
-            10,
-        ),
-    ] {
+    // The two sets on two threads: each renders 320 scenes.
+    let (r_learned, r_hand) = std::thread::scope(|s| {
+        let hand = s.spawn(|| rates(|c| only(&hand, &format!("sim_{c}")), &COLORS));
+        let learned = rates(|c| only(&learned, c), &COLORS);
+        (learned, hand.join().unwrap())
+    });
+    for (name, r, min_seen, max_phantom) in
+        [("learned", r_learned, 99, 5), ("hand-made", r_hand, 95, 10)]
+    {
         let (seen, with, phantom, without, _) = r;
         assert!(with >= 80 && without >= 60, "{name}: {with} {without}");
         assert!(
