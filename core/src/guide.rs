@@ -25,6 +25,13 @@ pub trait Steer {
     fn reference(&self) -> Option<(f32, f32)> {
         None
     }
+
+    /// Whether the guide slows this steering for the curve in view
+    /// ([`RobotConfig::ahead_factor`]). `false` for a driver that sets its own speed from what
+    /// lies ahead (the simulator's expert) or a person (teleop).
+    fn slows_for_curves(&self) -> bool {
+        true
+    }
 }
 
 /// The speeds the demonstrations are labelled at (`dataset synth` and `dataset dagger` label
@@ -120,6 +127,8 @@ pub struct Guide<S, const MAX_W: usize = 640, const MAX_COLORS: usize = 1, const
     /// has stopped the motors meanwhile.
     watchdog_s: Option<f32>,
     line_visible: bool,
+    /// The speed factor for the curve in the last tracked grid ([`RobotConfig::ahead_factor`]).
+    ahead: f32,
     /// +1 when the line was last steered towards on the left, -1 on the right.
     last_side: f32,
     target: WheelSpeeds,
@@ -151,6 +160,7 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             last_command: None,
             watchdog_s: None,
             line_visible: false,
+            ahead: 1.0,
             last_side: 1.0,
             target: WheelSpeeds::ZERO,
             estop_active_low: false,
@@ -239,6 +249,11 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
                             sight = Some(seen);
                             if seen.is_seen() {
                                 direction = self.steer.steer(&grid, captured.timestamp);
+                                self.ahead = if self.steer.slows_for_curves() {
+                                    self.robot.ahead_factor(&grid)
+                                } else {
+                                    1.0
+                                };
                             }
                             if let Some((_, a)) = direction
                                 && a != 0.0
@@ -313,9 +328,14 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         match action {
             Action::Follow => {
                 if let Some((l, a)) = direction {
-                    self.target = match self.steer.reference() {
+                    let t = match self.steer.reference() {
                         Some(r) => wheel_targets_at(l, a, r, &self.robot),
                         None => wheel_targets(l, a, &self.robot),
+                    };
+                    // Both wheels scaled: slower, on the same curvature.
+                    self.target = WheelSpeeds {
+                        left_rpm: t.left_rpm * self.ahead,
+                        right_rpm: t.right_rpm * self.ahead,
                     };
                 }
                 self.shaper.next(self.target, dt, &self.robot)

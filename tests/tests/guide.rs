@@ -322,3 +322,77 @@ fn a_step_later_than_the_drive_watchdog_restarts_from_zero() {
     let later = r.step(Some(28)).command.left_rpm;
     assert!(later > again[2], "{later} after {again:?}");
 }
+
+/// Steers straight ahead whatever it sees, so only the guide's slowing changes the speed.
+struct Straight;
+
+impl trajguide_core::guide::Steer for Straight {
+    fn steer(&mut self, _grid: &trajguide_core::Grid, _now: Instant) -> Option<(f32, f32)> {
+        Some((1.0, 0.0))
+    }
+}
+
+/// A stripe up the middle of the lower half that, in the upper half, bends off to the right
+/// edge (3 pixels per row) when `bends`.
+fn bent(bends: bool, at: Instant) -> Shot {
+    let mut data = Vec::with_capacity(W * H * 3);
+    for y in 0..H {
+        let x0 = if bends && y < H / 2 {
+            28 + 3 * (H / 2 - y)
+        } else {
+            28
+        };
+        for c in 0..W {
+            let on = (x0..x0 + 8).contains(&c);
+            data.extend_from_slice(if on { &[220, 230, 40] } else { &[90, 90, 90] });
+        }
+    }
+    Shot::Frame {
+        data,
+        width: W,
+        height: H,
+        format: PixelFormat::Rgb888,
+        at,
+    }
+}
+
+/// The wheel speed after 3 s of frames of one stripe, at 1 m/s.
+fn settled_rpm(bends: bool, robot: RobotConfig) -> f32 {
+    let tree = std::fs::read(fixtures().join("trees/rr_line.json")).unwrap();
+    let trees = TreeSet::from_json(&tree).unwrap();
+    let mut guide: Guide<Straight, W, 1, 5> =
+        Guide::new(Config::new(), trees, Follow::Index(0), Straight, robot);
+    let (mut camera, mut drive) = (ScriptedCamera::default(), RecordingDrive::default());
+    let (mut estop, mut clock) = (MockPin::default(), FakeClock::default());
+    let mut report = None;
+    for _ in 0..30 {
+        let now = clock.advance_ms(100);
+        camera.push(bent(bends, now));
+        report = Some(guide.step(now, &mut camera, &mut drive, &mut estop));
+    }
+    let r = report.unwrap();
+    assert_eq!(r.state, State::Following, "{r:?}");
+    assert!((r.command.left_rpm - r.command.right_rpm).abs() < 1e-3);
+    r.command.left_rpm
+}
+
+/// Slowing for the curve in view (`core::control::ahead`, `docs/control.md`): with the same
+/// straight-ahead direction, a line that leaves the view at the side slows the robot to
+/// `ahead_min_v`; a straight line does not; `ahead_gain` 0 turns it off.
+#[test]
+fn a_line_turning_out_of_view_slows_the_robot_to_the_floor() {
+    let mut robot = RobotConfig::default();
+    robot.v_max = 1.0;
+    robot.max_rpm = 200.0;
+    let full = 1.0 * 60.0 / (std::f32::consts::PI * robot.wheel_diameter);
+    let straight = settled_rpm(false, robot);
+    let bent = settled_rpm(true, robot);
+    assert!(
+        (straight - full).abs() < 0.01,
+        "{straight} rpm, want {full}"
+    );
+    let floor = full * robot.ahead_min_v;
+    assert!((bent - floor).abs() < 0.01, "{bent} rpm, want {floor}");
+    robot.ahead_gain = 0.0;
+    assert!((settled_rpm(true, robot) - full).abs() < 0.01);
+}

@@ -5,8 +5,10 @@
 //!   clamped, acceleration-limited and optionally smoothed.
 //! - [`baseline`] — a classical controller (line centroid → PID) for comparison and fallback.
 //! - [`sight`] — whether a grid shows a line at all (not just "some cell set").
+//! - [`ahead`] — how far the line in view bends, to slow before curves.
 //! - [`safety`] — the state machine that holds, searches, slows or stops the robot and says why.
 
+pub mod ahead;
 pub mod baseline;
 pub mod law;
 pub mod safety;
@@ -49,6 +51,11 @@ pub struct RobotConfig {
     pub search_w: f32,
     /// When a grid counts as showing the line.
     pub line: LineRule,
+    /// Slowing for the curve in view ([`ahead`]): the speed is cut by this fraction of `v_max`
+    /// per unit of the line's bend; 0 turns it off.
+    pub ahead_gain: f32,
+    /// ... but not below this speed (m/s); at a `v_max` this low or lower nothing slows.
+    pub ahead_min_v: f32,
 }
 
 impl Default for RobotConfig {
@@ -69,9 +76,17 @@ impl Default for RobotConfig {
             search_deg: 90.0,
             search_w: 0.8,
             line: LineRule::default(),
+            ahead_gain: AHEAD_GAIN,
+            ahead_min_v: AHEAD_MIN_V,
         }
     }
 }
+
+/// The default [`RobotConfig::ahead_gain`].
+pub const AHEAD_GAIN: f32 = 1.0;
+
+/// The default [`RobotConfig::ahead_min_v`] (m/s).
+pub const AHEAD_MIN_V: f32 = 0.35;
 
 /// Why a robot configuration was rejected.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -96,6 +111,13 @@ impl core::fmt::Display for ConfigError {
 impl core::error::Error for ConfigError {}
 
 impl RobotConfig {
+    /// The speed factor (0..=1) for a tracked grid: how much to slow for the curve in view.
+    pub fn ahead_factor(&self, grid: &crate::preprocess::Grid) -> f32 {
+        ahead::bend(grid).map_or(1.0, |b| {
+            ahead::speed_factor(b, self.ahead_gain, self.ahead_min_v, self.v_max)
+        })
+    }
+
     /// How long a search lasts: `search_s`, shortened so that turning at `search_w` never
     /// passes `search_deg` (0 when the search is off).
     pub fn search_duration_s(&self) -> f32 {
@@ -129,7 +151,12 @@ impl RobotConfig {
                 return Err(ConfigError::OutOfRange(name));
             }
         }
-        for (name, v) in [("hold_s", self.hold_s), ("search_s", self.search_s)] {
+        for (name, v) in [
+            ("hold_s", self.hold_s),
+            ("search_s", self.search_s),
+            ("ahead_gain", self.ahead_gain),
+            ("ahead_min_v", self.ahead_min_v),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(ConfigError::OutOfRange(name));
             }

@@ -390,6 +390,11 @@ impl Steer for Expert {
         let n = (l * l + a * a).sqrt().max(1e-6);
         Some((l / n, a / n))
     }
+
+    /// The expert sets its speed from the track ahead itself.
+    fn slows_for_curves(&self) -> bool {
+        false
+    }
 }
 
 /// What a run measured.

@@ -205,4 +205,9 @@ impl Steer for WebSteer<'_> {
         }
         Some((self.command.linear, self.command.angular))
     }
+
+    /// A person steering sets the speed.
+    fn slows_for_curves(&self) -> bool {
+        false
+    }
 }
