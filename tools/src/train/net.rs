@@ -252,14 +252,26 @@ impl Net {
             }
             Arch::Cnn => {
                 let b = x.dim(0)?;
-                // Conv1D + softsign + Dropout + MaxPool as one op over the 8-row pattern table
-                // (see `pool`): (b, 102, 1022).
+                // Conv1D + softsign + Dropout (whole filters) + MaxPool and the Dense after
+                // them, per 3-bit pattern (see `pool`): (b, 102, 207).
                 let pats = pool::patterns(&x.flatten_all()?.to_vec1::<f32>()?);
+                let hot = Tensor::from_vec(
+                    pool::one_hot(&pats, b),
+                    (b, 8, pool::POSITIONS),
+                    &self.device,
+                )?;
                 let p = Tensor::from_vec(pool::patterns_matrix(), (8, 3), &self.device)?;
                 let table = self.linear(0, &p)?;
-                let keep = train.then(|| pool::dropout_mask(&mut self.rng, b, 0.2));
-                let h = table.apply_op1(pool::ConvPool::new(pats, b, keep, 0.2))?;
-                let h = self.linear(1, &h)?; // (b, 102, 207)
+                let keep = train.then(|| pool::filter_mask(&mut self.rng, b, 0.2));
+                let dense = &self.linears[1];
+                let h = pool::conv_pool_dense(
+                    &table,
+                    &hot,
+                    dense.kernel.as_tensor(),
+                    dense.bias.as_tensor(),
+                    keep,
+                    0.2,
+                )?;
                 let h = self.norm(0, &h, train)?;
                 let h = self.dropout(&h, 0.1, train)?;
                 let h = softsign(&self.linear(2, &h)?)?; // (b, 102, 100)

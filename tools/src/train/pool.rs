@@ -1,13 +1,21 @@
 //! The CNN's first block — Conv1D (307 filters, kernel 3, softsign), Dropout 0.2 and MaxPool 3
-//! over the filters — as one candle op over the binary input.
+//! over the filters — and the Dense 1022 → 207 after it, computed per 3-bit input pattern.
 //!
 //! Each valid position sees 3 input bits, so its 307 convolution outputs are one of 8 rows of a
 //! table `T = P · W + b` (`P` the 8 bit patterns, 8 x 3). The table is an ordinary candle tensor
-//! (so `W` and `b` get their gradients through it); this op looks the rows up, applies softsign,
-//! the dropout mask and the pooling, and in the backward pass adds each pooled gradient to the
-//! table entry that won the max. That is the same function and the same gradient as the three
-//! layers written out — a max over kept values and the zeros of dropped ones, ties going to the
-//! first — without a (batch, 307, 1022) tensor: the slow part of training the CNN naively.
+//! (so `W` and `b` get their gradients through it). [`PatternPool`] applies softsign, the
+//! dropout and the pooling to the *table* — (batch, 102, 8) values instead of (batch, 102, 1022)
+//! — and in the backward pass adds each pooled gradient to the entry that won the max. The
+//! Dense after it then needs only, per row, the sum of its weight rows over the positions of
+//! each pattern ([`one_hot`] times the kernel): `Σ_p pooled[r, pat(p)] · K[p] = Σ_k T[r, k] ·
+//! S[k]`, with `S[k] = Σ_{p : pat(p) = k} K[p]`.
+//!
+//! **Decision: the dropout after the convolution drops whole filters per row** (a filter's
+//! output at every position of one training row, as Keras's `SpatialDropout1D` does), not
+//! single values. The pooled value then stays a function of the 3-bit pattern, which is what
+//! makes the shortcut possible; per-value dropout made an epoch about 90 times the MLP's
+//! (`BENCHMARKS.md`). The trained function and the exported model are unchanged: dropout is
+//! off outside training, and Keras's layers are the same.
 
 use std::sync::Mutex;
 
@@ -40,22 +48,38 @@ pub fn patterns(pixels: &[f32]) -> Vec<u8> {
     out
 }
 
-/// The op; built per batch.
-pub struct ConvPool {
-    patterns: Vec<u8>,
+/// (batch, 8, 1022): 1 where position `p` of a row has pattern `k`, else 0.
+pub fn one_hot(patterns: &[u8], batch: usize) -> Vec<f32> {
+    let mut out = vec![0f32; batch * 8 * POSITIONS];
+    for (b, pats) in patterns.chunks_exact(POSITIONS).take(batch).enumerate() {
+        for (p, &k) in pats.iter().enumerate() {
+            out[(b * 8 + usize::from(k)) * POSITIONS + p] = 1.0;
+        }
+    }
+    out
+}
+
+/// A dropout mask for `batch` rows: each (row, filter) kept with probability `1 - rate`.
+pub fn filter_mask(rng: &mut crate::data::Rng, batch: usize, rate: f32) -> Vec<bool> {
+    (0..batch * FILTERS)
+        .map(|_| rng.uniform() >= rate)
+        .collect()
+}
+
+/// The op on the (8, 307) table: (batch, 102, 8) pooled values per pattern; built per batch.
+pub struct PatternPool {
     batch: usize,
-    /// Kept (not dropped) bits per (row, position, filter), or `None` outside training.
-    keep: Option<Vec<u64>>,
+    /// Kept filters per row, or `None` outside training.
+    keep: Option<Vec<bool>>,
     scale: f32,
     /// Which of the 3 filters won each pooled value (3: a dropped zero won; no gradient).
     winners: Mutex<Vec<u8>>,
 }
 
-impl ConvPool {
-    /// For a batch of `batch` rows with their [`patterns`]; `keep` as from [`dropout_mask`].
-    pub fn new(patterns: Vec<u8>, batch: usize, keep: Option<Vec<u64>>, rate: f32) -> ConvPool {
-        ConvPool {
-            patterns,
+impl PatternPool {
+    /// For a batch of `batch` rows; `keep` as from [`filter_mask`] with `rate`.
+    pub fn new(batch: usize, keep: Option<Vec<bool>>, rate: f32) -> PatternPool {
+        PatternPool {
             batch,
             scale: if keep.is_some() {
                 1.0 / (1.0 - rate)
@@ -67,63 +91,39 @@ impl ConvPool {
         }
     }
 
-    fn kept(&self, b: usize, j: usize, f: usize) -> bool {
-        self.keep.as_ref().is_none_or(|k| {
-            let i = (b * POSITIONS + j) * FILTERS + f;
-            k[i / 64] >> (i % 64) & 1 == 1
-        })
+    fn kept(&self, b: usize, f: usize) -> bool {
+        self.keep.as_ref().is_none_or(|k| k[b * FILTERS + f])
     }
-}
-
-/// A dropout mask for `batch` rows: each bit kept with probability `1 - rate`.
-pub fn dropout_mask(rng: &mut crate::data::Rng, batch: usize, rate: f32) -> Vec<u64> {
-    let n = batch * POSITIONS * FILTERS;
-    let cut = (rate * 65536.0) as u64;
-    let mut words = vec![0u64; n.div_ceil(64)];
-    for word in &mut words {
-        let mut bits = 0u64;
-        for q in 0..16 {
-            let r = rng.next_u64();
-            for s in 0..4 {
-                let kept = (r >> (16 * s) & 0xFFFF) >= cut;
-                bits |= u64::from(kept) << (q * 4 + s);
-            }
-        }
-        *word = bits;
-    }
-    words
 }
 
 fn softsign(x: f32) -> f32 {
     x / (1.0 + x.abs())
 }
 
-impl CustomOp1 for ConvPool {
+impl CustomOp1 for PatternPool {
     fn name(&self) -> &'static str {
-        "trajguide-conv-pool"
+        "trajguide-pattern-pool"
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let Some((start, end)) = layout.contiguous_offsets() else {
-            candle_core::bail!("conv-pool: the table must be contiguous")
+            candle_core::bail!("pattern-pool: the table must be contiguous")
         };
         let table = &storage.as_slice::<f32>()?[start..end];
         if table.len() != 8 * FILTERS {
-            candle_core::bail!("conv-pool: the table must be 8 x {FILTERS}");
+            candle_core::bail!("pattern-pool: the table must be 8 x {FILTERS}");
         }
         let soft: Vec<f32> = table.iter().map(|&t| softsign(t) * self.scale).collect();
-        let mut out = vec![0f32; self.batch * ROWS * POSITIONS];
+        let mut out = vec![0f32; self.batch * ROWS * 8];
         let mut winners = vec![0u8; out.len()];
         for b in 0..self.batch {
-            let pats = &self.patterns[b * POSITIONS..(b + 1) * POSITIONS];
             for r in 0..ROWS {
-                let o = (b * ROWS + r) * POSITIONS;
-                for (j, &p) in pats.iter().enumerate() {
+                for k in 0..8 {
                     let (mut best, mut win) = (f32::NEG_INFINITY, 3u8);
-                    for k in 0..3 {
-                        let f = 3 * r + k;
-                        let (v, w) = if self.kept(b, j, f) {
-                            (soft[p as usize * FILTERS + f], k as u8)
+                    for i in 0..3 {
+                        let f = 3 * r + i;
+                        let (v, w) = if self.kept(b, f) {
+                            (soft[k * FILTERS + f], i as u8)
                         } else {
                             (0.0, 3)
                         };
@@ -131,8 +131,9 @@ impl CustomOp1 for ConvPool {
                             (best, win) = (v, w);
                         }
                     }
-                    out[o + j] = best;
-                    winners[o + j] = win;
+                    let o = (b * ROWS + r) * 8 + k;
+                    out[o] = best;
+                    winners[o] = win;
                 }
             }
         }
@@ -140,10 +141,7 @@ impl CustomOp1 for ConvPool {
             .winners
             .lock()
             .map_err(|_| candle_core::Error::msg("poisoned"))? = winners;
-        Ok((
-            CpuStorage::F32(out),
-            Shape::from((self.batch, ROWS, POSITIONS)),
-        ))
+        Ok((CpuStorage::F32(out), Shape::from((self.batch, ROWS, 8))))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
@@ -155,13 +153,12 @@ impl CustomOp1 for ConvPool {
             .map_err(|_| candle_core::Error::msg("poisoned"))?;
         let mut d = vec![0f64; 8 * FILTERS];
         for b in 0..self.batch {
-            let pats = &self.patterns[b * POSITIONS..(b + 1) * POSITIONS];
             for r in 0..ROWS {
-                let o = (b * ROWS + r) * POSITIONS;
-                for (j, &p) in pats.iter().enumerate() {
-                    let w = winners[o + j];
+                for k in 0..8 {
+                    let o = (b * ROWS + r) * 8 + k;
+                    let w = winners[o];
                     if w < 3 {
-                        d[p as usize * FILTERS + 3 * r + w as usize] += f64::from(grad[o + j]);
+                        d[k * FILTERS + 3 * r + w as usize] += f64::from(grad[o]);
                     }
                 }
             }
@@ -175,15 +172,42 @@ impl CustomOp1 for ConvPool {
     }
 }
 
+/// The block and the Dense after it: (batch, 102, 207) from the table (8, 307), the rows'
+/// [`one_hot`] patterns (batch, 8, 1022) and the Dense's kernel (1022, 207) and bias (207).
+pub fn conv_pool_dense(
+    table: &Tensor,
+    one_hot: &Tensor,
+    kernel: &Tensor,
+    bias: &Tensor,
+    keep: Option<Vec<bool>>,
+    rate: f32,
+) -> Result<Tensor> {
+    let batch = one_hot.dim(0)?;
+    let pooled = table.apply_op1(PatternPool::new(batch, keep, rate))?; // (b, 102, 8)
+    // One 2-D product over all rows (its kernel gradient is one product too): (b, 8, 207).
+    let sums = one_hot
+        .reshape((batch * 8, POSITIONS))?
+        .matmul(kernel)?
+        .reshape((batch, 8, ()))?;
+    pooled.matmul(&sums)?.broadcast_add(bias)
+}
+
 #[cfg(test)]
 mod tests {
     use candle_core::{Device, Var};
 
     use super::*;
 
-    /// The three layers written out with candle's own ops (convolution as shifted products,
-    /// softsign, a dropout mask, reshape and max): the reference for the fused op.
-    fn written_out(x: &Tensor, w: &Tensor, bias: &Tensor, keep: Option<&[u64]>) -> Tensor {
+    /// The three layers and the Dense written out with candle's own ops (convolution as shifted
+    /// products, softsign, a dropout mask over whole filters, reshape and max, a product with
+    /// the kernel): the reference for [`conv_pool_dense`].
+    fn written_out(
+        x: &Tensor,
+        w: &Tensor,
+        bias: &Tensor,
+        dense: (&Tensor, &Tensor),
+        keep: Option<&[bool]>,
+    ) -> Tensor {
         let b = x.dim(0).unwrap();
         let cols = Tensor::stack(
             &[
@@ -203,11 +227,8 @@ mod tests {
         if let Some(keep) = keep {
             let m: Vec<f32> = (0..b * POSITIONS * FILTERS)
                 .map(|i| {
-                    if keep[i / 64] >> (i % 64) & 1 == 1 {
-                        1.25
-                    } else {
-                        0.0
-                    }
+                    let (row, f) = (i / (POSITIONS * FILTERS), i % FILTERS);
+                    if keep[row * FILTERS + f] { 1.25 } else { 0.0 }
                 })
                 .collect();
             h = h
@@ -224,10 +245,23 @@ mod tests {
             .unwrap()
             .contiguous()
             .unwrap()
+            .broadcast_matmul(dense.0)
+            .unwrap()
+            .broadcast_add(dense.1)
+            .unwrap()
+    }
+
+    fn max_abs(t: &Tensor) -> f32 {
+        t.abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
     }
 
     #[test]
-    fn fused_op_matches_the_written_out_layers_and_their_gradients() {
+    fn per_pattern_block_matches_the_written_out_layers_and_their_gradients() {
         let dev = Device::Cpu;
         let mut rng = crate::data::Rng::new(5);
         let b = 3;
@@ -235,44 +269,55 @@ mod tests {
             .map(|_| f32::from(rng.uniform() < 0.3))
             .collect();
         let x = Tensor::from_vec(px.clone(), (b, 1024), &dev).unwrap();
-        let w: Vec<f32> = (0..3 * FILTERS)
-            .map(|_| rng.uniform() * 4.0 - 2.0)
-            .collect();
-        let bias: Vec<f32> = (0..FILTERS).map(|_| rng.uniform() - 0.5).collect();
-        // Weights on the pooled values, so the loss gradient differs per position.
-        let g: Vec<f32> = (0..b * ROWS * POSITIONS)
-            .map(|_| rng.uniform() - 0.5)
-            .collect();
-        let g = Tensor::from_vec(g, (b, ROWS, POSITIONS), &dev).unwrap();
+        let mut values = |n: usize, spread: f32| -> Vec<f32> {
+            (0..n).map(|_| (rng.uniform() - 0.5) * spread).collect()
+        };
+        let (w, bias) = (values(3 * FILTERS, 4.0), values(FILTERS, 1.0));
+        let (k, kb) = (values(POSITIONS * 207, 0.2), values(207, 1.0));
+        // Weights on the outputs, so the loss gradient differs per output.
+        let g = Tensor::from_vec(values(b * ROWS * 207, 1.0), (b, ROWS, 207), &dev).unwrap();
+        let var = |v: &[f32], shape: &[usize]| {
+            Var::from_tensor(&Tensor::from_vec(v.to_vec(), shape, &dev).unwrap()).unwrap()
+        };
         for train in [false, true] {
-            let keep = train.then(|| dropout_mask(&mut rng, b, 0.2));
-            let wa = Var::from_tensor(&Tensor::from_vec(w.clone(), (3, FILTERS), &dev).unwrap())
-                .unwrap();
-            let ba =
-                Var::from_tensor(&Tensor::from_vec(bias.clone(), FILTERS, &dev).unwrap()).unwrap();
-            let reference = written_out(&x, wa.as_tensor(), ba.as_tensor(), keep.as_deref());
-            let (wb, bb) = (
-                Var::from_tensor(wa.as_tensor()).unwrap(),
-                Var::from_tensor(ba.as_tensor()).unwrap(),
+            let keep = train.then(|| filter_mask(&mut rng, b, 0.2));
+            let ra = [
+                var(&w, &[3, FILTERS]),
+                var(&bias, &[FILTERS]),
+                var(&k, &[POSITIONS, 207]),
+                var(&kb, &[207]),
+            ];
+            let reference = written_out(
+                &x,
+                ra[0].as_tensor(),
+                ra[1].as_tensor(),
+                (ra[2].as_tensor(), ra[3].as_tensor()),
+                keep.as_deref(),
             );
+            let fa = ra.clone().map(|v| Var::from_tensor(v.as_tensor()).unwrap());
             let p = Tensor::from_vec(patterns_matrix(), (8, 3), &dev).unwrap();
             let table = p
-                .matmul(wb.as_tensor())
+                .matmul(fa[0].as_tensor())
                 .unwrap()
-                .broadcast_add(bb.as_tensor())
+                .broadcast_add(fa[1].as_tensor())
                 .unwrap();
-            let fused = table
-                .apply_op1(ConvPool::new(patterns(&px), b, keep.clone(), 0.2))
-                .unwrap();
-            let diff = (&fused - &reference)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .max_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
-            assert!(diff < 1e-5, "train={train}: outputs differ by {diff}");
+            let hot =
+                Tensor::from_vec(one_hot(&patterns(&px), b), (b, 8, POSITIONS), &dev).unwrap();
+            let fused = conv_pool_dense(
+                &table,
+                &hot,
+                fa[2].as_tensor(),
+                fa[3].as_tensor(),
+                keep.clone(),
+                0.2,
+            )
+            .unwrap();
+            let diff = max_abs(&(&fused - &reference).unwrap());
+            let scale = max_abs(&reference);
+            assert!(
+                diff <= 1e-5 * scale.max(1.0),
+                "train={train}: outputs differ by {diff} (scale {scale})"
+            );
             let ga = (&reference * &g)
                 .unwrap()
                 .sum_all()
@@ -285,23 +330,13 @@ mod tests {
                 .unwrap()
                 .backward()
                 .unwrap();
-            for (a, b, what) in [(&wa, &wb, "kernel"), (&ba, &bb, "bias")] {
-                let (da, db) = (ga.get(a).unwrap(), gb.get(b).unwrap());
-                let scale = da
-                    .abs()
-                    .unwrap()
-                    .max_all()
-                    .unwrap()
-                    .to_scalar::<f32>()
-                    .unwrap();
-                let diff = (da - db)
-                    .unwrap()
-                    .abs()
-                    .unwrap()
-                    .max_all()
-                    .unwrap()
-                    .to_scalar::<f32>()
-                    .unwrap();
+            for (i, what) in ["conv kernel", "conv bias", "dense kernel", "dense bias"]
+                .iter()
+                .enumerate()
+            {
+                let (da, db) = (ga.get(&ra[i]).unwrap(), gb.get(&fa[i]).unwrap());
+                let scale = max_abs(da);
+                let diff = max_abs(&(da - db).unwrap());
                 assert!(scale > 0.1, "{what}: no gradient to compare");
                 assert!(
                     diff <= 1e-4 * scale,
@@ -312,11 +347,10 @@ mod tests {
     }
 
     #[test]
-    fn dropout_mask_keeps_about_the_right_share() {
+    fn filter_mask_keeps_about_the_right_share() {
         let mut rng = crate::data::Rng::new(9);
-        let m = dropout_mask(&mut rng, 2, 0.2);
-        let kept: u32 = m.iter().map(|w| w.count_ones()).sum();
-        let share = f64::from(kept) / (m.len() * 64) as f64;
-        assert!((share - 0.8).abs() < 0.005, "kept share {share}");
+        let m = filter_mask(&mut rng, 100, 0.2);
+        let share = m.iter().filter(|&&k| k).count() as f64 / m.len() as f64;
+        assert!((share - 0.8).abs() < 0.01, "kept share {share}");
     }
 }
