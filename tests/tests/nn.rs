@@ -180,9 +180,10 @@ fn the_region_of_interest_is_recorded_and_version_1_files_still_load() {
             .check_preprocess(&trajguide_core::Config::new())
             .is_err()
     );
-    // The shipped models are version 1 files: the whole frame.
+    // The shipped CNNs are version 1 files (written before the region of interest was
+    // recorded): the whole frame. The shipped MLPs are version 2 files since their retraining.
     for file in [
-        &include_bytes!("../../assets/models/mlp_i8.tgm")[..],
+        &include_bytes!("../../assets/models/cnn_i8.tgm")[..],
         &include_bytes!("../../assets/models/cnn_f32.tgm")[..],
     ] {
         assert_eq!(u16::from_le_bytes([file[8], file[9]]), 1);

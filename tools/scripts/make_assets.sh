@@ -27,11 +27,16 @@ done
 step $T threshold train --images "$W/s_yellow" --masks "$W/s_yellow" --holdout "$W/h_yellow" \
     --max-depth auto --negatives-per-line auto --name yellow --output assets/trees/yellow.json
 # 2. Demonstrations: a late, noisy expert drives 60 generated tracks (random:1000..1059) in
-#    mixed conditions; rows are labelled by an ideal expert, preprocessed with the learned tree.
+#    mixed conditions; rows are labelled by an ideal expert, preprocessed with the plain tree.
+#    The CNN's data:
 step $T dataset synth --tracks 60 --frames 40000 --tree "$W/yellow_plain.json" --seed 1000 \
     --output "$W/train.csv"
+#    The MLP's: the same seeds in randomised worlds (speeds, frame rates, hard: tracks, gaps).
+step $T dataset synth --vary --tracks 60 --frames 40000 --tree "$W/yellow_plain.json" \
+    --seed 1000 --output "$W/mlp.csv"
+cp "$W/train.csv" "$W/cnn.csv"
 # 3. Networks (candle, CPU), with the paper's settings and mirroring.
-step $T train --arch mlp --data "$W/train.csv" --mirror --lr 3e-4 --epochs 20 --patience 4 \
+step $T train --arch mlp --data "$W/mlp.csv" --mirror --lr 3e-4 --epochs 20 --patience 4 \
     --output "$W/mlp.safetensors"
 step $T train --arch cnn --data "$W/train.csv" --mirror --lr 3e-4 --epochs 3 --patience 1 \
     --output "$W/cnn.safetensors"
@@ -40,7 +45,7 @@ for a in mlp cnn; do
     step $T convert --input "$W/$a.safetensors" --tree "$W/yellow_plain.json" \
         --output "assets/models/${a}_f32.tgm"
     step $T convert --input "$W/$a.safetensors" --tree "$W/yellow_plain.json" \
-        --precision i8 --calibration "$W/train.csv" --output "assets/models/${a}_i8.tgm"
+        --precision i8 --calibration "$W/$a.csv" --output "assets/models/${a}_i8.tgm"
     cp "$W/$a.loss.png" "assets/models/${a}_loss.png"
     cp "$W/$a.loss.csv" "assets/models/${a}_loss.csv"
     cp "$W/$a.metrics.json" "assets/models/${a}_metrics.json"

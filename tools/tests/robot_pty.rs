@@ -261,7 +261,9 @@ fn controller_faults_and_garbled_replies_stop_the_run_and_say_why() {
 fn ramped(name: &str) -> (PathBuf, PathBuf, PathBuf) {
     let (d, left, _, _) = setup(name);
     let config = d.join("ramped.json");
-    std::fs::write(&config, b"{}").unwrap();
+    // The default ramp; no slowing for the curve in view, so the wheels' targets are the
+    // network's alone (the curve leaves these frames at the side).
+    std::fs::write(&config, br#"{"ahead_gain": 0}"#).unwrap();
     (d, left, config)
 }
 
