@@ -16,8 +16,14 @@ const H: usize = 48;
 
 /// A grey floor with a saturated yellow stripe starting at column `x` (none if `x >= W`).
 fn frame(x: usize, at: Instant) -> Shot {
+    stripe(at, |_| x)
+}
+
+/// A frame with an 8-pixel stripe starting at column `start(row)` on every row.
+fn stripe(at: Instant, start: impl Fn(usize) -> usize) -> Shot {
     let mut data = Vec::with_capacity(W * H * 3);
-    for _ in 0..H {
+    for y in 0..H {
+        let x = start(y);
         for c in 0..W {
             let on = (x..x + 8).contains(&c);
             data.extend_from_slice(if on { &[220, 230, 40] } else { &[90, 90, 90] });
@@ -335,25 +341,13 @@ impl trajguide_core::guide::Steer for Straight {
 /// A stripe up the middle of the lower half that, in the upper half, bends off to the right
 /// edge (3 pixels per row) when `bends`.
 fn bent(bends: bool, at: Instant) -> Shot {
-    let mut data = Vec::with_capacity(W * H * 3);
-    for y in 0..H {
-        let x0 = if bends && y < H / 2 {
+    stripe(at, |y| {
+        if bends && y < H / 2 {
             28 + 3 * (H / 2 - y)
         } else {
             28
-        };
-        for c in 0..W {
-            let on = (x0..x0 + 8).contains(&c);
-            data.extend_from_slice(if on { &[220, 230, 40] } else { &[90, 90, 90] });
         }
-    }
-    Shot::Frame {
-        data,
-        width: W,
-        height: H,
-        format: PixelFormat::Rgb888,
-        at,
-    }
+    })
 }
 
 /// The wheel speed after 3 s of frames of one stripe, at 1 m/s.
