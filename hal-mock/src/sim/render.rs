@@ -2,6 +2,7 @@
 //! camera on the robot looking down at it, with D415 colour intrinsics.
 
 use super::track::Track;
+use strength_reduce::StrengthReducedU64;
 
 /// Texels per metre of the floor texture (5 mm texels).
 const TEXELS_PER_M: f32 = 200.0;
@@ -495,21 +496,35 @@ impl CameraModel {
             })
             .collect();
         let share = 1.0 / at.len().max(1) as f32;
-        let wall = floor.wall();
+        let wall = floor.wall().map(f32::from);
         let (cx, cy) = (
             (self.width as f32 - 1.0) / 2.0,
             (self.height as f32 - 1.0) / 2.0,
         );
         let corner2 = (cx * cx + cy * cy).max(1.0);
-        for (i, (ray, px)) in self.rays.iter().zip(out.chunks_exact_mut(3)).enumerate() {
-            let rgb = match ray {
-                Some((f, l)) if at.len() == 1 => {
-                    let (x, y, s, c) = at[0];
-                    floor
-                        .at(x + f * c - l * s, y + f * s + l * c)
-                        .map(f32::from)
+        // Row by row, in passes that each do one thing (the floor's colour, the lens, the
+        // sensor noise, then the sum), so the last, per-channel pass runs in vector lanes.
+        // Without vignetting or noise the lens is 1 and the noise 0, which change nothing.
+        let mut seen = vec![0.0f32; self.width * 3];
+        let mut lens = vec![1.0f32; self.width];
+        let mut grain = vec![0.0f32; self.width];
+        let rows = self.rays.chunks_exact(self.width);
+        for (v, (rays, row)) in rows.zip(out.chunks_exact_mut(self.width * 3)).enumerate() {
+            if let [(x, y, s, c)] = at[..] {
+                for (ray, rgb) in rays.iter().zip(seen.chunks_exact_mut(3)) {
+                    rgb.copy_from_slice(&match ray {
+                        Some((f, l)) => floor
+                            .at(x + f * c - l * s, y + f * s + l * c)
+                            .map(f32::from),
+                        None => wall,
+                    });
                 }
-                Some((f, l)) => {
+            } else {
+                for (ray, rgb) in rays.iter().zip(seen.chunks_exact_mut(3)) {
+                    let Some((f, l)) = ray else {
+                        rgb.copy_from_slice(&wall);
+                        continue;
+                    };
                     let mut sum = [0.0f32; 3];
                     for &(x, y, s, c) in &at {
                         let p = floor.at(x + f * c - l * s, y + f * s + l * c);
@@ -517,23 +532,30 @@ impl CameraModel {
                             *s += f32::from(v);
                         }
                     }
-                    sum.map(|v| v * share)
+                    rgb.copy_from_slice(&sum.map(|v| v * share));
                 }
-                None => wall.map(f32::from),
-            };
-            let n = if noise > 0 {
-                (hash(i as u64 ^ seed) % (2 * noise as u64 + 1)) as f32 - noise as f32
-            } else {
-                0.0
-            };
-            let lens = if self.vignette > 0.0 {
-                let (du, dv) = ((i % self.width) as f32 - cx, (i / self.width) as f32 - cy);
-                (1.0 - self.vignette * (du * du + dv * dv) / corner2).max(0.0)
-            } else {
-                1.0
-            };
-            for k in 0..3 {
-                px[k] = (rgb[k] * gain * lens + n).clamp(0.0, 255.0) as u8;
+            }
+            if self.vignette > 0.0 {
+                let dv = v as f32 - cy;
+                for (u, lens) in lens.iter_mut().enumerate() {
+                    let du = u as f32 - cx;
+                    *lens = (1.0 - self.vignette * (du * du + dv * dv) / corner2).max(0.0);
+                }
+            }
+            if noise > 0 {
+                let first = v * self.width;
+                // The same remainder as `%`, by multiplication: a 64-bit division per
+                // pixel was half the frame's time.
+                let levels = StrengthReducedU64::new(2 * noise as u64 + 1);
+                for (u, n) in grain.iter_mut().enumerate() {
+                    *n = (hash((first + u) as u64 ^ seed) % levels) as f32 - noise as f32;
+                }
+            }
+            let pixels = row.chunks_exact_mut(3).zip(seen.chunks_exact(3));
+            for ((px, rgb), (lens, n)) in pixels.zip(lens.iter().zip(&grain)) {
+                for k in 0..3 {
+                    px[k] = (rgb[k] * gain * lens + n).clamp(0.0, 255.0) as u8;
+                }
             }
         }
     }
