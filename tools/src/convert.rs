@@ -111,13 +111,15 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
     let file = if quantised {
         let path = o.calibration.as_deref().unwrap_or(Path::new(""));
         let grids = crate::data::read_grids(path, source.inputs)?.0;
-        // Calibrate on 80 % of the rows; report the error on the other 20 %.
+        // Calibrate on 80 % of the rows, at most CALIBRATION_ROWS of them spread evenly;
+        // report the error on the other 20 %.
         let cut = (grids.len() * 4 / 5).max(1).min(grids.len());
-        let (fit, held) = grids.split_at(cut);
-        let q = crate::model::quantize::quantize(&layers, &f32_file, fit)?;
+        let (all_fit, held) = grids.split_at(cut);
+        let fit = spread(all_fit, CALIBRATION_ROWS);
+        let q = crate::model::quantize::quantize(&layers, &f32_file, &fit)?;
         let file =
             crate::model::quantize::encode(&q, source.inputs, o.preprocess, tree, &provenance)?;
-        let held = if held.is_empty() { fit } else { held };
+        let held = if held.is_empty() { &fit[..] } else { held };
         let err = int8_error(&f32_file, &file, held)?;
         writeln!(
             calibration_report,
@@ -163,6 +165,22 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
 }
 
 /// Mean |int8 - f32| over `grids`.
+/// The most rows int8 calibration measures activation ranges on. It runs the reference engine
+/// (20 ms a row for the CNN), so 19,000 rows took over 13 minutes; ranges from 4,096 rows
+/// spread over the file differ little from those of all of them, and TFLite's converter is
+/// usually given a few hundred.
+pub const CALIBRATION_ROWS: usize = 4096;
+
+/// At most `most` of `rows`, evenly spread over them (all of them when there are fewer).
+fn spread(rows: &[Grid], most: usize) -> Vec<Grid> {
+    if rows.len() <= most {
+        return rows.to_vec();
+    }
+    (0..most)
+        .map(|k| rows[k * rows.len() / most].clone())
+        .collect()
+}
+
 fn int8_error(f32_file: &[u8], int8_file: &[u8], grids: &[Grid]) -> Result<f64> {
     let (fm, qm) = (
         Model::parse(f32_file).map_err(err)?,

@@ -69,7 +69,8 @@ pub struct ConvertArgs {
     /// Precision of the written model (i8 needs --calibration).
     #[arg(long, value_enum, default_value_t = Precision::F32)]
     pub precision: Precision,
-    /// Dataset CSV for int8 calibration.
+    /// Dataset CSV for int8 calibration: activation ranges come from the first 80 % of its rows
+    /// (at most 4,096 of them, spread evenly), the reported error from the last 20 %.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
     /// Colour tree the training data was made with (its name is recorded); default: the name
