@@ -19,6 +19,7 @@ pub mod binary;
 pub mod checkpoint;
 pub mod net;
 pub mod pool;
+pub mod rows;
 
 /// Sets the process up for training. Call it first in `main`, before any thread starts.
 ///

@@ -15,7 +15,7 @@
 
 use candle_core::{DType, Device, Result, Tensor, Var};
 
-use super::{binary, pool};
+use super::{binary, pool, rows};
 use crate::data::Rng;
 
 /// Which network.
@@ -172,10 +172,8 @@ impl Net {
         let l = &self.linears[i];
         let mut dims = x.dims().to_vec();
         let last = dims.len() - 1;
-        let y = x
-            .reshape(((), dims[last]))?
-            .matmul(l.kernel.as_tensor())?
-            .broadcast_add(l.bias.as_tensor())?;
+        let y = x.reshape(((), dims[last]))?.matmul(l.kernel.as_tensor())?;
+        let y = rows::add(&y, l.bias.as_tensor())?;
         dims[last] = y.dim(1)?;
         y.reshape(dims)
     }
@@ -186,11 +184,7 @@ impl Net {
         let l = &self.linears[i];
         let values = x.flatten_all()?.to_vec1::<f32>()?;
         match binary::BinaryDense::new(&values, x.dim(1)?) {
-            Some(op) => l
-                .kernel
-                .as_tensor()
-                .apply_op1(op)?
-                .broadcast_add(l.bias.as_tensor()),
+            Some(op) => rows::add(&l.kernel.as_tensor().apply_op1(op)?, l.bias.as_tensor()),
             None => self.linear(i, x),
         }
     }
@@ -199,24 +193,21 @@ impl Net {
         let dims = x.dims().to_vec();
         let c = dims[dims.len() - 1];
         let flat = x.reshape(((), c))?;
-        let n = &self.norms[i];
-        let (mean, var) = if train {
-            let mean = flat.mean_keepdim(0)?;
-            let var = flat.broadcast_sub(&mean)?.sqr()?.mean_keepdim(0)?;
+        let (centred, var) = if train {
+            let mean = rows::mean(&flat)?;
+            let centred = rows::add(&flat, &mean.neg()?)?;
+            let var = rows::mean(&centred.sqr()?)?;
             let n = &mut self.norms[i];
-            n.mean = ((&n.mean * MOMENTUM)? + (mean.detach().squeeze(0)? * (1.0 - MOMENTUM))?)?;
-            n.variance =
-                ((&n.variance * MOMENTUM)? + (var.detach().squeeze(0)? * (1.0 - MOMENTUM))?)?;
-            (mean, var)
+            n.mean = ((&n.mean * MOMENTUM)? + (mean.detach() * (1.0 - MOMENTUM))?)?;
+            n.variance = ((&n.variance * MOMENTUM)? + (var.detach() * (1.0 - MOMENTUM))?)?;
+            (centred, var)
         } else {
-            (n.mean.unsqueeze(0)?, n.variance.unsqueeze(0)?)
+            let n = &self.norms[i];
+            (rows::add(&flat, &n.mean.neg()?)?, n.variance.clone())
         };
         let n = &self.norms[i];
-        let y = flat
-            .broadcast_sub(&mean)?
-            .broadcast_div(&(var + EPSILON)?.sqrt()?)?
-            .broadcast_mul(n.gamma.as_tensor())?
-            .broadcast_add(n.beta.as_tensor())?;
+        let scale = ((var + EPSILON)?.sqrt()?.recip()? * n.gamma.as_tensor())?;
+        let y = rows::add(&rows::mul(&centred, &scale)?, n.beta.as_tensor())?;
         y.reshape(dims)
     }
 

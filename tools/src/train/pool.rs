@@ -189,7 +189,7 @@ pub fn conv_pool_dense(
         .reshape((batch * 8, POSITIONS))?
         .matmul(kernel)?
         .reshape((batch, 8, ()))?;
-    pooled.matmul(&sums)?.broadcast_add(bias)
+    super::rows::add(&pooled.matmul(&sums)?, bias)
 }
 
 #[cfg(test)]
