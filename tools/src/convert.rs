@@ -177,7 +177,7 @@ fn spread(rows: &[Grid], most: usize) -> Vec<Grid> {
         return rows.to_vec();
     }
     (0..most)
-        .map(|k| rows[k * rows.len() / most].clone())
+        .map(|k| rows[k * rows.len() / most])
         .collect()
 }
 
