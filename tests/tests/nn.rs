@@ -180,12 +180,10 @@ fn the_region_of_interest_is_recorded_and_version_1_files_still_load() {
             .check_preprocess(&trajguide_core::Config::new())
             .is_err()
     );
-    // The shipped CNNs are version 1 files (written before the region of interest was
-    // recorded): the whole frame. The shipped MLPs are version 2 files since their retraining.
-    for file in [
-        &include_bytes!("../../assets/models/cnn_i8.tgm")[..],
-        &include_bytes!("../../assets/models/cnn_f32.tgm")[..],
-    ] {
+    // The CNN shipped until 2026-12-17, a version 1 file (written before the region of interest
+    // was recorded): the whole frame. The shipped models are version 2 files since their
+    // retraining.
+    for file in [&include_bytes!("../fixtures/nn/cnn_v1_i8.tgm")[..]] {
         assert_eq!(u16::from_le_bytes([file[8], file[9]]), 1);
         let m = Model::parse(file).unwrap();
         assert_eq!(m.preprocess().roi, None);

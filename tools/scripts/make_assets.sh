@@ -27,18 +27,17 @@ done
 step $T threshold train --images "$W/s_yellow" --masks "$W/s_yellow" --holdout "$W/h_yellow" \
     --max-depth auto --negatives-per-line auto --name yellow --output assets/trees/yellow.json
 # 2. Demonstrations: a late, noisy expert drives 60 generated tracks (random:1000..1059) in
-#    mixed conditions; rows are labelled by an ideal expert, preprocessed with the plain tree.
-#    The CNN's data:
-step $T dataset synth --tracks 60 --frames 40000 --tree "$W/yellow_plain.json" --seed 1000 \
-    --output "$W/train.csv"
-#    The MLP's: the same seeds in randomised worlds (speeds, frame rates, hard: tracks, gaps).
+#    randomised worlds (speeds, frame rates, hard: tracks, gaps, camera); rows are labelled by
+#    an ideal expert, preprocessed with the plain tree. Both networks learn from them.
 step $T dataset synth --vary --tracks 60 --frames 40000 --tree "$W/yellow_plain.json" \
-    --seed 1000 --output "$W/mlp.csv"
-cp "$W/train.csv" "$W/cnn.csv"
+    --seed 1000 --output "$W/vary.csv"
+# The conversion loop below calibrates each model on "$W/$a.csv".
+cp "$W/vary.csv" "$W/mlp.csv"
+cp "$W/vary.csv" "$W/cnn.csv"
 # 3. Networks (candle, CPU), with the paper's settings and mirroring.
-step $T train --arch mlp --data "$W/mlp.csv" --mirror --lr 3e-4 --epochs 20 --patience 4 \
+step $T train --arch mlp --data "$W/vary.csv" --mirror --lr 3e-4 --epochs 20 --patience 4 \
     --output "$W/mlp.safetensors"
-step $T train --arch cnn --data "$W/train.csv" --mirror --lr 3e-4 --epochs 3 --patience 1 \
+step $T train --arch cnn --data "$W/vary.csv" --mirror --lr 3e-4 --epochs 15 --patience 3 \
     --output "$W/cnn.safetensors"
 # 4. Conversion: f32 and int8 (calibrated on the training data).
 for a in mlp cnn; do

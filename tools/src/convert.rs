@@ -176,9 +176,7 @@ fn spread(rows: &[Grid], most: usize) -> Vec<Grid> {
     if rows.len() <= most {
         return rows.to_vec();
     }
-    (0..most)
-        .map(|k| rows[k * rows.len() / most])
-        .collect()
+    (0..most).map(|k| rows[k * rows.len() / most]).collect()
 }
 
 fn int8_error(f32_file: &[u8], int8_file: &[u8], grids: &[Grid]) -> Result<f64> {
