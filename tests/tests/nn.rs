@@ -183,12 +183,11 @@ fn the_region_of_interest_is_recorded_and_version_1_files_still_load() {
     // The CNN shipped until 2026-12-17, a version 1 file (written before the region of interest
     // was recorded): the whole frame. The shipped models are version 2 files since their
     // retraining.
-    for file in [&include_bytes!("../fixtures/nn/cnn_v1_i8.tgm")[..]] {
-        assert_eq!(u16::from_le_bytes([file[8], file[9]]), 1);
-        let m = Model::parse(file).unwrap();
-        assert_eq!(m.preprocess().roi, None);
-        assert_eq!(m.check_preprocess(&trajguide_core::Config::new()), Ok(()));
-    }
+    let file = include_bytes!("../fixtures/nn/cnn_v1_i8.tgm");
+    assert_eq!(u16::from_le_bytes([file[8], file[9]]), 1);
+    let m = Model::parse(file).unwrap();
+    assert_eq!(m.preprocess().roi, None);
+    assert_eq!(m.check_preprocess(&trajguide_core::Config::new()), Ok(()));
 }
 
 /// A random small model: either MLP-like (Dense stack) or CNN-like (Conv1d, pool, Dense,
