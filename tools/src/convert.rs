@@ -164,7 +164,6 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
     Ok(s)
 }
 
-/// Mean |int8 - f32| over `grids`.
 /// The most rows int8 calibration measures activation ranges on. It runs the reference engine
 /// (20 ms a row for the CNN), so 19,000 rows took over 13 minutes; ranges from 4,096 rows
 /// spread over the file differ little from those of all of them, and TFLite's converter is
@@ -179,6 +178,7 @@ fn spread(rows: &[Grid], most: usize) -> Vec<Grid> {
     (0..most).map(|k| rows[k * rows.len() / most]).collect()
 }
 
+/// Mean |int8 - f32| over `grids`.
 fn int8_error(f32_file: &[u8], int8_file: &[u8], grids: &[Grid]) -> Result<f64> {
     let (fm, qm) = (
         Model::parse(f32_file).map_err(err)?,

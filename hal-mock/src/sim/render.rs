@@ -508,6 +508,9 @@ impl CameraModel {
         let mut seen = vec![0.0f32; self.width * 3];
         let mut lens = vec![1.0f32; self.width];
         let mut grain = vec![0.0f32; self.width];
+        // The same remainder as `%`, by multiplication: a 64-bit division per pixel was half
+        // the frame's time.
+        let levels = StrengthReducedU64::new(2 * noise as u64 + 1);
         let rows = self.rays.chunks_exact(self.width);
         for (v, (rays, row)) in rows.zip(out.chunks_exact_mut(self.width * 3)).enumerate() {
             if let [(x, y, s, c)] = at[..] {
@@ -544,9 +547,6 @@ impl CameraModel {
             }
             if noise > 0 {
                 let first = v * self.width;
-                // The same remainder as `%`, by multiplication: a 64-bit division per
-                // pixel was half the frame's time.
-                let levels = StrengthReducedU64::new(2 * noise as u64 + 1);
                 for (u, n) in grain.iter_mut().enumerate() {
                     *n = (hash((first + u) as u64 ^ seed) % levels) as f32 - noise as f32;
                 }
