@@ -26,11 +26,12 @@ pub trait Steer {
         None
     }
 
-    /// Whether the guide slows this steering for the curve in view
-    /// ([`RobotConfig::ahead_factor`]). `false` for a driver that sets its own speed from what
-    /// lies ahead (the simulator's expert) or a person (teleop).
-    fn slows_for_curves(&self) -> bool {
-        true
+    /// The fraction (0..=1) of the commanded speed to drive at for the curve ahead, asked
+    /// after each [`Steer::steer`] that gave a direction: by default the guide's own rule for
+    /// the curve in view ([`RobotConfig::ahead_factor`]). A driver that sets its own speed
+    /// gives its own: the simulator's expert from the track ahead, a person (teleop) 1.
+    fn speed_factor(&self, grid: &Grid, robot: &RobotConfig) -> f32 {
+        robot.ahead_factor(grid)
     }
 }
 
@@ -249,11 +250,8 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
                             sight = Some(seen);
                             if seen.is_seen() {
                                 direction = self.steer.steer(&grid, captured.timestamp);
-                                self.ahead = if self.steer.slows_for_curves() {
-                                    self.robot.ahead_factor(&grid)
-                                } else {
-                                    1.0
-                                };
+                                self.ahead =
+                                    self.steer.speed_factor(&grid, &self.robot).clamp(0.0, 1.0);
                             }
                             if let Some((_, a)) = direction
                                 && a != 0.0

@@ -206,3 +206,30 @@ fn a_run_ends_once_the_robot_has_stayed_stopped() {
         r.seconds
     );
 }
+
+/// The expert brakes for a hairpin it has not reached yet (`Expert::curve_ahead_m`): at
+/// 1.0 m/s and 15 fps it completes `hard:50000`, whose 0.3 m hairpin it used to enter at
+/// speed and leave the line in, and it drives slower where the track ahead curves.
+#[test]
+fn the_expert_slows_before_a_hairpin_and_completes_a_hard_track_at_1_m_s() {
+    let mut robot = RobotConfig::default();
+    robot.v_max = 1.0;
+    robot.search_s = 3.0;
+    let mut world = World::new(Track::hard(50000), SimConfig { fps: 15.0, ..sim() });
+    let expert = Expert::new(world.track.clone(), world.pose.clone(), robot);
+    let mut guide: Guide<Expert, 320, 1, 5> =
+        Guide::new(Config::new(), trees(), Follow::Index(0), expert, robot);
+    let r = world.run(&mut guide, &robot, |_| {}, &mut |_, _| {});
+    assert!(
+        r.completed,
+        "{:?}",
+        (r.progress_m, r.max_cte_m, &r.stops, &r.line_lost)
+    );
+    assert!(
+        r.mean_cte_m < 0.05,
+        "mean cross-track error {}",
+        r.mean_cte_m
+    );
+    let corr = r.speed_curvature_corr.expect("speed and curvature vary");
+    assert!(corr < -0.1, "speed-curvature correlation {corr}");
+}

@@ -306,8 +306,21 @@ impl Drive for SimDrive {
 }
 
 /// The expert demonstrator: pure pursuit on the true track, slowing in curves.
+///
+/// Its speed comes from the sharpest curve within [`Expert::curve_ahead_m`] of the track ahead
+/// ([`Steer::speed_factor`]): at most `sqrt(lateral_accel / curvature)`, so it brakes before a
+/// hairpin instead of in it. Its direction (the label `dataset synth` records) does not depend
+/// on that speed.
 pub struct Expert {
     track: Rc<Track>,
+    /// The track's curvature at each point (1/m).
+    curvature: Vec<f32>,
+    /// The largest sideways acceleration it drives a curve with (m/s²).
+    pub lateral_accel: f32,
+    /// How far along the track ahead it looks for the sharpest curve (m).
+    pub curve_ahead_m: f32,
+    /// The speed factor of the last direction given.
+    factor: Cell<f32>,
     pose: Rc<Cell<Pose>>,
     /// Look-ahead distance (m).
     pub lookahead: f32,
@@ -320,7 +333,7 @@ pub struct Expert {
     /// Human-like noise: uniform ± this much added to the angular command (before
     /// renormalising).
     pub noise: f32,
-    history: std::collections::VecDeque<(Instant, (f32, f32))>,
+    history: std::collections::VecDeque<(Instant, (f32, f32), f32)>,
     rng: u64,
 }
 
@@ -328,7 +341,11 @@ impl Expert {
     /// An expert that sees `pose` (shared with the world) on `track`.
     pub fn new(track: Rc<Track>, pose: Rc<Cell<Pose>>, robot: RobotConfig) -> Expert {
         Expert {
+            curvature: track.curvatures(),
             track,
+            lateral_accel: 0.8,
+            curve_ahead_m: 1.0,
+            factor: Cell::new(1.0),
             pose,
             lookahead: 0.5,
             last: Cell::new(None),
@@ -342,14 +359,35 @@ impl Expert {
 
     /// The direction on the unit circle for the current pose.
     pub fn direction(&self) -> (f32, f32) {
+        self.drive().0
+    }
+
+    /// The direction, and the fraction of `v_max` to drive at for the curves ahead.
+    fn drive(&self) -> ((f32, f32), f32) {
         let (x, y, th) = self.pose.get();
         let i = self.matched((x, y));
+        let n = self.curvature.len();
+        let ahead = (self.track.index_ahead(i, self.curve_ahead_m) + n - i % n) % n;
+        let sharpest = (0..=ahead)
+            .map(|k| self.curvature[(i + k) % n])
+            .fold(0.0f32, f32::max);
+        let allowed = (self.lateral_accel / sharpest.max(1e-6)).sqrt();
+        let factor = (allowed / self.robot.v_max).min(1.0);
+        (self.steering_at(i, (x, y, th)), factor)
+    }
+
+    fn steering_at(&self, i: usize, (x, y, th): (f32, f32, f32)) -> (f32, f32) {
         let (tx, ty) = self.track.ahead(i, self.lookahead);
         let (dx, dy) = (tx - x, ty - y);
         let (s, c) = th.sin_cos();
         let (fx, ly) = (dx * c + dy * s, -dx * s + dy * c);
         let kappa = 2.0 * ly / (fx * fx + ly * ly).max(1e-6);
-        let v = self.robot.v_max * (1.0 - 0.5 * (kappa.abs() * 0.5).min(1.0));
+        let mut v = self.robot.v_max * (1.0 - 0.5 * (kappa.abs() * 0.5).min(1.0));
+        // A curve sharper than `w_max` allows at that speed is driven slower, on the same
+        // curvature: clamping the turn instead would cut it and leave the line.
+        if v * kappa.abs() > self.robot.w_max {
+            v = self.robot.w_max / kappa.abs();
+        }
         let w = (v * kappa).clamp(-self.robot.w_max, self.robot.w_max);
         let (l, a) = (v / self.robot.v_max, w / self.robot.w_max);
         let n = (l * l + a * a).sqrt().max(1e-6);
@@ -374,12 +412,14 @@ impl Expert {
 
 impl Steer for Expert {
     fn steer(&mut self, _grid: &Grid, now: Instant) -> Option<(f32, f32)> {
-        self.history.push_back((now, self.direction()));
+        let (direction, factor) = self.drive();
+        self.history.push_back((now, direction, factor));
         // The newest command that is at least `reaction_s` old (the oldest one at first).
         while self.history.len() > 1 && now.seconds_since(self.history[1].0) >= self.reaction_s {
             self.history.pop_front();
         }
-        let (l, mut a) = self.history[0].1;
+        let (_, (l, mut a), factor) = self.history[0];
+        self.factor.set(factor);
         if self.noise > 0.0 {
             self.rng ^= self.rng << 13;
             self.rng ^= self.rng >> 7;
@@ -392,8 +432,8 @@ impl Steer for Expert {
     }
 
     /// The expert sets its speed from the track ahead itself.
-    fn slows_for_curves(&self) -> bool {
-        false
+    fn speed_factor(&self, _grid: &Grid, _robot: &RobotConfig) -> f32 {
+        self.factor.get()
     }
 }
 

@@ -207,7 +207,7 @@ impl Steer for WebSteer<'_> {
     }
 
     /// A person steering sets the speed.
-    fn slows_for_curves(&self) -> bool {
-        false
+    fn speed_factor(&self, _grid: &Grid, _robot: &RobotConfig) -> f32 {
+        1.0
     }
 }
