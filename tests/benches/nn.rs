@@ -5,6 +5,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use trajguide_core::nn::format::PreprocessSettings;
+use trajguide_core::nn::kernel::Kernel;
 use trajguide_core::nn::{Model, fast, int8, naive};
 use trajguide_core::preprocess::Grid;
 
@@ -82,12 +83,22 @@ fn bench(c: &mut Criterion) {
         let mut group = c.benchmark_group(format!("{name}_int8"));
         let mut qs = vec![0i32; int8::scratch_len(&qm).unwrap()];
         let mut qe = int8::Engine::new(&qm, &mut qs).unwrap();
+        // "fast" is the kernel the engine picks here (`Kernel::best`); then each in turn.
         group.bench_function("fast", |b| {
             b.iter(|| {
                 qe.run(black_box(&g), &mut out).unwrap();
                 black_box(out)
             })
         });
+        for kernel in Kernel::available().into_iter().flatten() {
+            let mut qe = int8::Engine::new(&qm, &mut qs).unwrap().with_kernel(kernel);
+            group.bench_function(format!("fast_{}", kernel.name()), |b| {
+                b.iter(|| {
+                    qe.run(black_box(&g), &mut out).unwrap();
+                    black_box(out)
+                })
+            });
+        }
         let mut qn = vec![0i8; int8::naive_scratch_len(&qm)];
         group.sample_size(10);
         group.bench_function("naive", |b| {

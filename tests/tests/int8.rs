@@ -4,6 +4,7 @@
 
 use proptest::prelude::*;
 use trajguide_core::nn::format::PreprocessSettings;
+use trajguide_core::nn::kernel::Kernel;
 use trajguide_core::nn::{Model, int8, naive};
 use trajguide_core::preprocess::Grid;
 use trajguide_tests::{dataset_grids, fixtures, json};
@@ -36,8 +37,16 @@ fn check(name: &str) {
     assert!(qm.is_int8());
     let mut fs = vec![0f32; naive::scratch_len(&fm)];
     let mut ns = vec![0i8; int8::naive_scratch_len(&qm)];
-    let mut es = vec![0i32; int8::scratch_len(&qm).unwrap()];
-    let mut engine = int8::Engine::new(&qm, &mut es).unwrap();
+    let kernels: Vec<Kernel> = Kernel::available().into_iter().flatten().collect();
+    let mut scratch: Vec<Vec<i32>> = kernels
+        .iter()
+        .map(|_| vec![0i32; int8::scratch_len(&qm).unwrap()])
+        .collect();
+    let mut engines: Vec<int8::Engine> = scratch
+        .iter_mut()
+        .zip(&kernels)
+        .map(|(s, &k)| int8::Engine::new(&qm, s).unwrap().with_kernel(k))
+        .collect();
     let (mut total, mut count) = (0f64, 0usize);
     let mut grids: Vec<Grid> = held_out.to_vec();
     for x in json("nn/reference.json")["inputs"].as_array().unwrap() {
@@ -51,11 +60,15 @@ fn check(name: &str) {
         let (mut a, mut b, mut c) = ([0f32; 2], [0f32; 2], [0f32; 2]);
         naive::run(&fm, g, &mut fs, &mut a).unwrap();
         int8::run_naive(&qm, g, &mut ns, &mut b).unwrap();
-        engine.run(g, &mut c).unwrap();
-        assert_eq!(
-            b, c,
-            "{name}: fast int8 differs from naive int8 on grid {k}"
-        );
+        for engine in &mut engines {
+            engine.run(g, &mut c).unwrap();
+            assert_eq!(
+                b,
+                c,
+                "{name}: fast int8 ({}) differs from naive int8 on grid {k}",
+                engine.kernel().name()
+            );
+        }
         if k < held_out.len() {
             total += ((a[0] - b[0]).abs() + (a[1] - b[1]).abs()) as f64;
             count += 2;
@@ -108,7 +121,9 @@ proptest! {
         let mut es = vec![0i32; int8::scratch_len(&m).unwrap()];
         let (mut b, mut c) = ([0f32; 2], [0f32; 2]);
         int8::run_naive(&m, &g, &mut ns, &mut b).unwrap();
-        int8::Engine::new(&m, &mut es).unwrap().run(&g, &mut c).unwrap();
-        prop_assert_eq!(b, c);
+        for kernel in Kernel::available().into_iter().flatten() {
+            int8::Engine::new(&m, &mut es).unwrap().with_kernel(kernel).run(&g, &mut c).unwrap();
+            prop_assert_eq!(b, c, "{}", kernel.name());
+        }
     }
 }

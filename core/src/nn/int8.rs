@@ -9,6 +9,7 @@
 //! requantisation); `trajguide convert` fuses such layers before quantising instead.
 
 use super::format::{INPUT_ZERO_POINT, Layer, Model, Quant};
+use super::kernel::{CHUNK, Kernel, add_rows};
 use super::plan::{Head, Regions, Shape, shape};
 use super::quant::requantize;
 use super::{Activation, LayerKind, NnError};
@@ -176,23 +177,47 @@ pub fn scratch_len(model: &Model<'_>) -> Result<usize, NnError> {
     plan(model).map(|l| l.total)
 }
 
+/// `acc += Σ (row, d) d · W[row]` over `inputs`, skipping `d = 0`: the rows of `l`'s int8
+/// kernel (stride: its outputs) are gathered [`CHUNK`] at a time for `kernel`.
+/// Each product fits in i16 (|d| ≤ 255, |w| ≤ 127).
+fn accumulate(
+    kernel: Kernel,
+    l: &Layer<'_>,
+    acc: &mut [i32],
+    inputs: impl Iterator<Item = (usize, i32)>,
+) {
+    let stride = l.output.1;
+    let (mut rows, mut d) = ([0u32; CHUNK], [0i16; CHUNK]);
+    let mut n = 0;
+    for (row, dk) in inputs {
+        if dk == 0 {
+            continue;
+        }
+        rows[n] = row as u32;
+        d[n] = dk as i16;
+        n += 1;
+        if n == CHUNK {
+            add_rows(kernel, acc, l.kernel_i8(), stride, &rows, &d);
+            n = 0;
+        }
+    }
+    add_rows(kernel, acc, l.kernel_i8(), stride, &rows[..n], &d[..n]);
+}
+
 /// `y = finish(b + Σ_i (x[i] - z) W[i])` for one row, skipping inputs at the zero point.
-/// Each product fits in i16 (|x - z| ≤ 255, |w| ≤ 127), which lets it vectorise as 16-bit
-/// multiplies even on baseline x86-64.
-fn dense_row(l: &Layer<'_>, q: &Quant<'_>, x: &[i32], y: &mut [i32]) {
+fn dense_row(kernel: Kernel, l: &Layer<'_>, q: &Quant<'_>, x: &[i32], y: &mut [i32]) {
     let (ni, no) = (l.input.1, l.output.1);
     let y = &mut y[..no];
     for (o, v) in y.iter_mut().enumerate() {
         *v = l.bq(o);
     }
-    for (i, &xi) in x[..ni].iter().enumerate() {
-        let d = xi - q.input_zero_point;
-        if d != 0 {
-            for (v, &w) in y.iter_mut().zip(l.kernel_row_i8(i, no)) {
-                *v += (d as i16 * (w as i8) as i16) as i32;
-            }
-        }
-    }
+    let z = q.input_zero_point;
+    accumulate(
+        kernel,
+        l,
+        y,
+        x[..ni].iter().enumerate().map(|(i, &xi)| (i, xi - z)),
+    );
     for (o, v) in y.iter_mut().enumerate() {
         *v = finish(l, q, o, *v) as i32;
     }
@@ -203,6 +228,7 @@ pub struct Engine<'m, 's> {
     model: &'m Model<'m>,
     layout: Layout,
     scratch: &'s mut [i32],
+    kernel: Kernel,
 }
 
 impl<'m, 's> Engine<'m, 's> {
@@ -255,7 +281,20 @@ impl<'m, 's> Engine<'m, 's> {
             model,
             layout,
             scratch,
+            kernel: Kernel::best(),
         })
+    }
+
+    /// Runs with `kernel` instead of [`Kernel::best`] (tests and benchmarks force each in
+    /// turn; all give the same outputs). A kernel this CPU cannot run falls back to one it can.
+    pub fn with_kernel(mut self, kernel: Kernel) -> Self {
+        self.kernel = kernel;
+        self
+    }
+
+    /// The kernel the engine runs with.
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
     }
 
     /// Scratch values used.
@@ -330,14 +369,8 @@ impl<'m, 's> Engine<'m, 's> {
             }
             match lay.patterns {
                 None => {
-                    for bit in 0..n {
-                        if grid.bit(bit) {
-                            for (v, &wv) in row_a[..no].iter_mut().zip(head.kernel_row_i8(bit, no))
-                            {
-                                *v += (255 * (wv as i8) as i16) as i32;
-                            }
-                        }
-                    }
+                    let set = grid.ones().map(|bit| (bit, 255));
+                    accumulate(self.kernel, head, &mut row_a[..no], set);
                 }
                 Some((kernel, _, _)) => {
                     for pat in 0..1usize << kernel {
@@ -355,7 +388,13 @@ impl<'m, 's> Engine<'m, 's> {
             let mut width = no;
             let tail_end = lay.flatten.unwrap_or(layers.len());
             for (k, l) in layers[lay.tail..tail_end].iter().enumerate() {
-                dense_row(l, quant(l, lay.tail + k)?, &row_a[..width], row_b);
+                dense_row(
+                    self.kernel,
+                    l,
+                    quant(l, lay.tail + k)?,
+                    &row_a[..width],
+                    row_b,
+                );
                 width = l.output.1;
                 row_a[..width].copy_from_slice(&row_b[..width]);
             }
@@ -363,17 +402,14 @@ impl<'m, 's> Engine<'m, 's> {
                 let fd = &layers[f + 1];
                 let q = quant(fd, f + 1)?;
                 let fo = fd.output.1;
-                for (c, &x) in row_a[..width].iter().enumerate() {
-                    let d = x - q.input_zero_point;
-                    if d != 0 {
-                        for (v, &wv) in acc[..fo]
-                            .iter_mut()
-                            .zip(fd.kernel_row_i8(i * width + c, fo))
-                        {
-                            *v += (d as i16 * (wv as i8) as i16) as i32;
-                        }
-                    }
-                }
+                let z = q.input_zero_point;
+                let inputs = row_a[..width].iter().enumerate();
+                accumulate(
+                    self.kernel,
+                    fd,
+                    &mut acc[..fo],
+                    inputs.map(|(c, &x)| (i * width + c, x - z)),
+                );
             }
         }
         let width;
@@ -385,7 +421,7 @@ impl<'m, 's> Engine<'m, 's> {
                 row_a[o] = finish(fd, q, o, *v) as i32;
             }
             for (k, l) in layers[f + 2..].iter().enumerate() {
-                dense_row(l, quant(l, f + 2 + k)?, &row_a[..wd], row_b);
+                dense_row(self.kernel, l, quant(l, f + 2 + k)?, &row_a[..wd], row_b);
                 wd = l.output.1;
                 row_a[..wd].copy_from_slice(&row_b[..wd]);
             }

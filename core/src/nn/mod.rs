@@ -18,6 +18,7 @@
 pub mod fast;
 pub mod format;
 pub mod int8;
+pub mod kernel;
 pub mod naive;
 mod network;
 mod plan;

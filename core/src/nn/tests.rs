@@ -342,10 +342,19 @@ fn run_both(model: &Model<'_>, grid: &Grid) -> Result<Vec<f32>, NnError> {
     let mut a = vec![0f32; model.outputs()];
     int8::run_naive(model, grid, &mut ns, &mut a)?;
     if let Ok(len) = int8::scratch_len(model) {
-        let mut es = vec![0i32; len];
-        let mut b = vec![0f32; model.outputs()];
-        int8::Engine::new(model, &mut es)?.run(grid, &mut b)?;
-        assert_eq!(a, b, "fast int8 differs from naive int8");
+        for kernel in crate::nn::kernel::Kernel::available().into_iter().flatten() {
+            let mut es = vec![0i32; len];
+            let mut b = vec![0f32; model.outputs()];
+            int8::Engine::new(model, &mut es)?
+                .with_kernel(kernel)
+                .run(grid, &mut b)?;
+            assert_eq!(
+                a,
+                b,
+                "fast int8 ({}) differs from naive int8",
+                kernel.name()
+            );
+        }
     }
     Ok(a)
 }
@@ -525,7 +534,12 @@ fn small_int8_model(seed: u64, cnn: bool, n: usize) -> Vec<u8> {
             ),
         ]
     } else {
-        let (h1, h2) = (4 + (seed % 7) as usize, 3 + (seed % 5) as usize);
+        // Every fourth model is wide enough for the int8 kernels' SIMD blocks and their tails.
+        let (h1, h2) = if seed.is_multiple_of(4) {
+            (33 + (seed % 31) as usize, 17 + (seed % 15) as usize)
+        } else {
+            (4 + (seed % 7) as usize, 3 + (seed % 5) as usize)
+        };
         vec![
             layer(
                 dense_kind(n, h1),

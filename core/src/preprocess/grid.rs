@@ -84,6 +84,20 @@ impl Grid {
         (0..self.len()).map(|i| self.bit(i))
     }
 
+    /// The indices of the set cells, in order (word by word, not cell by cell).
+    pub fn ones(&self) -> impl Iterator<Item = usize> + '_ {
+        self.words().iter().enumerate().flat_map(|(k, &word)| {
+            let mut bits = word;
+            core::iter::from_fn(move || {
+                (bits != 0).then(|| {
+                    let i = bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    k * 64 + i
+                })
+            })
+        })
+    }
+
     /// The packed words, cell `i` at bit `i % 64` of word `i / 64`; unused bits are zero.
     pub fn words(&self) -> &[u64] {
         &self.bits[..self.len().div_ceil(64)]
@@ -112,5 +126,17 @@ mod tests {
         g.set_bit(33, false);
         assert_eq!(g.count_ones(), 2);
         assert_eq!(g.words().len(), 16);
+    }
+
+    #[test]
+    fn ones_lists_the_set_cells_in_order() {
+        let mut g = Grid::new(13, 11);
+        for i in (0..g.len()).filter(|i| i % 7 == 3 || i % 64 == 63) {
+            g.set_bit(i, true);
+        }
+        let want: heapless::Vec<usize, 64> = (0..g.len()).filter(|&i| g.bit(i)).collect();
+        let got: heapless::Vec<usize, 64> = g.ones().collect();
+        assert_eq!(got, want);
+        assert_eq!(Grid::new(32, 32).ones().count(), 0);
     }
 }

@@ -77,6 +77,12 @@ impl<'a> Layer<'a> {
         self.kernel.get(i).map_or(0, |&v| v as i8)
     }
 
+    /// The whole int8 kernel, as stored.
+    #[inline(always)]
+    pub(crate) fn kernel_i8(&self) -> &[u8] {
+        self.kernel
+    }
+
     /// int8 kernel row `i` of `len` values; empty past the end.
     #[inline(always)]
     pub(crate) fn kernel_row_i8(&self, i: usize, len: usize) -> &[u8] {

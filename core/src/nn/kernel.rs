@@ -1,0 +1,257 @@
+//! The int8 engine's inner loop, `acc[o] += Σ_k d[k] · W[row[k]][o]`, for each instruction set.
+//!
+//! Every variant is exact integer arithmetic on the same products, so all give bit-identical
+//! accumulators (the bias bound of `docs/models.md` keeps every partial sum inside `i32`, in
+//! any order). The fast ones multiply two weight rows at once with a pairwise multiply-add
+//! (`pmaddwd`: two `i16` products summed into one `i32` lane) and keep a block of
+//! accumulators in registers over all rows, instead of loading and storing every accumulator
+//! once per row as the portable loop does.
+//!
+//! Which one runs: [`Kernel::best`] — AVX2 when the build targets it (`-C target-cpu=native`
+//! on a recent x86-64) or, with the `std` feature, when the CPU has it at run time; SSE2 on
+//! any other x86-64 (it is part of the baseline); the portable loop elsewhere. The no_std
+//! firmware selects at compile time only. [`Kernel::available`] lists those this CPU can run,
+//! for the tests and benchmarks that force each in turn.
+
+/// One implementation of the inner loop.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Kernel {
+    /// Plain Rust, one row at a time (auto-vectorised where the compiler can).
+    Portable,
+    /// x86-64 SSE2: 16 outputs by 2 rows per step.
+    Sse2,
+    /// x86-64 AVX2: 32 outputs by 2 rows per step.
+    Avx2,
+}
+
+impl Kernel {
+    /// The fastest kernel this build can run here.
+    pub fn best() -> Kernel {
+        Kernel::available()
+            .into_iter()
+            .flatten()
+            .last()
+            .unwrap_or(Kernel::Portable)
+    }
+
+    /// The kernels this build can run on this CPU, slowest first.
+    pub fn available() -> [Option<Kernel>; 3] {
+        [
+            Some(Kernel::Portable),
+            cfg!(target_arch = "x86_64").then_some(Kernel::Sse2),
+            avx2_here().then_some(Kernel::Avx2),
+        ]
+    }
+
+    /// The kernel's name, for reports and benchmarks.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Portable => "portable",
+            Kernel::Sse2 => "sse2",
+            Kernel::Avx2 => "avx2",
+        }
+    }
+}
+
+fn avx2_here() -> bool {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    {
+        true
+    }
+    #[cfg(all(
+        target_arch = "x86_64",
+        not(target_feature = "avx2"),
+        any(feature = "std", test)
+    ))]
+    {
+        std::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(all(
+        target_arch = "x86_64",
+        any(target_feature = "avx2", feature = "std", test)
+    )))]
+    {
+        false
+    }
+}
+
+/// Rows gathered before one pass of a kernel over the accumulators.
+pub(crate) const CHUNK: usize = 64;
+
+/// `acc[o] += Σ_k d[k] · (weights[rows[k] · stride + o] as i8)` for every `o < acc.len()`.
+///
+/// `rows` and `d` have the same length (at most [`CHUNK`]); every row must lie inside
+/// `weights` (`(row + 1) · stride ≤ weights.len()`) and `acc.len() ≤ stride`, else the
+/// portable loop runs, which reads an out-of-range row as zeros. `|d| ≤ 255`, so each product
+/// fits in `i16`.
+pub(crate) fn add_rows(
+    kernel: Kernel,
+    acc: &mut [i32],
+    weights: &[u8],
+    stride: usize,
+    rows: &[u32],
+    d: &[i16],
+) {
+    let n = rows.len().min(d.len());
+    let (rows, d) = (&rows[..n], &d[..n]);
+    #[cfg(target_arch = "x86_64")]
+    {
+        let inside = acc.len() <= stride
+            && rows
+                .iter()
+                .all(|&r| (r as usize + 1) * stride <= weights.len());
+        match kernel {
+            Kernel::Sse2 if inside => return x86::add_rows_sse2(acc, weights, stride, rows, d),
+            Kernel::Avx2 if inside && avx2_here() => {
+                return x86::add_rows_avx2(acc, weights, stride, rows, d);
+            }
+            _ => {}
+        }
+    }
+    let _ = kernel;
+    add_rows_portable(acc, weights, stride, rows, d)
+}
+
+fn add_rows_portable(acc: &mut [i32], weights: &[u8], stride: usize, rows: &[u32], d: &[i16]) {
+    for (&r, &dk) in rows.iter().zip(d) {
+        let start = (r as usize * stride).min(weights.len());
+        let row = &weights[start..(start + acc.len()).min(weights.len())];
+        for (v, &w) in acc.iter_mut().zip(row) {
+            *v += (dk * (w as i8) as i16) as i32;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod x86 {
+    //! `unsafe` for `core::arch` intrinsics, measured in `tests/benches/nn.rs` (the int8 MLP's
+    //! hidden layers went from the portable loop's per-row load and store of every accumulator
+    //! to accumulators held in registers). Every pointer read is inside `weights`: the caller
+    //! checked that each row `r` has `(r + 1) · stride ≤ weights.len()`, and blocks start at
+    //! `o + width ≤ acc.len() ≤ stride`.
+
+    use core::arch::x86_64::*;
+
+    /// `(d0, d1)` as the two `i16` halves of every `i32` lane.
+    #[inline(always)]
+    fn pair(d0: i16, d1: i16) -> i32 {
+        ((d1 as u16 as u32) << 16 | d0 as u16 as u32) as i32
+    }
+
+    pub(super) fn add_rows_sse2(
+        acc: &mut [i32],
+        weights: &[u8],
+        stride: usize,
+        rows: &[u32],
+        d: &[i16],
+    ) {
+        let blocks = acc.len() / 16;
+        let base = weights.as_ptr();
+        for b in 0..blocks {
+            let o = b * 16;
+            // SAFETY: SSE2 is part of every x86-64; the reads are inside `weights` (module
+            // comment) and the accumulator block `o..o + 16` inside `acc`.
+            unsafe {
+                let a = acc.as_mut_ptr().add(o) as *mut __m128i;
+                let mut s = [
+                    _mm_loadu_si128(a),
+                    _mm_loadu_si128(a.add(1)),
+                    _mm_loadu_si128(a.add(2)),
+                    _mm_loadu_si128(a.add(3)),
+                ];
+                let mut k = 0;
+                while k < rows.len() {
+                    let r0 = rows[k] as usize;
+                    let (r1, d1) = if k + 1 < rows.len() {
+                        (rows[k + 1] as usize, d[k + 1])
+                    } else {
+                        (r0, 0)
+                    };
+                    let p = _mm_set1_epi32(pair(d[k], d1));
+                    let x = _mm_loadu_si128(base.add(r0 * stride + o) as *const __m128i);
+                    let y = _mm_loadu_si128(base.add(r1 * stride + o) as *const __m128i);
+                    // Bytes x0 y0 x1 y1 ...; doubled and shifted right, words x0 y0 x1 y1 ...
+                    // sign-extended: each i32 lane of the multiply-add is x_j·d0 + y_j·d1.
+                    let lo = _mm_unpacklo_epi8(x, y);
+                    let hi = _mm_unpackhi_epi8(x, y);
+                    let w = [
+                        _mm_srai_epi16(_mm_unpacklo_epi8(lo, lo), 8),
+                        _mm_srai_epi16(_mm_unpackhi_epi8(lo, lo), 8),
+                        _mm_srai_epi16(_mm_unpacklo_epi8(hi, hi), 8),
+                        _mm_srai_epi16(_mm_unpackhi_epi8(hi, hi), 8),
+                    ];
+                    for (sj, wj) in s.iter_mut().zip(w) {
+                        *sj = _mm_add_epi32(*sj, _mm_madd_epi16(wj, p));
+                    }
+                    k += 2;
+                }
+                for (j, sj) in s.into_iter().enumerate() {
+                    _mm_storeu_si128(a.add(j), sj);
+                }
+            }
+        }
+        let done = blocks * 16;
+        super::add_rows_portable(&mut acc[done..], &weights[done..], stride, rows, d);
+    }
+
+    pub(super) fn add_rows_avx2(
+        acc: &mut [i32],
+        weights: &[u8],
+        stride: usize,
+        rows: &[u32],
+        d: &[i16],
+    ) {
+        // SAFETY: `add_rows` calls this only where `avx2_here()` found AVX2.
+        unsafe { avx2(acc, weights, stride, rows, d) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn avx2(acc: &mut [i32], weights: &[u8], stride: usize, rows: &[u32], d: &[i16]) {
+        let blocks = acc.len() / 32;
+        let base = weights.as_ptr();
+        for b in 0..blocks {
+            let o = b * 32;
+            // SAFETY: as in `add_rows_sse2`, with blocks of 32.
+            unsafe {
+                let a = acc.as_mut_ptr().add(o) as *mut __m256i;
+                // Lanes of the multiply-adds below: s[0] holds outputs 0-3 | 8-11, s[1] 4-7 |
+                // 12-15, s[2] 16-19 | 24-27, s[3] 20-23 | 28-31 (unpacking works per 128 bits).
+                let mut s = [_mm256_setzero_si256(); 4];
+                let mut k = 0;
+                while k < rows.len() {
+                    let r0 = rows[k] as usize;
+                    let (r1, d1) = if k + 1 < rows.len() {
+                        (rows[k + 1] as usize, d[k + 1])
+                    } else {
+                        (r0, 0)
+                    };
+                    let p = _mm256_set1_epi32(pair(d[k], d1));
+                    let x = base.add(r0 * stride + o) as *const __m128i;
+                    let y = base.add(r1 * stride + o) as *const __m128i;
+                    for h in 0..2 {
+                        let xs = _mm256_cvtepi8_epi16(_mm_loadu_si128(x.add(h)));
+                        let ys = _mm256_cvtepi8_epi16(_mm_loadu_si128(y.add(h)));
+                        let lo = _mm256_unpacklo_epi16(xs, ys);
+                        let hi = _mm256_unpackhi_epi16(xs, ys);
+                        s[2 * h] = _mm256_add_epi32(s[2 * h], _mm256_madd_epi16(lo, p));
+                        s[2 * h + 1] = _mm256_add_epi32(s[2 * h + 1], _mm256_madd_epi16(hi, p));
+                    }
+                    k += 2;
+                }
+                for h in 0..2 {
+                    let (lo, hi) = (s[2 * h], s[2 * h + 1]);
+                    let first = _mm256_permute2x128_si256(lo, hi, 0x20);
+                    let second = _mm256_permute2x128_si256(lo, hi, 0x31);
+                    let p0 = a.add(2 * h);
+                    let p1 = a.add(2 * h + 1);
+                    _mm256_storeu_si256(p0, _mm256_add_epi32(_mm256_loadu_si256(p0), first));
+                    _mm256_storeu_si256(p1, _mm256_add_epi32(_mm256_loadu_si256(p1), second));
+                }
+            }
+        }
+        let done = blocks * 32;
+        add_rows_sse2(&mut acc[done..], &weights[done..], stride, rows, d);
+    }
+}
