@@ -9,7 +9,7 @@
 //! requantisation); `trajguide convert` fuses such layers before quantising instead.
 
 use super::format::{INPUT_ZERO_POINT, Layer, Model, Quant};
-use super::kernel::{CHUNK, Kernel, add_rows};
+use super::kernel::{CHUNK, Kernel, add_rows, requantize_all};
 use super::plan::{Head, Regions, Shape, shape};
 use super::quant::requantize;
 use super::{Activation, LayerKind, NnError};
@@ -22,6 +22,26 @@ fn finish(l: &Layer<'_>, q: &Quant<'_>, o: usize, acc: i32) -> i8 {
         Activation::Linear => v,
         Activation::Relu => v.max(q.output_zero_point.clamp(-128, 127) as i8),
         Activation::Softsign => q.lut(v),
+    }
+}
+
+/// [`finish`] for every output of `acc` (outputs `0..acc.len()`), requantising with `kernel`.
+fn finish_all(kernel: Kernel, l: &Layer<'_>, q: &Quant<'_>, acc: &mut [i32]) {
+    let (multipliers, shifts) = q.requant_bytes();
+    requantize_all(kernel, acc, multipliers, shifts, q.requant_zero_point);
+    match l.activation {
+        Activation::Linear => {}
+        Activation::Relu => {
+            let floor = q.output_zero_point.clamp(-128, 127);
+            for v in acc.iter_mut() {
+                *v = (*v).max(floor);
+            }
+        }
+        Activation::Softsign => {
+            for v in acc.iter_mut() {
+                *v = q.lut(*v as i8) as i32;
+            }
+        }
     }
 }
 
@@ -218,9 +238,7 @@ fn dense_row(kernel: Kernel, l: &Layer<'_>, q: &Quant<'_>, x: &[i32], y: &mut [i
         y,
         x[..ni].iter().enumerate().map(|(i, &xi)| (i, xi - z)),
     );
-    for (o, v) in y.iter_mut().enumerate() {
-        *v = finish(l, q, o, *v) as i32;
-    }
+    finish_all(kernel, l, q, y);
 }
 
 /// An int8 model prepared for the fast engine.
@@ -382,9 +400,7 @@ impl<'m, 's> Engine<'m, 's> {
                     }
                 }
             }
-            for (o, v) in row_a[..no].iter_mut().enumerate() {
-                *v = finish(head, hq, o, *v) as i32;
-            }
+            finish_all(self.kernel, head, hq, &mut row_a[..no]);
             let mut width = no;
             let tail_end = lay.flatten.unwrap_or(layers.len());
             for (k, l) in layers[lay.tail..tail_end].iter().enumerate() {
@@ -417,9 +433,8 @@ impl<'m, 's> Engine<'m, 's> {
             let fd = &layers[f + 1];
             let q = quant(fd, f + 1)?;
             let mut wd = fd.output.1;
-            for (o, v) in acc[..wd].iter().enumerate() {
-                row_a[o] = finish(fd, q, o, *v) as i32;
-            }
+            row_a[..wd].copy_from_slice(&acc[..wd]);
+            finish_all(self.kernel, fd, q, &mut row_a[..wd]);
             for (k, l) in layers[f + 2..].iter().enumerate() {
                 dense_row(self.kernel, l, quant(l, f + 2 + k)?, &row_a[..wd], row_b);
                 wd = l.output.1;

@@ -76,6 +76,40 @@ fn avx2_here() -> bool {
     }
 }
 
+/// `acc[o] = requantize(acc[o], M[o], S[o], zero_point)` ([`quant::requantize`]) for every
+/// `o`, with `multipliers` and `shifts` the layer's little-endian `i32`s. AVX2 does 8 at a time
+/// while the shifts are right shifts and no multiplier is `i32::MIN` (the shapes every
+/// converted model has); the rest runs one at a time. Bit-identical either way.
+///
+/// [`quant::requantize`]: super::quant::requantize
+pub(crate) fn requantize_all(
+    kernel: Kernel,
+    acc: &mut [i32],
+    multipliers: &[u8],
+    shifts: &[u8],
+    zero_point: i32,
+) {
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if kernel == Kernel::Avx2 && avx2_here() && zero_point.unsigned_abs() < 1 << 24 {
+        let n = acc.len().min(multipliers.len() / 4).min(shifts.len() / 4);
+        done = x86::requantize_avx2(&mut acc[..n], multipliers, shifts, zero_point);
+    }
+    let _ = kernel;
+    for (o, v) in acc.iter_mut().enumerate().skip(done) {
+        let (m, s) = (le_i32(multipliers, o), le_i32(shifts, o));
+        *v = super::quant::requantize(*v, m, s, zero_point) as i32;
+    }
+}
+
+/// Little-endian `i32` number `i` of `bytes`; 0 past the end (as the model reader does).
+fn le_i32(bytes: &[u8], i: usize) -> i32 {
+    match bytes.get(4 * i..4 * i + 4) {
+        Some(&[a, b, c, d]) => i32::from_le_bytes([a, b, c, d]),
+        _ => 0,
+    }
+}
+
 /// Rows gathered before one pass of a kernel over the accumulators.
 pub(crate) const CHUNK: usize = 64;
 
@@ -133,6 +167,90 @@ mod x86 {
     //! `o + width ≤ acc.len() ≤ stride`.
 
     use core::arch::x86_64::*;
+
+    /// Requantises the leading blocks of 8 of `acc` that AVX2 can do exactly; returns how many
+    /// values it did. `acc.len() · 4` bytes of `multipliers` and `shifts` exist.
+    pub(super) fn requantize_avx2(
+        acc: &mut [i32],
+        multipliers: &[u8],
+        shifts: &[u8],
+        zero_point: i32,
+    ) -> usize {
+        // SAFETY: `requantize_all` calls this only where `avx2_here()` found AVX2.
+        unsafe { requantize_avx2_inner(acc, multipliers, shifts, zero_point) }
+    }
+
+    /// gemmlowp's rounding, 8 lanes at a time. With a right shift only, the saturating
+    /// rounding doubling high multiply `(a·b + nudge) / 2^31` (truncating, nudge `2^30` or
+    /// `1 - 2^30` by the product's sign) equals `(a·b + 2^30) >> 31` (flooring) for every pair
+    /// but `i32::MIN · i32::MIN`, which is excluded; its low 32 bits come from a logical
+    /// 64-bit shift. The rounding right shift is `(x >> e) + (x & mask > (mask >> 1) + (x < 0))`.
+    #[target_feature(enable = "avx2")]
+    fn requantize_avx2_inner(
+        acc: &mut [i32],
+        multipliers: &[u8],
+        shifts: &[u8],
+        zero_point: i32,
+    ) -> usize {
+        let blocks = acc.len() / 8;
+        let mut done = 0;
+        // SAFETY: every load and store covers `o..o + 8` with `o + 8 ≤ acc.len()`, and the
+        // caller guarantees `4 · acc.len()` bytes of multipliers and shifts.
+        unsafe {
+            let zero = _mm256_setzero_si256();
+            let one = _mm256_set1_epi32(1);
+            let nudge = _mm256_set1_epi64x(1 << 30);
+            let limit = _mm256_set1_epi32(1 << 30);
+            let (lo, hi) = (_mm256_set1_epi32(-128), _mm256_set1_epi32(127));
+            let zp = _mm256_set1_epi32(zero_point);
+            for b in 0..blocks {
+                let o = b * 8;
+                let m = _mm256_loadu_si256(multipliers.as_ptr().add(4 * o) as *const __m256i);
+                let s = _mm256_loadu_si256(shifts.as_ptr().add(4 * o) as *const __m256i);
+                // A left shift, a right shift past 31, or `i32::MIN`: one at a time.
+                let left = _mm256_or_si256(
+                    _mm256_cmpgt_epi32(s, zero),
+                    _mm256_cmpgt_epi32(_mm256_set1_epi32(-31), s),
+                );
+                let min = _mm256_cmpeq_epi32(m, _mm256_set1_epi32(i32::MIN));
+                if _mm256_movemask_epi8(_mm256_or_si256(left, min)) != 0 {
+                    break;
+                }
+                let p = acc.as_mut_ptr().add(o) as *mut __m256i;
+                let x = _mm256_loadu_si256(p);
+                let even = _mm256_add_epi64(_mm256_mul_epi32(x, m), nudge);
+                let odd = _mm256_add_epi64(
+                    _mm256_mul_epi32(_mm256_srli_epi64(x, 32), _mm256_srli_epi64(m, 32)),
+                    nudge,
+                );
+                let high = _mm256_blend_epi32(
+                    _mm256_srli_epi64(even, 31),
+                    _mm256_slli_epi64(_mm256_srli_epi64(odd, 31), 32),
+                    0b1010_1010,
+                );
+                let e = _mm256_sub_epi32(zero, s);
+                let mask = _mm256_sub_epi32(_mm256_sllv_epi32(one, e), one);
+                let remainder = _mm256_and_si256(high, mask);
+                let negative = _mm256_cmpgt_epi32(zero, high);
+                let threshold = _mm256_sub_epi32(_mm256_srai_epi32(mask, 1), negative);
+                let up = _mm256_cmpgt_epi32(remainder, threshold);
+                let shifted = _mm256_sub_epi32(_mm256_srav_epi32(high, e), up);
+                // |zero point| < 2^24: clamping first keeps the sum from wrapping and gives the
+                // same int8 as the saturating sum.
+                let bounded = _mm256_max_epi32(_mm256_min_epi32(shifted, limit), zero_sub(limit));
+                let q = _mm256_add_epi32(bounded, zp);
+                _mm256_storeu_si256(p, _mm256_max_epi32(_mm256_min_epi32(q, hi), lo));
+                done = o + 8;
+            }
+        }
+        done
+    }
+
+    #[inline(always)]
+    fn zero_sub(v: __m256i) -> __m256i {
+        // SAFETY: only called from AVX2 code.
+        unsafe { _mm256_sub_epi32(_mm256_setzero_si256(), v) }
+    }
 
     /// `(d0, d1)` as the two `i16` halves of every `i32` lane.
     #[inline(always)]
@@ -253,5 +371,69 @@ mod x86 {
         }
         let done = blocks * 32;
         add_rows_sse2(&mut acc[done..], &weights[done..], stride, rows, d);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::quant::requantize;
+
+    /// Every kernel requantises exactly as the scalar reference, on random accumulators,
+    /// multipliers and shifts and on the rounding ties of every shift, with blocks that the
+    /// fast path must hand back to the scalar one (a left shift, `i32::MIN`, a shift past 31).
+    #[test]
+    fn requantize_all_equals_the_scalar_reference_on_every_kernel() {
+        let mut s = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        for round in 0..400 {
+            let n = 1 + (next() % 40) as usize;
+            let mut acc = [0i32; 40];
+            let (mut m, mut sh) = ([0u8; 160], [0u8; 160]);
+            for o in 0..n {
+                let shift = -((next() % 32) as i32);
+                let mult = match next() % 8 {
+                    0 => next() as i32,
+                    _ => (1 << 30) + (next() % (1 << 30)) as i32,
+                };
+                let x = match next() % 4 {
+                    // A tie of the rounding shift: `k · 2^e + 2^(e-1)` after the multiply by
+                    // 2^31 (M = 2^30 halves, so pick x to land on the tie), either sign.
+                    0 => {
+                        let e = (-shift) as u32;
+                        let k = (next() % 1000) as i32 - 500;
+                        (k << e.min(20)).wrapping_add(1 << e.saturating_sub(1).min(20))
+                    }
+                    1 => next() as i32,
+                    _ => (next() % 200_000) as i32 - 100_000,
+                };
+                let (mult, shift) = match round % 50 {
+                    1 if o == 3 => (mult, 2),
+                    2 if o == 5 => (i32::MIN, shift),
+                    3 if o == 1 => (mult, -40),
+                    _ => (mult, shift),
+                };
+                acc[o] = x;
+                m[4 * o..4 * o + 4].copy_from_slice(&mult.to_le_bytes());
+                sh[4 * o..4 * o + 4].copy_from_slice(&shift.to_le_bytes());
+            }
+            let zp = (next() % 256) as i32 - 128;
+            let want: heapless::Vec<i32, 40> = (0..n)
+                .map(|o| {
+                    let (mu, shift) = (le_i32(&m, o), le_i32(&sh, o));
+                    requantize(acc[o], mu, shift, zp) as i32
+                })
+                .collect();
+            for kernel in Kernel::available().into_iter().flatten() {
+                let mut got = acc;
+                requantize_all(kernel, &mut got[..n], &m[..4 * n], &sh[..4 * n], zp);
+                assert_eq!(&got[..n], &want[..], "{} round {round}", kernel.name());
+            }
+        }
     }
 }

@@ -50,6 +50,12 @@ impl Quant<'_> {
         read_i32(self.multiplier, o)
     }
 
+    /// The multipliers and the shifts of all outputs, as stored (little-endian `i32`s).
+    #[inline(always)]
+    pub(crate) fn requant_bytes(&self) -> (&[u8], &[u8]) {
+        (self.multiplier, self.shift)
+    }
+
     /// Requantisation shift of output `o`.
     #[inline(always)]
     pub fn shift(&self, o: usize) -> i32 {
