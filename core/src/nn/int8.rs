@@ -25,6 +25,10 @@ fn finish(l: &Layer<'_>, q: &Quant<'_>, o: usize, acc: i32) -> i8 {
     }
 }
 
+/// Patterns of a Conv1d window whose rows the engine gathers before adding them (kernel 3,
+/// the paper's CNN); a wider window adds each row as it comes.
+const MAX_PATTERNS: usize = 8;
+
 /// [`finish`] for every output of `acc` (outputs `0..acc.len()`), requantising with `kernel`.
 fn finish_all(kernel: Kernel, l: &Layer<'_>, q: &Quant<'_>, acc: &mut [i32]) {
     let (multipliers, shifts) = q.requant_bytes();
@@ -350,19 +354,35 @@ impl<'m, 's> Engine<'m, 's> {
             let (tables, s) = pre.split_at_mut(lay.s);
             let s = &mut s[..out2 << kernel];
             s.fill(0);
+            // S[q] sums the weight rows of the positions whose window shows pattern q: one
+            // pass over the positions gathers each pattern's rows, which the kernel adds two
+            // at a time.
+            let mut rows = [[0u32; CHUNK]; MAX_PATTERNS];
+            let mut count = [0usize; MAX_PATTERNS];
+            let ones = [1i16; CHUNK];
+            let (weights, patterns) = (d2.kernel_i8(), 1usize << kernel);
+            let mut add = |pat: usize, rows: &[u32]| {
+                let sq = &mut s[pat * out2..(pat + 1) * out2];
+                add_rows(self.kernel, sq, weights, out2, rows, &ones[..rows.len()]);
+            };
             for p in 0..d2.input.1 {
-                let mut pat = 0;
-                for j in 0..kernel {
-                    pat |= (grid.bit(p + j) as usize) << j;
+                let pat = (0..kernel).fold(0, |pat, j| pat | (grid.bit(p + j) as usize) << j);
+                if pat == 0 {
+                    continue;
                 }
-                if pat != 0 {
-                    for (v, &wv) in s[pat * out2..(pat + 1) * out2]
-                        .iter_mut()
-                        .zip(d2.kernel_row_i8(p, out2))
-                    {
-                        *v += (wv as i8) as i32;
-                    }
+                if patterns > MAX_PATTERNS {
+                    add(pat, &[p as u32]);
+                    continue;
                 }
+                rows[pat][count[pat]] = p as u32;
+                count[pat] += 1;
+                if count[pat] == CHUNK {
+                    add(pat, &rows[pat]);
+                    count[pat] = 0;
+                }
+            }
+            for pat in 1..patterns.min(MAX_PATTERNS) {
+                add(pat, &rows[pat][..count[pat]]);
             }
             let (s0, others) = s.split_at_mut(out2);
             s0.copy_from_slice(&tables[lay.colsum..lay.colsum + out2]);

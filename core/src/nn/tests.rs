@@ -509,7 +509,7 @@ fn small_int8_model(seed: u64, cnn: bool, n: usize) -> Vec<u8> {
     };
     let layers = if cnn {
         let (k, f, pool) = (
-            1 + (seed % 3) as usize,
+            1 + (seed % 4) as usize,
             6 + (seed % 5) as usize,
             2 + (seed % 2) as usize,
         );
