@@ -9,7 +9,7 @@
 //! requantisation); `trajguide convert` fuses such layers before quantising instead.
 
 use super::format::{INPUT_ZERO_POINT, Layer, Model, Quant};
-use super::kernel::{CHUNK, Kernel, add_rows, requantize_all};
+use super::kernel::{CHUNK, Kernel, add_rows, add_scaled, requantize_all};
 use super::plan::{Head, Regions, Shape, shape};
 use super::quant::requantize;
 use super::{Activation, LayerKind, NnError};
@@ -414,9 +414,7 @@ impl<'m, 's> Engine<'m, 's> {
                     for pat in 0..1usize << kernel {
                         let d = pre[lay.table + (i << kernel) + pat] - hq.input_zero_point;
                         let sq = &pre[lay.s + pat * no..lay.s + (pat + 1) * no];
-                        for (v, &x) in row_a[..no].iter_mut().zip(sq) {
-                            *v += d * x;
-                        }
+                        add_scaled(self.kernel, &mut row_a[..no], d, sq);
                     }
                 }
             }

@@ -102,6 +102,25 @@ pub(crate) fn requantize_all(
     }
 }
 
+/// `acc[o] += d · s[o]` (the CNN's per-row sum over patterns, whose sums `s` need all 32
+/// bits). Plain Rust, compiled for AVX2's 32-bit multiplies where that kernel runs; SSE2 has
+/// none, so it runs the portable loop.
+pub(crate) fn add_scaled(kernel: Kernel, acc: &mut [i32], d: i32, s: &[i32]) {
+    #[cfg(target_arch = "x86_64")]
+    if kernel == Kernel::Avx2 && avx2_here() {
+        return x86::add_scaled_avx2(acc, d, s);
+    }
+    let _ = kernel;
+    add_scaled_portable(acc, d, s);
+}
+
+#[inline(always)]
+fn add_scaled_portable(acc: &mut [i32], d: i32, s: &[i32]) {
+    for (v, &x) in acc.iter_mut().zip(s) {
+        *v += d * x;
+    }
+}
+
 /// Little-endian `i32` number `i` of `bytes`; 0 past the end (as the model reader does).
 fn le_i32(bytes: &[u8], i: usize) -> i32 {
     match bytes.get(4 * i..4 * i + 4) {
@@ -167,6 +186,16 @@ mod x86 {
     //! `o + width ≤ acc.len() ≤ stride`.
 
     use core::arch::x86_64::*;
+
+    pub(super) fn add_scaled_avx2(acc: &mut [i32], d: i32, s: &[i32]) {
+        // SAFETY: `add_scaled` calls this only where `avx2_here()` found AVX2.
+        unsafe { add_scaled_with_avx2(acc, d, s) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn add_scaled_with_avx2(acc: &mut [i32], d: i32, s: &[i32]) {
+        super::add_scaled_portable(acc, d, s);
+    }
 
     /// Requantises the leading blocks of 8 of `acc` that AVX2 can do exactly; returns how many
     /// values it did. `acc.len() · 4` bytes of `multipliers` and `shifts` exist.
