@@ -281,10 +281,20 @@ mod x86 {
         unsafe { _mm256_sub_epi32(_mm256_setzero_si256(), v) }
     }
 
-    /// `(d0, d1)` as the two `i16` halves of every `i32` lane.
+    /// Rows `k` and `k + 1` and their factors `(d0, d1)` as the two `i16` halves of an `i32`
+    /// lane; past the last row, row `k` again with factor 0.
     #[inline(always)]
-    fn pair(d0: i16, d1: i16) -> i32 {
-        ((d1 as u16 as u32) << 16 | d0 as u16 as u32) as i32
+    fn row_pair(rows: &[u32], d: &[i16], k: usize) -> (usize, usize, i32) {
+        let r0 = rows[k] as usize;
+        let (r1, d1) = match rows.get(k + 1) {
+            Some(&r) => (r as usize, d[k + 1]),
+            None => (r0, 0),
+        };
+        (
+            r0,
+            r1,
+            ((d1 as u16 as u32) << 16 | d[k] as u16 as u32) as i32,
+        )
     }
 
     pub(super) fn add_rows_sse2(
@@ -310,13 +320,8 @@ mod x86 {
                 ];
                 let mut k = 0;
                 while k < rows.len() {
-                    let r0 = rows[k] as usize;
-                    let (r1, d1) = if k + 1 < rows.len() {
-                        (rows[k + 1] as usize, d[k + 1])
-                    } else {
-                        (r0, 0)
-                    };
-                    let p = _mm_set1_epi32(pair(d[k], d1));
+                    let (r0, r1, both) = row_pair(rows, d, k);
+                    let p = _mm_set1_epi32(both);
                     let x = _mm_loadu_si128(base.add(r0 * stride + o) as *const __m128i);
                     let y = _mm_loadu_si128(base.add(r1 * stride + o) as *const __m128i);
                     // Bytes x0 y0 x1 y1 ...; doubled and shifted right, words x0 y0 x1 y1 ...
@@ -368,13 +373,8 @@ mod x86 {
                 let mut s = [_mm256_setzero_si256(); 4];
                 let mut k = 0;
                 while k < rows.len() {
-                    let r0 = rows[k] as usize;
-                    let (r1, d1) = if k + 1 < rows.len() {
-                        (rows[k + 1] as usize, d[k + 1])
-                    } else {
-                        (r0, 0)
-                    };
-                    let p = _mm256_set1_epi32(pair(d[k], d1));
+                    let (r0, r1, both) = row_pair(rows, d, k);
+                    let p = _mm256_set1_epi32(both);
                     let x = base.add(r0 * stride + o) as *const __m128i;
                     let y = base.add(r1 * stride + o) as *const __m128i;
                     for h in 0..2 {
