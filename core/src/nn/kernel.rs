@@ -19,7 +19,7 @@
 pub enum Kernel {
     /// Plain Rust, one row at a time (auto-vectorised where the compiler can).
     Portable,
-    /// x86-64 SSE2: 16 outputs by 2 rows per step.
+    /// x86-64 SSE2: 16 outputs by 2 rows per step (then 8, for the end of a layer).
     Sse2,
     /// x86-64 AVX2: 32 outputs by 2 rows per step.
     Avx2,
@@ -344,7 +344,32 @@ mod x86 {
                 }
             }
         }
-        let done = blocks * 16;
+        let mut done = blocks * 16;
+        if acc.len() - done >= 8 {
+            let o = done;
+            // SAFETY: as above, for the block `o..o + 8` (8 bytes of each row).
+            unsafe {
+                let a = acc.as_mut_ptr().add(o) as *mut __m128i;
+                let mut s = [_mm_loadu_si128(a), _mm_loadu_si128(a.add(1))];
+                for k in (0..rows.len()).step_by(2) {
+                    let (r0, r1, both) = row_pair(rows, d, k);
+                    let p = _mm_set1_epi32(both);
+                    let x = _mm_loadl_epi64(base.add(r0 * stride + o) as *const __m128i);
+                    let y = _mm_loadl_epi64(base.add(r1 * stride + o) as *const __m128i);
+                    let lo = _mm_unpacklo_epi8(x, y);
+                    let w = [
+                        _mm_srai_epi16(_mm_unpacklo_epi8(lo, lo), 8),
+                        _mm_srai_epi16(_mm_unpackhi_epi8(lo, lo), 8),
+                    ];
+                    for (sj, wj) in s.iter_mut().zip(w) {
+                        *sj = _mm_add_epi32(*sj, _mm_madd_epi16(wj, p));
+                    }
+                }
+                _mm_storeu_si128(a, s[0]);
+                _mm_storeu_si128(a.add(1), s[1]);
+            }
+            done += 8;
+        }
         super::add_rows_portable(&mut acc[done..], &weights[done..], stride, rows, d);
     }
 
