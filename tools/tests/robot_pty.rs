@@ -14,6 +14,17 @@ use trajguide_hal_mock::emulator::{self, Emulator, EmulatorThread};
 
 type Emu = EmulatorThread<std::fs::File>;
 
+/// One test of this file at a time. Each runs `drive` against the emulator in real time, and
+/// the fault-latency and ramp checks measure wall-clock time: nine drives at once on a 2-core
+/// machine, beside the rest of the suite, made the fault-to-stop time pass its 300 ms limit
+/// (308 ms once in CI; 142–206 ms when the tests run alone, `docs/roboteq.md`).
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static PTY: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    // A test that failed while holding it leaves it poisoned; the next one may still run.
+    PTY.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 fn emulate() -> (Emu, PathBuf) {
     emulator::on_pty(Emulator::new()).expect("pty emulator")
 }
@@ -97,6 +108,7 @@ fn text(bytes: &[u8]) -> String {
 
 #[test]
 fn replayed_curves_move_the_emulated_wheels_the_right_way() {
+    let _serial = serial();
     let (d, left, right, config) = setup("pty-curves");
     for (frames, turns_left) in [(&left, true), (&right, false)] {
         let (emu, port) = emulate();
@@ -159,6 +171,7 @@ fn long_run_at(fps: &str, frames: &Path, port: &Path, config: &Path, dir: &Path)
 
 #[test]
 fn a_port_that_goes_away_stops_the_run_until_it_returns() {
+    let _serial = serial();
     let (d, left, _, config) = setup("pty-reconnect");
     // The port by a name that can be re-pointed, as a udev symlink would be.
     let link = d.join("ttyROBOT");
@@ -192,6 +205,7 @@ fn a_port_that_goes_away_stops_the_run_until_it_returns() {
 
 #[test]
 fn the_controller_watchdog_stops_a_frozen_loop() {
+    let _serial = serial();
     let (d, left, _, config) = setup("pty-watchdog");
     let (emu, port) = emulate();
     let drive = long_run(&left, &port, &config, &d);
@@ -219,6 +233,7 @@ type Case = (&'static str, fn(&mut Emulator), &'static [&'static str]);
 
 #[test]
 fn controller_faults_and_garbled_replies_stop_the_run_and_say_why() {
+    let _serial = serial();
     let (d, left, _, config) = setup("pty-faults");
     let cases: [Case; 2] = [
         (
@@ -296,6 +311,7 @@ const FIRST_RAMP_STEP_RPM: i32 = 13;
 
 #[test]
 fn after_a_reconnect_the_wheels_ramp_up_as_at_start_up_and_setup_runs_once() {
+    let _serial = serial();
     let (d, left, config) = ramped("pty-reconnect-ramp");
     let link = d.join("ttyROBOT");
     let (first, pts) = emulate();
@@ -343,6 +359,7 @@ fn after_a_reconnect_the_wheels_ramp_up_as_at_start_up_and_setup_runs_once() {
 
 #[test]
 fn after_a_freeze_the_wheels_ramp_up_as_at_start_up() {
+    let _serial = serial();
     let (d, left, config) = ramped("pty-freeze-ramp");
     let (emu, port) = emulate();
     let drive = long_run_at(RAMP_FPS, &left, &port, &config, &d);
@@ -392,6 +409,7 @@ fn bad_replies_in(out: &str) -> usize {
 
 #[test]
 fn one_garbled_reply_in_fifty_is_survived() {
+    let _serial = serial();
     let (d, left, _, config) = setup("pty-noisy");
     let (emu, port) = emulate();
     emu.with(|e| e.garble_every(50));
@@ -432,6 +450,7 @@ fn one_garbled_reply_in_fifty_is_survived() {
 
 #[test]
 fn a_controller_fault_stops_the_motors_within_300_ms() {
+    let _serial = serial();
     let (d, left, _, config) = setup("pty-fault-latency");
     let (emu, port) = emulate();
     let log = d.join("run.jsonl");
@@ -490,6 +509,7 @@ fn a_controller_fault_stops_the_motors_within_300_ms() {
 
 #[test]
 fn a_late_reply_is_survived() {
+    let _serial = serial();
     let (d, left, _, _) = setup("pty-late");
     // A reply 200 ms late costs one to four bad replies (its own timeout, and those of the
     // resynchronisations until it comes, depending on when the loop steps): allow five.
