@@ -22,9 +22,6 @@
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
-#[cfg(feature = "std")]
-extern crate std;
-
 pub mod control;
 pub mod frame;
 pub mod guide;

@@ -7,11 +7,11 @@
 //! accumulators in registers over all rows, instead of loading and storing every accumulator
 //! once per row as the portable loop does.
 //!
-//! Which one runs: [`Kernel::best`] — AVX2 when the build targets it (`-C target-cpu=native`
-//! on a recent x86-64) or, with the `std` feature, when the CPU has it at run time; SSE2 on
-//! any other x86-64 (it is part of the baseline); the portable loop elsewhere. The no_std
-//! firmware selects at compile time only. [`Kernel::available`] lists those this CPU can run,
-//! for the tests and benchmarks that force each in turn.
+//! Which one runs: [`Kernel::best`] — AVX2 when the CPU has it (detected at run time by CPUID,
+//! with no std, so the firmware and the host pick alike; known at compile time when the build
+//! targets AVX2), SSE2 on any other x86-64 (it is part of the baseline), the portable loop
+//! elsewhere. [`Kernel::available`] lists those this CPU can run, for the tests and
+//! benchmarks that force each in turn.
 
 /// One implementation of the inner loop.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -54,23 +54,18 @@ impl Kernel {
     }
 }
 
+// The CPU's AVX2 (and the OS's saving of its registers), detected once by CPUID without std:
+// `cpufeatures` caches the answer in an atomic, so each kernel call pays one load. A build that
+// targets AVX2 answers at compile time.
+#[cfg(target_arch = "x86_64")]
+cpufeatures::new!(cpu_avx2, "avx2");
+
 fn avx2_here() -> bool {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[cfg(target_arch = "x86_64")]
     {
-        true
+        cpu_avx2::get()
     }
-    #[cfg(all(
-        target_arch = "x86_64",
-        not(target_feature = "avx2"),
-        any(feature = "std", test)
-    ))]
-    {
-        std::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(all(
-        target_arch = "x86_64",
-        any(target_feature = "avx2", feature = "std", test)
-    )))]
+    #[cfg(not(target_arch = "x86_64"))]
     {
         false
     }
@@ -432,6 +427,16 @@ mod x86 {
 mod tests {
     use super::*;
     use crate::nn::quant::requantize;
+
+    /// The CPUID check without std agrees with std's own detection, so `Kernel::best` picks
+    /// AVX2 exactly where the CPU has it.
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn avx2_detection_agrees_with_std() {
+        assert_eq!(avx2_here(), std::is_x86_feature_detected!("avx2"));
+        let best = if avx2_here() { Kernel::Avx2 } else { Kernel::Sse2 };
+        assert_eq!(Kernel::best(), best);
+    }
 
     /// Every kernel requantises exactly as the scalar reference, on random accumulators,
     /// multipliers and shifts and on the rounding ties of every shift, with blocks that the
