@@ -23,6 +23,7 @@
 #![warn(missing_docs)]
 
 pub mod control;
+mod cpu;
 pub mod frame;
 pub mod guide;
 pub mod hal;

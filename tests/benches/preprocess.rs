@@ -1,6 +1,9 @@
 //! The fused preprocessing pass on a real 640x480 frame (the firmware fixture: RacingRobot frame
 //! 172 upscaled 2x), as YUYV and as RGB, blur 5, the depth-2 `rr_line` tree, 32x32 grid.
 //! The peer is `tools/scripts/bench_opencv.py` on the same frame; see BENCHMARKS.md.
+//! `yuyv` and `rgb` are what `process` runs here (the AVX2 build of the row pass where the CPU
+//! has it); `*_baseline` forbids that build, as a CPU without AVX2 would run (on such a CPU the
+//! two are the same).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
@@ -25,14 +28,17 @@ fn bench(c: &mut Criterion) {
         ("rgb", &rgb, PixelFormat::Rgb888),
     ] {
         let frame = Frame::new(data, 640, 480, format).unwrap();
-        group.bench_function(name, |b| {
-            b.iter(|| {
-                let out = pre
-                    .process(black_box(&frame), trees.trees(), &config)
-                    .unwrap();
-                black_box(out.grid(0).unwrap().count_ones())
-            })
-        });
+        for (suffix, avx2) in [("", true), ("_baseline", false)] {
+            pre.set_avx2(avx2);
+            group.bench_function(format!("{name}{suffix}"), |b| {
+                b.iter(|| {
+                    let out = pre
+                        .process(black_box(&frame), trees.trees(), &config)
+                        .unwrap();
+                    black_box(out.grid(0).unwrap().count_ones())
+                })
+            });
+        }
     }
     group.finish();
 }

@@ -145,12 +145,19 @@ proptest! {
         let data = pixels(row * s.height, row, s.seed, s.coarse);
         let frame = Frame::new(&data, s.width, s.height, s.format).unwrap();
         let cfg = config(&s);
-        let mut pre: Box<Preprocessor<160, 1>> = Box::default();
-        let out = pre.process(&frame, std::slice::from_ref(&tree), &cfg).unwrap();
         let want = stages::run(&frame, &tree, &cfg);
         let line = want.mask.data.iter().filter(|&&m| m == 255).count() as u32;
-        prop_assert_eq!(out.line_pixels(0), line);
-        prop_assert_eq!(out.grid(0).unwrap(), &want.grid);
+        // The baseline build of the row pass, and the AVX2 one where this CPU has it.
+        let mut pre: Box<Preprocessor<160, 1>> = Box::default();
+        for avx2 in [false, true] {
+            pre.set_avx2(avx2);
+            if avx2 && !pre.runs_avx2() {
+                continue;
+            }
+            let out = pre.process(&frame, std::slice::from_ref(&tree), &cfg).unwrap();
+            prop_assert_eq!(out.line_pixels(0), line, "avx2 {}", avx2);
+            prop_assert_eq!(out.grid(0).unwrap(), &want.grid, "avx2 {}", avx2);
+        }
     }
 
     #[test]

@@ -12,7 +12,16 @@ fn fused_pass_is_bit_identical_to_opencv() {
     assert!(cases.len() > 100, "only {} golden cases", cases.len());
     let mut pre: Box<Preprocessor<1024, 1>> = Box::default();
     let mut failures = Vec::new();
-    for c in &cases {
+    // Each build of the row pass this CPU runs: the baseline one, then AVX2 where it has it.
+    let builds = [(false, "baseline"), (true, "avx2")];
+    for (c, &(avx2, build)) in cases
+        .iter()
+        .flat_map(|c| builds.iter().map(move |b| (c, b)))
+    {
+        pre.set_avx2(avx2);
+        if avx2 && !pre.runs_avx2() {
+            continue;
+        }
         let frame = c.frame.frame().unwrap();
         let out = pre
             .process(&frame, std::slice::from_ref(&c.tree), &c.config)
@@ -21,7 +30,7 @@ fn fused_pass_is_bit_identical_to_opencv() {
         let bits: Vec<bool> = grid.iter().collect();
         if bits != c.grid_bits || out.line_pixels(0) != c.line_pixels {
             failures.push(format!(
-                "{}: {} of {} cells differ, line pixels {} vs OpenCV {}",
+                "{} ({build} build): {} of {} cells differ, line pixels {} vs OpenCV {}",
                 c.name,
                 bits.iter()
                     .zip(&c.grid_bits)

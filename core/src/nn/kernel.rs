@@ -7,11 +7,10 @@
 //! accumulators in registers over all rows, instead of loading and storing every accumulator
 //! once per row as the portable loop does.
 //!
-//! Which one runs: [`Kernel::best`] — AVX2 when the CPU has it (detected at run time by CPUID,
-//! with no std, so the firmware and the host pick alike; known at compile time when the build
-//! targets AVX2), SSE2 on any other x86-64 (it is part of the baseline), the portable loop
-//! elsewhere. [`Kernel::available`] lists those this CPU can run, for the tests and
-//! benchmarks that force each in turn.
+//! Which one runs: [`Kernel::best`] — AVX2 when the CPU has it (`crate::cpu`: detected at run
+//! time without std, so the firmware and the host pick alike), SSE2 on any other x86-64 (it is
+//! part of the baseline), the portable loop elsewhere. [`Kernel::available`] lists those this
+//! CPU can run, for the tests and benchmarks that force each in turn.
 
 /// One implementation of the inner loop.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -54,21 +53,8 @@ impl Kernel {
     }
 }
 
-// The CPU's AVX2 (and the OS's saving of its registers), detected once by CPUID without std:
-// `cpufeatures` caches the answer in an atomic, so each kernel call pays one load. A build that
-// targets AVX2 answers at compile time.
-#[cfg(target_arch = "x86_64")]
-cpufeatures::new!(cpu_avx2, "avx2");
-
 fn avx2_here() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        cpu_avx2::get()
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    crate::cpu::avx2()
 }
 
 /// `acc[o] = requantize(acc[o], M[o], S[o], zero_point)` ([`quant::requantize`]) for every
@@ -428,13 +414,15 @@ mod tests {
     use super::*;
     use crate::nn::quant::requantize;
 
-    /// The CPUID check without std agrees with std's own detection, so `Kernel::best` picks
-    /// AVX2 exactly where the CPU has it.
+    /// `Kernel::best` picks AVX2 exactly where std's own detection finds it.
     #[test]
     #[cfg(target_arch = "x86_64")]
-    fn avx2_detection_agrees_with_std() {
-        assert_eq!(avx2_here(), std::is_x86_feature_detected!("avx2"));
-        let best = if avx2_here() { Kernel::Avx2 } else { Kernel::Sse2 };
+    fn best_is_avx2_where_the_cpu_has_it() {
+        let best = if std::is_x86_feature_detected!("avx2") {
+            Kernel::Avx2
+        } else {
+            Kernel::Sse2
+        };
         assert_eq!(Kernel::best(), best);
     }
 

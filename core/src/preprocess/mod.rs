@@ -281,6 +281,8 @@ pub struct Preprocessor<
     /// per colour (summed into cells once per band instead of once per row).
     columns: [[u8; MAX_W]; MAX_COLORS],
     colors: usize,
+    /// Whether the row pass may run its AVX2 build (`set_avx2`).
+    avx2_allowed: bool,
 }
 
 /// The result of one frame: a grid and a line-pixel count per colour tree, in the order given.
@@ -370,7 +372,20 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             acc: [Accumulator::new(); MAX_COLORS],
             columns: [[0; MAX_W]; MAX_COLORS],
             colors: 0,
+            avx2_allowed: true,
         }
+    }
+
+    /// Allows (the default) or forbids the AVX2 build of the row pass. Both builds compute the
+    /// same grids bit for bit; the tests and benchmarks run each in turn.
+    pub fn set_avx2(&mut self, allowed: bool) {
+        self.avx2_allowed = allowed;
+    }
+
+    /// Whether [`process`](Self::process) runs the AVX2 build here: allowed, and the CPU has
+    /// AVX2 (detected at run time, without std).
+    pub fn runs_avx2(&self) -> bool {
+        self.avx2_allowed && crate::cpu::avx2()
     }
 
     /// Runs the whole preprocessing of `frame` with every tree in `trees` (one grid per tree).
@@ -392,6 +407,22 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             acc.grid.clear(config.grid_width, config.grid_height);
             acc.line_pixels = 0;
         }
+        if self.runs_avx2() {
+            #[cfg(target_arch = "x86_64")]
+            avx2::row_pass(self, frame, roi, trees, config);
+        } else {
+            self.row_pass(frame, roi, trees, config);
+        }
+        Ok(Processed {
+            acc: &self.acc[..self.colors],
+        })
+    }
+
+    /// Every row of the region through load, blur, classification and downsampling. Always
+    /// inlined, with everything it calls, so that `avx2::row_pass` compiles all of it for
+    /// AVX2; the baseline build is the same code.
+    #[inline(always)]
+    fn row_pass(&mut self, frame: &Frame<'_>, roi: Roi, trees: &[Tree], config: &Config) {
         let k = config.blur.size();
         let r = config.blur.radius();
         let (w, h) = (roi.width, roi.height);
@@ -408,9 +439,6 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
                 self.downsample_row(c, y, cur, config.threshold);
             }
         }
-        Ok(Processed {
-            acc: &self.acc[..self.colors],
-        })
     }
 
     fn check(
@@ -508,6 +536,7 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
     }
 
     /// Converts region row `y` into ring slot `slot` as planar RGB.
+    #[inline(always)]
     fn load_row(&mut self, frame: &Frame<'_>, roi: Roi, y: usize, slot: usize) {
         let Some(src) = frame.row(roi.y + y) else {
             return;
@@ -535,6 +564,7 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
     }
 
     /// Blurs region row `y` from the ring into `self.rgb`.
+    #[inline(always)]
     fn blur_row(&mut self, y: usize, h: usize, w: usize, blur: Blur) {
         let k = blur.size();
         let r = blur.radius();
@@ -579,6 +609,7 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
 
     /// Runs every tree on the blurred row; bit `c` of `mask[x]` is colour `c`'s verdict.
     /// Hue and saturation are only computed when some tree reads them.
+    #[inline(always)]
     fn classify_row(&mut self, w: usize, trees: &[Tree]) {
         let uses = |c| trees.iter().any(|t| t.uses_channel(c));
         let [r, g, b] = &self.rgb;
@@ -604,6 +635,7 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
     }
 
     /// Adds mask row `y` to colour `c`'s accumulator, emitting finished grid rows.
+    #[inline(always)]
     fn downsample_row(&mut self, c: usize, y: usize, cursor: &mut usize, threshold: u8) {
         let p = &self.plan;
         let bit = 1u8 << c;
@@ -738,5 +770,36 @@ mod tests {
     #[test]
     fn fractional_ratio_uses_opencv_weights() {
         assert_eq!(cell_values(&FRACTIONAL_7X3, 7, 3, 2, 2), [170, 0, 24, 97]);
+    }
+}
+
+/// The row pass compiled for AVX2 (256-bit integer lanes: twice SSE2's width, and the 32-bit
+/// multiplies and byte shuffles that the exact YUYV conversion, saturation and
+/// de-interleaving need). Measured in `tests/benches/preprocess.rs`; see `BENCHMARKS.md`.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx2 {
+    use super::{Config, Frame, Preprocessor, Roi, Tree};
+
+    pub(super) fn row_pass<const W: usize, const C: usize, const K: usize>(
+        p: &mut Preprocessor<W, C, K>,
+        frame: &Frame<'_>,
+        roi: Roi,
+        trees: &[Tree],
+        config: &Config,
+    ) {
+        // SAFETY: `process` calls this only where `runs_avx2` found AVX2 on this CPU.
+        unsafe { with_avx2(p, frame, roi, trees, config) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn with_avx2<const W: usize, const C: usize, const K: usize>(
+        p: &mut Preprocessor<W, C, K>,
+        frame: &Frame<'_>,
+        roi: Roi,
+        trees: &[Tree],
+        config: &Config,
+    ) {
+        p.row_pass(frame, roi, trees, config);
     }
 }

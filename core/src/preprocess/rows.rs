@@ -12,6 +12,7 @@ use crate::tree::{Node, Tree};
 /// says the first pixel is that macropixel's second one. `yuv` is scratch of the row's width:
 /// the bytes are first spread into full-width Y, U and V planes so that the fixed-point
 /// conversion runs as one branch-free elementwise loop.
+#[inline(always)]
 pub(crate) fn yuyv_to_planar(
     src: &[u8],
     odd: bool,
@@ -53,6 +54,7 @@ pub(crate) fn yuyv_to_planar(
 }
 
 /// Interleaved 3-byte pixels to planar rows; `order` gives the source byte of R, G and B.
+#[inline(always)]
 pub(crate) fn interleaved_to_planar(src: &[u8], order: [usize; 3], [r, g, b]: [&mut [u8]; 3]) {
     for (i, p) in src
         .chunks_exact(3)
@@ -125,6 +127,7 @@ pub(crate) fn horizontal_blur<A, const K: usize>(
 }
 
 /// `V = max(r, g, b)` and `diff = V - min(r, g, b)`.
+#[inline(always)]
 pub(crate) fn value_and_range(rgb: [&[u8]; 3], v: &mut [u8], diff: &mut [u8]) {
     let [r, g, b] = rgb;
     for ((((v, d), &r), &g), &b) in v.iter_mut().zip(diff.iter_mut()).zip(r).zip(g).zip(b) {
@@ -135,6 +138,7 @@ pub(crate) fn value_and_range(rgb: [&[u8]; 3], v: &mut [u8], diff: &mut [u8]) {
 }
 
 /// [`value_and_range`] and [`saturation`] in one pass, for rows whose saturation is needed.
+#[inline(always)]
 pub(crate) fn value_range_saturation(rgb: [&[u8]; 3], v: &mut [u8], diff: &mut [u8], s: &mut [u8]) {
     let [r, g, b] = rgb;
     let outs = v.iter_mut().zip(diff.iter_mut()).zip(s.iter_mut());
@@ -170,6 +174,7 @@ fn round_small(q: f32) -> i32 {
 
 /// OpenCV's hue (0..=179) from the planar pixel, its V and its range, with the divisor
 /// `round((180 << 12) / (6 * diff))` computed in `f32` as for [`saturation`].
+#[inline(always)]
 pub(crate) fn hue(rgb: [&[u8]; 3], v: &[u8], diff: &[u8], h: &mut [u8]) {
     let [r, g, b] = rgb;
     let it = h.iter_mut().zip(v).zip(diff).zip(r).zip(g).zip(b);
@@ -193,6 +198,7 @@ pub(crate) fn hue(rgb: [&[u8]; 3], v: &[u8], diff: &[u8], h: &mut [u8]) {
 /// Instead of walking the tree per pixel (a chain of dependent loads), every path from the root
 /// to a "line" leaf is applied to the whole row as a conjunction of comparisons, one vectorised
 /// pass per comparison; the row's verdict is the union of the paths. `acc` is scratch.
+#[inline(always)]
 pub(crate) fn tree_row(tree: &Tree, hsv: [&[u8]; 3], line: &mut [u8], acc: &mut [u8]) {
     line.fill(0);
     let nodes = tree.nodes();

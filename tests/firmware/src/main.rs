@@ -114,13 +114,18 @@ fn parse_tree() -> Result<TreeSet, trajguide_core::TreeError> {
     TreeSet::from_json(TREE)
 }
 
-/// Runs the pipeline on the embedded frame; returns (matching cells, line pixels).
+/// Runs the pipeline on the embedded frame, with the AVX2 build of the row pass allowed (where
+/// the CPU has it) or not; returns (matching cells, line pixels).
 #[inline(never)]
-fn preprocess(trees: &TreeSet) -> Result<(usize, u32), trajguide_core::PreprocessError> {
+fn preprocess(
+    trees: &TreeSet,
+    avx2: bool,
+) -> Result<(usize, u32), trajguide_core::PreprocessError> {
     // SAFETY: single-threaded program; the only reference to PRE. (`&raw mut` then a deref is
     // the 2024-edition way to borrow a `static mut`; clippy's suggestion would not compile.)
     #[allow(clippy::deref_addrof)]
     let pre = unsafe { &mut *(&raw mut PRE) };
+    pre.set_avx2(avx2);
     let frame = match Frame::new(FRAME, WIDTH, HEIGHT, PixelFormat::Yuyv422) {
         Ok(f) => f,
         Err(_) => return Ok((0, 0)),
@@ -139,6 +144,19 @@ fn preprocess(trees: &TreeSet) -> Result<(usize, u32), trajguide_core::Preproces
         .filter(|&(bit, &want)| bit == (want == b'1'))
         .count();
     Ok((matching, out.line_pixels(0)))
+}
+
+/// The line pixels of OpenCV's mask of the embedded frame.
+fn want_line() -> u32 {
+    EXPECTED_LINE_PIXELS.trim().parse().unwrap_or(u32::MAX)
+}
+
+/// Whether the preprocessor runs its AVX2 build here.
+fn runs_avx2() -> bool {
+    // SAFETY: single-threaded; a shared look at PRE while nothing borrows it.
+    #[allow(clippy::deref_addrof)]
+    let pre = unsafe { &*(&raw const PRE) };
+    pre.runs_avx2()
 }
 
 /// Runs one int8 model on the preprocessed grid; returns its outputs or a short error.
@@ -284,16 +302,22 @@ pub extern "C" fn main(_argc: i32, _argv: *const *const u8) -> i32 {
     let parse_stack = base - deepest(lo);
     let lo = paint();
     let base = stack_pointer();
-    let result = preprocess(&trees);
+    let result = preprocess(&trees, false);
+    let baseline_stack = base - deepest(lo);
+    let baseline_ok = result.as_ref().ok() == Some(&(1024, want_line()));
+    let lo = paint();
+    let base = stack_pointer();
+    let result = preprocess(&trees, true);
     let run_stack = base - deepest(lo);
-    let want_line: u32 = EXPECTED_LINE_PIXELS.trim().parse().unwrap_or(u32::MAX);
+    let want_line = want_line();
     let code = match result {
         Ok((matching, line)) => {
-            let ok = matching == 1024 && line == want_line;
+            let ok = matching == 1024 && line == want_line && baseline_ok;
             let _ = writeln!(
                 out,
                 "firmware: 640x480 YUYV -> 32x32: {matching}/1024 cells match OpenCV, \
-                 line pixels {line} (OpenCV {want_line}): {}",
+                 line pixels {line} (OpenCV {want_line}), baseline build {}: {}",
+                if baseline_ok { "the same" } else { "MISMATCH" },
                 if ok { "OK" } else { "MISMATCH" }
             );
             if ok { 0 } else { 1 }
@@ -305,8 +329,13 @@ pub extern "C" fn main(_argc: i32, _argv: *const *const u8) -> i32 {
     };
     let _ = writeln!(
         out,
-        "firmware: stack used: tree JSON parse {parse_stack} B, preprocess 640x480 {run_stack} B; \
-         preprocessor state {} B (static)",
+        "firmware: stack used: tree JSON parse {parse_stack} B, preprocess 640x480 {run_stack} B \
+         ({}; baseline build {baseline_stack} B); preprocessor state {} B (static)",
+        if runs_avx2() {
+            "AVX2 build"
+        } else {
+            "no AVX2 here"
+        },
         core::mem::size_of::<Preprocessor<WIDTH, 1, 5>>()
     );
     print(&out);
