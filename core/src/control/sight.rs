@@ -209,10 +209,8 @@ impl LineRule {
 fn set_rows(grid: &mut Grid, rows: &[u64]) {
     let w = grid.width();
     for (y, &row) in rows.iter().enumerate() {
-        let mut bits = row;
-        while bits != 0 {
-            grid.set_bit(y * w + bits.trailing_zeros() as usize, true);
-            bits &= bits - 1;
+        for x in crate::preprocess::grid::set_bits(row) {
+            grid.set_bit(y * w + x, true);
         }
     }
 }

@@ -18,6 +18,12 @@ use crate::preprocess::Grid;
 #[inline(always)]
 fn finish(l: &Layer<'_>, q: &Quant<'_>, o: usize, acc: i32) -> i8 {
     let v = requantize(acc, q.multiplier(o), q.shift(o), q.requant_zero_point);
+    activate(l, q, v)
+}
+
+/// The layer's activation on a requantised value.
+#[inline(always)]
+fn activate(l: &Layer<'_>, q: &Quant<'_>, v: i8) -> i8 {
     match l.activation {
         Activation::Linear => v,
         Activation::Relu => v.max(q.output_zero_point.clamp(-128, 127) as i8),
@@ -33,18 +39,9 @@ const MAX_PATTERNS: usize = 8;
 fn finish_all(kernel: Kernel, l: &Layer<'_>, q: &Quant<'_>, acc: &mut [i32]) {
     let (multipliers, shifts) = q.requant_bytes();
     requantize_all(kernel, acc, multipliers, shifts, q.requant_zero_point);
-    match l.activation {
-        Activation::Linear => {}
-        Activation::Relu => {
-            let floor = q.output_zero_point.clamp(-128, 127);
-            for v in acc.iter_mut() {
-                *v = (*v).max(floor);
-            }
-        }
-        Activation::Softsign => {
-            for v in acc.iter_mut() {
-                *v = q.lut(*v as i8) as i32;
-            }
+    if l.activation != Activation::Linear {
+        for v in acc.iter_mut() {
+            *v = activate(l, q, *v as i8) as i32;
         }
     }
 }

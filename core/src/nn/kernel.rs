@@ -12,6 +12,8 @@
 //! part of the baseline), the portable loop elsewhere. [`Kernel::available`] lists those this
 //! CPU can run, for the tests and benchmarks that force each in turn.
 
+use super::format::read_i32;
+
 /// One implementation of the inner loop.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[non_exhaustive]
@@ -78,7 +80,7 @@ pub(crate) fn requantize_all(
     }
     let _ = kernel;
     for (o, v) in acc.iter_mut().enumerate().skip(done) {
-        let (m, s) = (le_i32(multipliers, o), le_i32(shifts, o));
+        let (m, s) = (read_i32(multipliers, o), read_i32(shifts, o));
         *v = super::quant::requantize(*v, m, s, zero_point) as i32;
     }
 }
@@ -99,14 +101,6 @@ pub(crate) fn add_scaled(kernel: Kernel, acc: &mut [i32], d: i32, s: &[i32]) {
 fn add_scaled_portable(acc: &mut [i32], d: i32, s: &[i32]) {
     for (v, &x) in acc.iter_mut().zip(s) {
         *v += d * x;
-    }
-}
-
-/// Little-endian `i32` number `i` of `bytes`; 0 past the end (as the model reader does).
-fn le_i32(bytes: &[u8], i: usize) -> i32 {
-    match bytes.get(4 * i..4 * i + 4) {
-        Some(&[a, b, c, d]) => i32::from_le_bytes([a, b, c, d]),
-        _ => 0,
     }
 }
 
@@ -472,7 +466,7 @@ mod tests {
             let zp = (next() % 256) as i32 - 128;
             let want: heapless::Vec<i32, 40> = (0..n)
                 .map(|o| {
-                    let (mu, shift) = (le_i32(&m, o), le_i32(&sh, o));
+                    let (mu, shift) = (read_i32(&m, o), read_i32(&sh, o));
                     requantize(acc[o], mu, shift, zp) as i32
                 })
                 .collect();

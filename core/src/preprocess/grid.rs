@@ -86,16 +86,10 @@ impl Grid {
 
     /// The indices of the set cells, in order (word by word, not cell by cell).
     pub fn ones(&self) -> impl Iterator<Item = usize> + '_ {
-        self.words().iter().enumerate().flat_map(|(k, &word)| {
-            let mut bits = word;
-            core::iter::from_fn(move || {
-                (bits != 0).then(|| {
-                    let i = bits.trailing_zeros() as usize;
-                    bits &= bits - 1;
-                    k * 64 + i
-                })
-            })
-        })
+        self.words()
+            .iter()
+            .enumerate()
+            .flat_map(|(k, &word)| set_bits(word).map(move |i| k * 64 + i))
     }
 
     /// The packed words, cell `i` at bit `i % 64` of word `i / 64`; unused bits are zero.
@@ -106,6 +100,17 @@ impl Grid {
     pub(crate) fn clear(&mut self, width: usize, height: usize) {
         *self = Grid::new(width, height);
     }
+}
+
+/// The positions of the set bits of `word`, lowest first.
+pub(crate) fn set_bits(mut word: u64) -> impl Iterator<Item = usize> {
+    core::iter::from_fn(move || {
+        (word != 0).then(|| {
+            let i = word.trailing_zeros() as usize;
+            word &= word - 1;
+            i
+        })
+    })
 }
 
 #[cfg(test)]

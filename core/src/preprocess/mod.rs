@@ -16,7 +16,7 @@
 mod area;
 pub mod blur;
 pub mod color;
-mod grid;
+pub(crate) mod grid;
 mod rows;
 
 use core::fmt;

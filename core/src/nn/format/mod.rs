@@ -57,6 +57,7 @@ use crate::preprocess::{Config, Roi};
 mod read;
 mod write;
 
+pub(crate) use read::read_i32;
 pub use read::{Layer, Model, Quant};
 pub use write::{Header, LayerSpec, QuantSpec, encode, encoded_len};
 
