@@ -203,7 +203,8 @@ fn shipped_yellow_tree_finds_the_tape_in_full_and_low_light() {
 /// seeds the models never saw, with the 3 s search the table uses: the shipped int8 MLP at
 /// 1.0 m/s and 15 fps on the S-curve under motion blur, exposure drift, 100 ms latency and
 /// tape gaps, and the int8 CNN at 0.5 m/s and 6 fps under the first two. Each completes every
-/// lap within 3 cm on average (the baseline's laps are in the message, for comparison).
+/// lap within 3 cm on average. (The PID baseline is not driven here: half the test's time for
+/// a comparison the full table makes.)
 #[test]
 fn shipped_models_pass_a_small_hard_worlds_table() {
     let dir = std::env::temp_dir().join(format!("trajguide-small-table-{}", std::process::id()));
@@ -220,26 +221,20 @@ fn shipped_models_pass_a_small_hard_worlds_table() {
             first_seed: 61_000,
             kinds: vec!["s-curve".into()],
             speeds: vec![world::Speed { v_max, fps }],
-            controllers: vec![model.into(), "baseline".into()],
+            controllers: vec![model.into()],
             conditions: conditions.split(',').map(str::to_owned).collect(),
             config: Some(config.clone()),
             ..suite::SuiteOptions::default()
         };
         let (runs, _) = suite::runs(&o).unwrap();
-        for r in runs.iter().filter(|r| r.controller == model) {
-            let base = runs
-                .iter()
-                .find(|b| b.controller == "baseline" && b.condition == r.condition)
-                .unwrap();
+        assert_eq!(runs.len(), conditions.split(',').count());
+        for r in &runs {
             assert!(
                 r.completed && r.mean_cte_m <= 0.03,
-                "{model} at {v_max}@{fps} in {}: completed {}, mean error {:.3} m (baseline {}, \
-                 {:.3} m), stops {:?}",
+                "{model} at {v_max}@{fps} in {}: completed {}, mean error {:.3} m, stops {:?}",
                 r.condition,
                 r.completed,
                 r.mean_cte_m,
-                base.completed,
-                base.mean_cte_m,
                 r.stops
             );
         }
