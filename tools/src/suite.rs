@@ -249,6 +249,10 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
     Ok((runs?, notes))
 }
 
+/// The acceptance target of a cell (issue 12, `BENCHMARKS.md`): every lap completed, at a mean
+/// cross-track error of at most this (m).
+pub const TARGET_MEAN_CTE_M: f32 = 0.03;
+
 /// The runs of one cell of the table.
 pub struct Cell<'a> {
     /// Controller, colour, track kind, speed and condition.
@@ -271,6 +275,16 @@ impl Cell<'_> {
     /// Largest cross-track error of any run (m).
     pub fn max_cte_m(&self) -> f32 {
         self.runs.iter().map(|r| r.max_cte_m).fold(0.0, f32::max)
+    }
+
+    /// Every lap completed, at a mean error within [`TARGET_MEAN_CTE_M`].
+    pub fn meets_target(&self) -> bool {
+        self.completed() == self.runs.len() && self.mean_cte_m() <= TARGET_MEAN_CTE_M
+    }
+
+    /// At least as many laps as `other`, at no larger mean error.
+    pub fn no_worse_than(&self, other: &Cell<'_>) -> bool {
+        self.completed() >= other.completed() && self.mean_cte_m() <= other.mean_cte_m()
     }
 
     /// Mean speed-curvature correlation of the runs that have one.
@@ -337,6 +351,85 @@ pub fn table(runs: &[Run]) -> String {
     s
 }
 
+/// The acceptance summary: per controller, colour, track kind and speed (over the
+/// conditions), the laps completed, the cells meeting [`Cell::meets_target`], and, when the
+/// PID baseline was driven too, the cells where the controller does no worse than it
+/// ([`Cell::no_worse_than`], same colour, kind, speed and condition); then each controller's
+/// totals.
+pub fn summary(runs: &[Run]) -> String {
+    let cells = cells(runs);
+    let baseline_of = |c: &Cell<'_>| {
+        cells.iter().find(|b| {
+            b.key.0 == "baseline"
+                && (b.key.1, b.key.2, b.key.3, b.key.4) == (c.key.1, c.key.2, c.key.3, c.key.4)
+        })
+    };
+    let has_baseline = cells.iter().any(|c| c.key.0 == "baseline");
+    // (controller, colour, kind, speed) in order of first appearance, then one per controller.
+    #[derive(Default)]
+    struct Tally {
+        laps: (usize, usize),
+        met: usize,
+        no_worse: usize,
+        cells: usize,
+    }
+    // Controller, colour, kind and speed; `None` for a controller's totals.
+    type Row<'a> = (&'a str, &'a str, &'a str, Option<Speed>);
+    let mut rows: Vec<(Row<'_>, Tally)> = Vec::new();
+    let mut add = |key, c: &Cell<'_>| {
+        let i = match rows.iter().position(|(k, _)| *k == key) {
+            Some(i) => i,
+            None => {
+                rows.push((key, Tally::default()));
+                rows.len() - 1
+            }
+        };
+        let t = &mut rows[i].1;
+        t.laps.0 += c.completed();
+        t.laps.1 += c.runs.len();
+        t.met += usize::from(c.meets_target());
+        t.no_worse += usize::from(baseline_of(c).is_some_and(|b| c.no_worse_than(b)));
+        t.cells += 1;
+    };
+    for c in &cells {
+        let (ctl, color, kind, speed, _) = c.key;
+        add((ctl, color, kind, Some(speed)), c);
+    }
+    for c in &cells {
+        add((c.key.0, "all", "", None), c);
+    }
+    let mut s = format!(
+        "acceptance: a cell meets the target when every lap is completed at a mean error of at \
+         most {:.0} cm{}\n",
+        100.0 * TARGET_MEAN_CTE_M,
+        if has_baseline {
+            "; no worse than the baseline: as many laps, no larger mean error"
+        } else {
+            ""
+        }
+    );
+    let _ = writeln!(
+        s,
+        "{:<12} {:<7} {:<8} {:<7} {:>9} {:>10} {:>14}",
+        "controller", "colour", "track", "speed", "laps", "cells met", "no worse"
+    );
+    for ((ctl, color, kind, speed), t) in &rows {
+        let speed = speed.map_or(String::new(), |v| v.to_string());
+        let no_worse = if has_baseline {
+            format!("{}/{}", t.no_worse, t.cells)
+        } else {
+            "-".to_owned()
+        };
+        let _ = writeln!(
+            s,
+            "{ctl:<12} {color:<7} {kind:<8} {speed:<7} {:>9} {:>10} {no_worse:>14}",
+            format!("{}/{}", t.laps.0, t.laps.1),
+            format!("{}/{}", t.met, t.cells),
+        );
+    }
+    s
+}
+
 /// Runs the suite and writes its report: the text `trajguide suite` prints.
 pub fn run(o: &SuiteOptions) -> Result<String> {
     let (runs, notes) = runs(o)?;
@@ -371,6 +464,7 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
         }
     );
     s.push_str(&table(&runs));
+    s.push_str(&summary(&runs));
     for r in runs.iter().filter(|r| !r.completed) {
         let _ = writeln!(
             s,
@@ -384,4 +478,76 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
         );
     }
     Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(controller: &str, condition: &'static str, completed: bool, cte_cm: f32) -> Run {
+        Run {
+            controller: controller.into(),
+            condition,
+            color: "yellow".into(),
+            kind: "hard".into(),
+            speed: Speed {
+                v_max: 0.5,
+                fps: 6.0,
+            },
+            seed: 0,
+            completed,
+            mean_cte_m: cte_cm / 100.0,
+            max_cte_m: cte_cm / 100.0,
+            speed_curvature_corr: None,
+            stops: Vec::new(),
+            details: serde_json::Value::Null,
+        }
+    }
+
+    /// Counted by hand: mlp meets the target in `full` only (2.0 and 2.5 cm, both laps), not in
+    /// `low` (one lap lost) nor `gaps` (3.5 cm mean); it is no worse than the baseline in
+    /// `full` and `gaps` (the baseline lost a lap there), not in `low`.
+    #[test]
+    fn summary_counts_laps_cells_met_and_cells_no_worse_than_the_baseline() {
+        let runs = [
+            run("mlp", "full", true, 2.0),
+            run("mlp", "full", true, 2.5),
+            run("mlp", "low", true, 1.0),
+            run("mlp", "low", false, 1.0),
+            run("mlp", "gaps", true, 3.0),
+            run("mlp", "gaps", true, 4.0),
+            run("baseline", "full", true, 6.0),
+            run("baseline", "full", true, 6.0),
+            run("baseline", "low", true, 5.0),
+            run("baseline", "low", true, 5.0),
+            run("baseline", "gaps", true, 5.0),
+            run("baseline", "gaps", false, 5.0),
+        ];
+        let s = summary(&runs);
+        let row = |ctl: &str, track: &str| -> Vec<String> {
+            s.lines()
+                .find(|l| l.starts_with(ctl) && l.split_whitespace().nth(2) == Some(track))
+                .unwrap_or_else(|| panic!("no {ctl} {track} row in\n{s}"))
+                .split_whitespace()
+                .map(str::to_owned)
+                .collect()
+        };
+        assert_eq!(row("mlp", "hard")[4..], ["5/6", "1/3", "2/3"], "{s}");
+        assert_eq!(row("baseline", "hard")[4..], ["5/6", "0/3", "3/3"], "{s}");
+        // The totals line of each controller.
+        let total = s
+            .lines()
+            .find(|l| l.starts_with("mlp") && l.contains(" all "))
+            .unwrap();
+        assert_eq!(
+            total.split_whitespace().collect::<Vec<_>>()[2..],
+            ["5/6", "1/3", "2/3"]
+        );
+        // Without the baseline, no comparison is claimed.
+        let alone = summary(&runs[..6]);
+        assert!(
+            alone.lines().nth(2).unwrap().trim_end().ends_with('-'),
+            "{alone}"
+        );
+    }
 }
