@@ -452,11 +452,16 @@ pub fn run(o: &SuiteOptions) -> Result<String> {
         crate::atomic::write(p, serde_json::to_string_pretty(&json)?.as_bytes())?;
     }
     let extra = o.world.describe();
+    let seeds = match o.tracks {
+        1 => format!("1 seed ({})", o.first_seed),
+        n => format!(
+            "{n} seeds ({}..{})",
+            o.first_seed,
+            o.first_seed + n as u64 - 1
+        ),
+    };
     let mut s = format!(
-        "{} seeds ({}..{}) per track kind and condition, 1 lap each{}\n",
-        o.tracks,
-        o.first_seed,
-        o.first_seed + o.tracks as u64 - 1,
+        "{seeds} per track kind and condition, 1 lap each{}\n",
         if extra.is_empty() {
             String::new()
         } else {
