@@ -136,6 +136,7 @@ fn survey_tree_rows_training_conversion_inference_and_a_drive() {
         output: model.clone(),
         resume: false,
         skip_empty: false,
+        cosine: false,
     })
     .unwrap();
     for side in ["loss.csv", "loss.png", "metrics.json"] {

@@ -40,6 +40,7 @@ fn options(arch: Arch, epochs: usize, seed: u64) -> train::Options {
         output: PathBuf::new(),
         resume: false,
         skip_empty: false,
+        cosine: false,
     }
 }
 
@@ -250,4 +251,39 @@ fn a_killed_run_resumes_to_the_same_model() {
     );
     assert!(!checkpoint.exists());
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `--cosine`: the rate follows the half cosine (the first epoch at `--lr`, half at mid-run),
+/// and it reaches the optimiser: the first epoch is the constant-rate run's, bit for bit, and
+/// the later ones differ.
+#[test]
+fn the_cosine_schedule_lowers_the_rate_the_optimiser_uses() {
+    let mut o = options(Arch::Mlp, 4, 5);
+    o.cosine = true;
+    let rates: Vec<f64> = (0..4).map(|e| train::lr_at(&o, e)).collect();
+    let want = [
+        1e-3,
+        1e-3 * (1.0 + 0.5f64.sqrt()) / 2.0,
+        0.5e-3,
+        1e-3 * (1.0 - 0.5f64.sqrt()) / 2.0,
+    ];
+    for (got, want) in rates.iter().zip(want) {
+        assert!((got - want).abs() < 1e-12, "{rates:?}");
+    }
+    assert_eq!(train::lr_at(&options(Arch::Mlp, 4, 5), 3), 1e-3);
+    let (tr, te, va) = rows().split([72, 20, 8], 5).unwrap();
+    let run = |o: &train::Options| {
+        train::fit(o, &tr, &va, &te, |_, _, _| {}, |_, _| {})
+            .unwrap()
+            .history
+            .iter()
+            .map(|e| e.train_loss)
+            .collect::<Vec<_>>()
+    };
+    let (cosine, constant) = (run(&o), run(&options(Arch::Mlp, 4, 5)));
+    assert_eq!(cosine[0], constant[0]);
+    assert!(
+        cosine[1..].iter().zip(&constant[1..]).all(|(a, b)| a != b),
+        "{cosine:?} {constant:?}"
+    );
 }

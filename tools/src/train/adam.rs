@@ -40,6 +40,11 @@ impl Adam {
         }
     }
 
+    /// Sets the learning rate of the steps that follow.
+    pub fn set_lr(&mut self, lr: f64) {
+        self.p.lr = lr;
+    }
+
     /// The moments and the step count, to save them.
     pub fn state(&self) -> (&[Vec<f32>], &[Vec<f32>], i32) {
         (&self.m, &self.v, self.step)

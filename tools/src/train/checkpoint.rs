@@ -49,7 +49,7 @@ pub fn fingerprint(o: &super::Options, data: &[u8]) -> String {
         o.split[2],
         o.max_rows,
         o.skip_empty
-    )
+    ) + if o.cosine { " cosine" } else { "" }
 }
 
 fn flat(t: &Tensor) -> Result<(Vec<usize>, Vec<u8>)> {

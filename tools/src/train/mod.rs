@@ -80,6 +80,10 @@ pub struct Options {
     /// Adam learning rate.
     #[arg(long, allow_hyphen_values = true, default_value_t = 1e-4, value_parser = bounds::positive64(1.0))]
     pub lr: f64,
+    /// Lower the learning rate along a half cosine, from --lr in the first epoch towards 0
+    /// after --epochs ([`lr_at`]); off by default (the paper's constant rate).
+    #[arg(long)]
+    pub cosine: bool,
     /// Seed of weights, split, shuffling and dropout.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -109,6 +113,17 @@ pub struct Options {
     /// Off by default so datasets train as they did; `dataset synth` and `dagger` write none.
     #[arg(long)]
     pub skip_empty: bool,
+}
+
+/// The learning rate of epoch `epoch` (from 0): `--lr`, or with `--cosine`
+/// `lr · (1 + cos(π · epoch / epochs)) / 2`, which halves it at mid-run and ends one step
+/// above 0.
+pub fn lr_at(o: &Options, epoch: usize) -> f64 {
+    if !o.cosine {
+        return o.lr;
+    }
+    let t = epoch.min(o.epochs) as f64 / o.epochs as f64;
+    o.lr * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
 }
 
 /// Where [`fit_with`] saves a checkpoint after each epoch, and whether it starts from one.
@@ -245,6 +260,7 @@ pub fn fit_with(
     let batches = train.len().div_ceil(o.batch);
     for epoch in first..o.epochs {
         let started = Instant::now();
+        opt.set_lr(lr_at(o, epoch));
         data::shuffle(&mut order, o.seed.wrapping_add(epoch as u64 + 1));
         let mut total = 0f64;
         let mut px = Vec::with_capacity(o.batch * train.inputs);
@@ -507,7 +523,7 @@ pub fn run(o: &Options) -> Result<String> {
     )?;
     bar.finish_and_clear();
     let provenance = format!(
-        "trajguide train --arch {} --data {} --seed {} --lr {} --batch {} --split {}/{}/{}{} \
+        "trajguide train --arch {} --data {} --seed {} --lr {} --batch {} --split {}/{}/{}{}{} \
          (best epoch {} of {})",
         o.arch.name(),
         o.data.display(),
@@ -518,6 +534,7 @@ pub fn run(o: &Options) -> Result<String> {
         o.split[1],
         o.split[2],
         if o.mirror { " --mirror" } else { "" },
+        if o.cosine { " --cosine" } else { "" },
         t.best + 1,
         t.history.len()
     );

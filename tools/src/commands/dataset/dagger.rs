@@ -343,6 +343,7 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             output: safetensors.clone(),
             resume: false,
             skip_empty: false,
+            cosine: false,
         })?;
         let mut paths = Vec::new();
         for (precision, suffix) in [(Precision::F32, "f32"), (Precision::I8, "i8")] {
