@@ -41,7 +41,7 @@ impl Kernel {
         [
             Some(Kernel::Portable),
             cfg!(target_arch = "x86_64").then_some(Kernel::Sse2),
-            avx2_here().then_some(Kernel::Avx2),
+            crate::cpu::avx2().then_some(Kernel::Avx2),
         ]
     }
 
@@ -53,10 +53,6 @@ impl Kernel {
             Kernel::Avx2 => "avx2",
         }
     }
-}
-
-fn avx2_here() -> bool {
-    crate::cpu::avx2()
 }
 
 /// `acc[o] = requantize(acc[o], M[o], S[o], zero_point)` ([`quant::requantize`]) for every
@@ -74,7 +70,7 @@ pub(crate) fn requantize_all(
 ) {
     let mut done = 0;
     #[cfg(target_arch = "x86_64")]
-    if kernel == Kernel::Avx2 && avx2_here() && zero_point.unsigned_abs() < 1 << 24 {
+    if kernel == Kernel::Avx2 && crate::cpu::avx2() && zero_point.unsigned_abs() < 1 << 24 {
         let n = acc.len().min(multipliers.len() / 4).min(shifts.len() / 4);
         done = x86::requantize_avx2(&mut acc[..n], multipliers, shifts, zero_point);
     }
@@ -90,7 +86,7 @@ pub(crate) fn requantize_all(
 /// none, so it runs the portable loop.
 pub(crate) fn add_scaled(kernel: Kernel, acc: &mut [i32], d: i32, s: &[i32]) {
     #[cfg(target_arch = "x86_64")]
-    if kernel == Kernel::Avx2 && avx2_here() {
+    if kernel == Kernel::Avx2 && crate::cpu::avx2() {
         return x86::add_scaled_avx2(acc, d, s);
     }
     let _ = kernel;
@@ -131,7 +127,7 @@ pub(crate) fn add_rows(
                 .all(|&r| (r as usize + 1) * stride <= weights.len());
         match kernel {
             Kernel::Sse2 if inside => return x86::add_rows_sse2(acc, weights, stride, rows, d),
-            Kernel::Avx2 if inside && avx2_here() => {
+            Kernel::Avx2 if inside && crate::cpu::avx2() => {
                 return x86::add_rows_avx2(acc, weights, stride, rows, d);
             }
             _ => {}
@@ -163,7 +159,7 @@ mod x86 {
     use core::arch::x86_64::*;
 
     pub(super) fn add_scaled_avx2(acc: &mut [i32], d: i32, s: &[i32]) {
-        // SAFETY: `add_scaled` calls this only where `avx2_here()` found AVX2.
+        // SAFETY: `add_scaled` calls this only where `crate::cpu::avx2()` found AVX2.
         unsafe { add_scaled_with_avx2(acc, d, s) }
     }
 
@@ -180,7 +176,7 @@ mod x86 {
         shifts: &[u8],
         zero_point: i32,
     ) -> usize {
-        // SAFETY: `requantize_all` calls this only where `avx2_here()` found AVX2.
+        // SAFETY: `requantize_all` calls this only where `crate::cpu::avx2()` found AVX2.
         unsafe { requantize_avx2_inner(acc, multipliers, shifts, zero_point) }
     }
 
@@ -355,7 +351,7 @@ mod x86 {
         rows: &[u32],
         d: &[i16],
     ) {
-        // SAFETY: `add_rows` calls this only where `avx2_here()` found AVX2.
+        // SAFETY: `add_rows` calls this only where `crate::cpu::avx2()` found AVX2.
         unsafe { avx2(acc, weights, stride, rows, d) }
     }
 
