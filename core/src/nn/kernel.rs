@@ -416,6 +416,49 @@ mod tests {
         assert_eq!(Kernel::best(), best);
     }
 
+    /// Every kernel sums exactly what the portable loop sums, on layers of every width from 1
+    /// to 100 outputs (full blocks, the ends of layers, narrow layers) and on row sets that
+    /// include the matrix's last rows, whose reads past the layer's end must stay inside it.
+    #[test]
+    fn add_rows_equals_the_portable_loop_on_every_kernel_and_width() {
+        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        let mut weights = [0u8; 100 * 40];
+        for w in weights.iter_mut() {
+            *w = next() as u8;
+        }
+        for stride in 1..=100usize {
+            let nrows = (weights.len() / stride).min(40);
+            let weights = &weights[..nrows * stride];
+            for round in 0..6 {
+                let n = (next() % (CHUNK as u64 + 1)) as usize;
+                let mut rows = [0u32; CHUNK];
+                let mut d = [0i16; CHUNK];
+                for k in 0..n {
+                    // Every other round ends on the matrix's last rows.
+                    rows[k] = match round % 2 {
+                        0 => (next() % nrows as u64) as u32,
+                        _ => (nrows - 1 - k.min(nrows - 1) % 3) as u32,
+                    };
+                    d[k] = (next() % 511) as i16 - 255;
+                }
+                let start: [i32; 100] = core::array::from_fn(|_| (next() % 2001) as i32 - 1000);
+                let mut want = start;
+                add_rows_portable(&mut want[..stride], weights, stride, &rows[..n], &d[..n]);
+                for kernel in Kernel::available().into_iter().flatten() {
+                    let mut got = start;
+                    add_rows(kernel, &mut got[..stride], weights, stride, &rows[..n], &d[..n]);
+                    assert_eq!(got, want, "{} stride {stride} round {round}", kernel.name());
+                }
+            }
+        }
+    }
+
     /// Every kernel requantises exactly as the scalar reference, on random accumulators,
     /// multipliers and shifts and on the rounding ties of every shift, with blocks that the
     /// fast path must hand back to the scalar one (a left shift, `i32::MIN`, a shift past 31).
