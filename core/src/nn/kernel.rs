@@ -9,7 +9,8 @@
 //!
 //! Which one runs: [`Kernel::best`] — AVX2 when the CPU has it (`crate::cpu`: detected at run
 //! time without std, so the firmware and the host pick alike), SSE2 on any other x86-64 (it is
-//! part of the baseline), the portable loop elsewhere. [`Kernel::available`] lists those this
+//! part of the baseline), NEON on aarch64 (also part of its baseline), the portable loop
+//! elsewhere. [`Kernel::available`] lists those this
 //! CPU can run, for the tests and benchmarks that force each in turn.
 
 use super::format::read_i32;
@@ -24,6 +25,8 @@ pub enum Kernel {
     Sse2,
     /// x86-64 AVX2: 32 outputs by 2 rows per step.
     Avx2,
+    /// aarch64 NEON: 16 outputs (then 8) per row with widening multiply-accumulates (`SMLAL`).
+    Neon,
 }
 
 impl Kernel {
@@ -37,11 +40,12 @@ impl Kernel {
     }
 
     /// The kernels this build can run on this CPU, slowest first.
-    pub fn available() -> [Option<Kernel>; 3] {
+    pub fn available() -> [Option<Kernel>; 4] {
         [
             Some(Kernel::Portable),
             cfg!(target_arch = "x86_64").then_some(Kernel::Sse2),
             crate::cpu::avx2().then_some(Kernel::Avx2),
+            cfg!(target_arch = "aarch64").then_some(Kernel::Neon),
         ]
     }
 
@@ -51,6 +55,7 @@ impl Kernel {
             Kernel::Portable => "portable",
             Kernel::Sse2 => "sse2",
             Kernel::Avx2 => "avx2",
+            Kernel::Neon => "neon",
         }
     }
 }
@@ -68,12 +73,16 @@ pub(crate) fn requantize_all(
     shifts: &[u8],
     zero_point: i32,
 ) {
-    let mut done = 0;
     #[cfg(target_arch = "x86_64")]
-    if kernel == Kernel::Avx2 && crate::cpu::avx2() && zero_point.unsigned_abs() < 1 << 24 {
-        let n = acc.len().min(multipliers.len() / 4).min(shifts.len() / 4);
-        done = x86::requantize_avx2(&mut acc[..n], multipliers, shifts, zero_point);
-    }
+    let done =
+        if kernel == Kernel::Avx2 && crate::cpu::avx2() && zero_point.unsigned_abs() < 1 << 24 {
+            let n = acc.len().min(multipliers.len() / 4).min(shifts.len() / 4);
+            x86::requantize_avx2(&mut acc[..n], multipliers, shifts, zero_point)
+        } else {
+            0
+        };
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = 0;
     let _ = kernel;
     for (o, v) in acc.iter_mut().enumerate().skip(done) {
         let (m, s) = (read_i32(multipliers, o), read_i32(shifts, o));
@@ -119,12 +128,19 @@ pub(crate) fn add_rows(
 ) {
     let n = rows.len().min(d.len());
     let (rows, d) = (&rows[..n], &d[..n]);
-    #[cfg(target_arch = "x86_64")]
-    {
-        let inside = acc.len() <= stride
+    let inside = || {
+        acc.len() <= stride
             && rows
                 .iter()
-                .all(|&r| (r as usize + 1) * stride <= weights.len());
+                .all(|&r| (r as usize + 1) * stride <= weights.len())
+    };
+    #[cfg(target_arch = "aarch64")]
+    if kernel == Kernel::Neon && inside() {
+        return arm::add_rows_neon(acc, weights, stride, rows, d);
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        let inside = inside();
         match kernel {
             Kernel::Sse2 if inside => return x86::add_rows_sse2(acc, weights, stride, rows, d),
             Kernel::Avx2 if inside && crate::cpu::avx2() => {
@@ -399,6 +415,71 @@ mod x86 {
     }
 }
 
+#[cfg(target_arch = "aarch64")]
+#[allow(unsafe_code)]
+mod arm {
+    //! `unsafe` for `core::arch` loads and stores: every read is inside `weights` (the caller
+    //! checked `(r + 1) · stride ≤ weights.len()` for each row, and blocks end at
+    //! `o + width ≤ acc.len() ≤ stride`) and every accumulator block inside `acc`. NEON is part
+    //! of every aarch64 target, so no detection is needed. Checked under `qemu-aarch64` in CI
+    //! against the portable loop; its speed was not measured (no Arm machine here).
+
+    use core::arch::aarch64::*;
+
+    pub(super) fn add_rows_neon(
+        acc: &mut [i32],
+        weights: &[u8],
+        stride: usize,
+        rows: &[u32],
+        d: &[i16],
+    ) {
+        let base = weights.as_ptr() as *const i8;
+        let blocks = acc.len() / 16;
+        for b in 0..blocks {
+            let o = b * 16;
+            // SAFETY: the block `o..o + 16` of `acc` and of each row (module comment).
+            unsafe {
+                let a = acc.as_mut_ptr().add(o);
+                let mut s = [
+                    vld1q_s32(a),
+                    vld1q_s32(a.add(4)),
+                    vld1q_s32(a.add(8)),
+                    vld1q_s32(a.add(12)),
+                ];
+                for (&r, &dk) in rows.iter().zip(d) {
+                    let w = vld1q_s8(base.add(r as usize * stride + o));
+                    let (lo, hi) = (vmovl_s8(vget_low_s8(w)), vmovl_high_s8(w));
+                    s[0] = vmlal_n_s16(s[0], vget_low_s16(lo), dk);
+                    s[1] = vmlal_high_n_s16(s[1], lo, dk);
+                    s[2] = vmlal_n_s16(s[2], vget_low_s16(hi), dk);
+                    s[3] = vmlal_high_n_s16(s[3], hi, dk);
+                }
+                for (j, sj) in s.into_iter().enumerate() {
+                    vst1q_s32(a.add(4 * j), sj);
+                }
+            }
+        }
+        let mut done = blocks * 16;
+        if acc.len() - done >= 8 {
+            let o = done;
+            // SAFETY: as above, for the block `o..o + 8`.
+            unsafe {
+                let a = acc.as_mut_ptr().add(o);
+                let mut s = [vld1q_s32(a), vld1q_s32(a.add(4))];
+                for (&r, &dk) in rows.iter().zip(d) {
+                    let w = vmovl_s8(vld1_s8(base.add(r as usize * stride + o)));
+                    s[0] = vmlal_n_s16(s[0], vget_low_s16(w), dk);
+                    s[1] = vmlal_high_n_s16(s[1], w, dk);
+                }
+                vst1q_s32(a, s[0]);
+                vst1q_s32(a.add(4), s[1]);
+            }
+            done += 8;
+        }
+        super::add_rows_portable(&mut acc[done..], &weights[done..], stride, rows, d);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -452,7 +533,14 @@ mod tests {
                 add_rows_portable(&mut want[..stride], weights, stride, &rows[..n], &d[..n]);
                 for kernel in Kernel::available().into_iter().flatten() {
                     let mut got = start;
-                    add_rows(kernel, &mut got[..stride], weights, stride, &rows[..n], &d[..n]);
+                    add_rows(
+                        kernel,
+                        &mut got[..stride],
+                        weights,
+                        stride,
+                        &rows[..n],
+                        &d[..n],
+                    );
                     assert_eq!(got, want, "{} stride {stride} round {round}", kernel.name());
                 }
             }
