@@ -234,31 +234,53 @@ impl embedded_hal::digital::InputPin for Released {
     }
 }
 
-/// One `Guide::step` — the same call the simulator and the robot make — with the int8 MLP.
+type StaticGuide =
+    trajguide_core::guide::Guide<trajguide_core::nn::Network<'static, 'static>, WIDTH, 1, 5>;
+
+/// The whole loop's state, placed statically as a firmware would: the parsed MLP and the guide
+/// (its preprocessor, trees, network engine, shaper and safety). The engine's scratch is
+/// `NN_SCRATCH`, of which the MLP uses `MLP_SCRATCH` values.
+static mut MODEL: Option<trajguide_core::nn::Model<'static>> = None;
+static mut GUIDE: Option<StaticGuide> = None;
+static mut MLP_SCRATCH: usize = 0;
+
+/// Parses the MLP and builds the guide into its statics (start-up, not measured with the step).
 #[inline(never)]
-fn guide_step(trees: &TreeSet) -> Result<trajguide_core::hal::WheelSpeeds, &'static str> {
-    use trajguide_core::control::RobotConfig;
+fn guide_setup(trees: &TreeSet) -> Result<(), &'static str> {
     use trajguide_core::guide::{Guide, Network};
     use trajguide_core::nn::{Model, int8};
     let model = Model::parse(MLP).map_err(|_| "model file rejected")?;
-    // SAFETY: single-threaded; the only reference to NN_SCRATCH at this point.
+    // SAFETY: single-threaded, and the other tests are done with NN_SCRATCH; these are the only
+    // references to MODEL, NN_SCRATCH, MLP_SCRATCH and GUIDE from here on.
     #[allow(clippy::deref_addrof)]
-    let scratch = unsafe { &mut *(&raw mut NN_SCRATCH) };
-    let engine = int8::Engine::new(&model, scratch).map_err(|_| "scratch too small")?;
-    let robot = RobotConfig::default();
-    let mut guide: Guide<Network<'_, '_>, WIDTH, 1, 5> = Guide::new(
-        Config::new(),
-        trees.clone(),
-        trajguide_core::tree::Follow::Index(0),
-        Network::Int8(engine),
-        robot,
-    );
+    unsafe {
+        *(&raw mut MLP_SCRATCH) = int8::scratch_len(&model).map_err(|_| "no int8 plan")?;
+        let model: &'static Model<'static> = (*(&raw mut MODEL)).insert(model);
+        let scratch = &mut *(&raw mut NN_SCRATCH);
+        let engine = int8::Engine::new(model, scratch).map_err(|_| "scratch too small")?;
+        *(&raw mut GUIDE) = Some(Guide::new(
+            Config::new(),
+            trees.clone(),
+            trajguide_core::tree::Follow::Index(0),
+            Network::Int8(engine),
+            trajguide_core::control::RobotConfig::default(),
+        ));
+    }
+    Ok(())
+}
+
+/// One `Guide::step` — the same call the simulator and the robot make — on the static guide.
+#[inline(never)]
+fn guide_step(now_us: u64) -> Result<trajguide_core::hal::WheelSpeeds, &'static str> {
+    // SAFETY: single-threaded; `guide_setup` is done, and this is the only reference to GUIDE.
+    #[allow(clippy::deref_addrof)]
+    let guide = unsafe { (*(&raw mut GUIDE)).as_mut() }.ok_or("no guide")?;
     let (mut cam, mut drive) = (
         OnceCamera(true),
         LastCommand(trajguide_core::hal::WheelSpeeds::ZERO),
     );
     let report = guide.step(
-        trajguide_core::hal::Instant(0),
+        trajguide_core::hal::Instant(now_us),
         &mut cam,
         &mut drive,
         &mut Released,
@@ -266,14 +288,6 @@ fn guide_step(trees: &TreeSet) -> Result<trajguide_core::hal::WheelSpeeds, &'sta
     if report.direction.is_none() {
         return Err("no steering direction");
     }
-    // A second step 100 ms later: the shaper lets the wheels accelerate by 12 RPM at most.
-    let report = guide.step(
-        trajguide_core::hal::Instant(100_000),
-        &mut cam,
-        &mut drive,
-        &mut Released,
-    );
-    let _ = report;
     Ok(drive.0)
 }
 
@@ -374,18 +388,36 @@ pub extern "C" fn main(_argc: i32, _argv: *const *const u8) -> i32 {
     let mut line: heapless::String<256> = heapless::String::new();
     let lo = paint();
     let base = stack_pointer();
-    let result = guide_step(&trees);
-    let stack = base - deepest(lo);
+    let setup = guide_setup(&trees);
+    let setup_stack = base - deepest(lo);
+    let result = setup.and_then(|()| {
+        // A first step, then the one measured 100 ms later: the shaper lets the wheels
+        // accelerate by 12 RPM at most.
+        guide_step(0)?;
+        let lo = paint();
+        let base = stack_pointer();
+        let w = guide_step(100_000)?;
+        Ok((w, base - deepest(lo)))
+    });
     match result {
         // The MLP steers this frame to (0.32, -0.72): a right turn, so left > right.
-        Ok(w) if w.left_rpm > w.right_rpm && w.left_rpm > 0.0 => {
+        Ok((w, stack)) if w.left_rpm > w.right_rpm && w.left_rpm > 0.0 => {
+            // SAFETY: single-threaded; a copy of a value `guide_setup` wrote.
+            #[allow(clippy::deref_addrof)]
+            let scratch = unsafe { *(&raw const MLP_SCRATCH) } * 4;
+            let state = size_of::<Option<StaticGuide>>();
+            let model = size_of::<Option<trajguide_core::nn::Model<'static>>>();
             let _ = writeln!(
                 line,
-                "firmware: Guide::step with the int8 MLP: wheels {:.2} / {:.2} RPM (right turn): OK; stack {stack} B",
-                w.left_rpm, w.right_rpm
+                "firmware: Guide::step with the int8 MLP: wheels {:.2} / {:.2} RPM (right turn): OK; \
+                 whole loop {} B = guide {state} B + parsed model {model} B + MLP scratch {scratch} B \
+                 (static) + step stack {stack} B; building the guide took {setup_stack} B of stack",
+                w.left_rpm,
+                w.right_rpm,
+                state + model + scratch + stack
             );
         }
-        Ok(w) => {
+        Ok((w, _)) => {
             let _ = writeln!(line, "firmware: Guide::step: unexpected wheels {w:?}");
             code = 6;
         }
