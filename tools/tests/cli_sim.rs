@@ -40,6 +40,28 @@ fn sim_writes_a_report_and_a_plot() {
     }
     assert_eq!(r["completed"], true, "{r}");
     assert!(d.join("run.png").is_file());
+    // Two seconds are too few for a lap: the report says the time ran out, and how far it got.
+    let o = trajguide(
+        &[
+            "sim",
+            "--track",
+            "s-curve",
+            "--report",
+            "short.json",
+            "--seconds",
+            "2",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("short.json")).unwrap()).unwrap();
+    assert_eq!(r["completed"], false, "{r}");
+    let stops = r["stops"].to_string();
+    assert!(
+        stops.contains("out of time with") && stops.contains("m driven"),
+        "{r}"
+    );
     let o = trajguide(&["sim", "--track", "spiral"], &d);
     assert!(!o.status.success() && stderr(&o).contains("track `spiral`"));
 }

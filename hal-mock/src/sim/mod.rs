@@ -783,6 +783,15 @@ impl World {
                 report.seconds, self.config.max_cte
             ));
         }
+        if !report.completed && step >= steps {
+            // The time ran out before the laps did: too slow, or going round the wrong way.
+            report.stops.push(format!(
+                "{:.1} s: out of time with {:.1} of {:.1} m driven",
+                report.seconds,
+                report.progress_m.max(0.0),
+                self.track.length() * self.config.laps as f32
+            ));
+        }
         report
     }
 }
