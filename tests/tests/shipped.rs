@@ -241,3 +241,43 @@ fn shipped_models_pass_a_small_hard_worlds_table() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The line rule's memory (`docs/line-rule.md`): on figure8 among clutter of the tape's hue
+/// (30 pieces, seed 60002, 0.5 m/s at 6 fps), the shipped MLP without it steers at a piece of
+/// clutter once the line runs out of view and does not finish the lap; with it, the default, it
+/// finishes within 3 cm. Both runs are the same world, so the memory alone decides.
+#[test]
+fn the_line_rules_memory_keeps_the_mlp_on_figure8_among_clutter() {
+    let dir = std::env::temp_dir().join(format!("trajguide-memory-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |config: &str| {
+        let path = dir.join("robot.json");
+        std::fs::write(&path, config).unwrap();
+        let o = suite::SuiteOptions {
+            tracks: 1,
+            first_seed: 60_002,
+            kinds: vec!["figure8".into()],
+            speeds: vec![world::Speed {
+                v_max: 0.5,
+                fps: 6.0,
+            }],
+            controllers: vec!["mlp".into()],
+            conditions: vec!["clutter".into()],
+            config: Some(path),
+            ..suite::SuiteOptions::default()
+        };
+        let (mut runs, _) = suite::runs(&o).unwrap();
+        runs.remove(0)
+    };
+    let without = run(r#"{ "search_s": 3, "line": { "follow_cells": 0 } }"#);
+    let with = run(r#"{ "search_s": 3 }"#);
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(!without.completed, "without memory: {:?}", without.stops);
+    assert!(
+        with.completed && with.mean_cte_m <= 0.03,
+        "with memory: completed {}, mean error {:.3} m, stops {:?}",
+        with.completed,
+        with.mean_cte_m,
+        with.stops
+    );
+}

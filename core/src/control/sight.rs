@@ -32,6 +32,12 @@ pub struct LineRule {
     pub keep_elongation: f32,
     /// ... or this sparse.
     pub keep_density: f32,
+    /// Memory of the line, while following: if some group lies within this many cells (rows
+    /// and columns) of the line kept in the previous frame, groups farther away are ignored;
+    /// if none does (the line jumped past a gap or an occluder), the rule decides as it would
+    /// without memory. An object of the tape's hue beside the line is then not taken for it
+    /// while the line itself is in view. 0 turns the memory off.
+    pub follow_cells: u8,
 }
 
 impl Default for LineRule {
@@ -43,6 +49,7 @@ impl Default for LineRule {
             max_density: 0.3,
             keep_elongation: 2.0,
             keep_density: 0.2,
+            follow_cells: 4,
         }
     }
 }
@@ -159,6 +166,17 @@ impl LineRule {
     /// network steers by the line alone. Unless the line is seen, the grid is returned as it
     /// was.
     pub fn track(&self, grid: &Grid, following: bool) -> (Sight, Grid) {
+        self.track_from(grid, following, None)
+    }
+
+    /// [`LineRule::track`] with the line kept from the previous frame, for
+    /// [`LineRule::follow_cells`]: while `following`, groups near `previous` are preferred.
+    pub fn track_from(
+        &self,
+        grid: &Grid,
+        following: bool,
+        previous: Option<&Grid>,
+    ) -> (Sight, Grid) {
         let ones = grid.count_ones() as usize;
         if ones == 0 {
             return (Sight::Empty, *grid);
@@ -168,6 +186,27 @@ impl LineRule {
             let percent = F32Ext::round(100.0 * fill) as u8;
             return (Sight::TooFull { percent }, *grid);
         }
+        if let Some(p) = previous
+            && following
+            && self.follow_cells > 0
+            && p.count_ones() > 0
+        {
+            let near = dilate(p, self.follow_cells as usize);
+            let decided = self.decide(grid, following, Some(&near));
+            if decided.0.is_seen() {
+                return decided;
+            }
+        }
+        self.decide(grid, following, None)
+    }
+
+    /// Steps 2–4 of [`LineRule::track`], over the groups that touch `near` (all without it).
+    fn decide(
+        &self,
+        grid: &Grid,
+        following: bool,
+        near: Option<&[u64; MAX_GRID_SIDE]>,
+    ) -> (Sight, Grid) {
         let (w, h) = (grid.width(), grid.height());
         let mut pieces = Grid::new(w, h);
         let (mut shaped, mut shaped_cells) = (Grid::new(w, h), 0);
@@ -175,6 +214,11 @@ impl LineRule {
         let mut groups = 0u16;
         for_each_group(grid, |g, rows| {
             groups = groups.saturating_add(1);
+            if let Some(near) = near
+                && !rows.iter().zip(near).any(|(r, n)| r & n != 0)
+            {
+                return false;
+            }
             if self.is_piece(g) {
                 set_rows(&mut pieces, rows);
             } else if self.is_line_shaped(g) && g.cells > shaped_cells {
@@ -203,6 +247,32 @@ impl LineRule {
             (sight, *grid)
         }
     }
+}
+
+/// The rows of `grid` as bits, each set cell grown by `d` cells in every direction.
+fn dilate(grid: &Grid, d: usize) -> [u64; MAX_GRID_SIDE] {
+    let (w, h) = (grid.width(), grid.height());
+    let row_mask = if w == 64 { u64::MAX } else { (1u64 << w) - 1 };
+    let mut rows = [0u64; MAX_GRID_SIDE];
+    for (y, row) in rows.iter_mut().enumerate().take(h) {
+        for x in 0..w {
+            *row |= u64::from(grid.get(x, y)) << x;
+        }
+    }
+    let mut wide = [0u64; MAX_GRID_SIDE];
+    for (out, &r) in wide.iter_mut().zip(&rows).take(h) {
+        let mut v = r;
+        for k in 1..=d.min(63) {
+            v |= r << k | r >> k;
+        }
+        *out = v & row_mask;
+    }
+    let mut out = [0u64; MAX_GRID_SIDE];
+    for (y, o) in out.iter_mut().enumerate().take(h) {
+        let (lo, hi) = (y.saturating_sub(d), (y + d).min(h - 1));
+        *o = wide[lo..=hi].iter().fold(0, |a, &r| a | r);
+    }
+    out
 }
 
 /// Sets the cells of `rows` (one bit row per grid row) in `grid`.
@@ -422,6 +492,55 @@ mod tests {
         // Too small even for a stub: lost.
         let dot = grid(&["#...", "...."]);
         assert!(!rule.track(&dot, true).0.is_seen());
+    }
+
+    /// Bars `x0..x1` by `y0..y1` of set cells on a 32x32 grid.
+    fn bars(bars: &[(usize, usize, usize, usize)]) -> Grid {
+        let mut g = Grid::new(32, 32);
+        for &(x0, x1, y0, y1) in bars {
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    g.set_bit(y * 32 + x, true);
+                }
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn the_memory_keeps_the_followed_line_and_drops_a_far_piece_of_its_hue() {
+        let rule = LineRule::default();
+        assert_eq!(rule.follow_cells, 4);
+        let line = bars(&[(8, 11, 10, 32)]);
+        let decoy = bars(&[(24, 26, 0, 13)]);
+        let both = bars(&[(8, 11, 10, 32), (24, 26, 0, 13)]);
+        // Both are clear pieces of line without memory, so both are kept.
+        assert_eq!(rule.track(&both, true), (Sight::Seen, both));
+        // The line was two columns to the right a frame ago: only it is kept now.
+        let before = bars(&[(10, 13, 12, 32)]);
+        assert_eq!(
+            rule.track_from(&both, true, Some(&before)),
+            (Sight::Seen, line)
+        );
+        // Four cells away still counts; five do not, and then nothing is near, so the rule
+        // decides as without memory.
+        let four = bars(&[(14, 15, 20, 32)]);
+        assert_eq!(rule.track_from(&both, true, Some(&four)).1, line);
+        let far = bars(&[(15, 16, 20, 32)]);
+        assert_eq!(
+            rule.track_from(&both, true, Some(&far)),
+            (Sight::Seen, both)
+        );
+        // Near the other piece: that one is followed.
+        let right = bars(&[(27, 28, 0, 10)]);
+        assert_eq!(rule.track_from(&both, true, Some(&right)).1, decoy);
+        // No memory when not following, nor with `follow_cells` 0.
+        assert_eq!(rule.track_from(&both, false, Some(&before)).1, both);
+        let off = LineRule {
+            follow_cells: 0,
+            ..rule
+        };
+        assert_eq!(off.track_from(&both, true, Some(&before)).1, both);
     }
 
     #[test]
