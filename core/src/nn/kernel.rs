@@ -497,18 +497,22 @@ mod tests {
         assert_eq!(Kernel::best(), best);
     }
 
+    /// A xorshift64 stream from `seed` (not 0).
+    fn xorshift(mut s: u64) -> impl FnMut() -> u64 {
+        move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        }
+    }
+
     /// Every kernel sums exactly what the portable loop sums, on layers of every width from 1
     /// to 100 outputs (full blocks, the ends of layers, narrow layers) and on row sets that
     /// include the matrix's last rows, whose reads past the layer's end must stay inside it.
     #[test]
     fn add_rows_equals_the_portable_loop_on_every_kernel_and_width() {
-        let mut s = 0x2545_F491_4F6C_DD1Du64;
-        let mut next = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            s
-        };
+        let mut next = xorshift(0x2545_F491_4F6C_DD1Du64);
         let mut weights = [0u8; 100 * 40];
         for w in weights.iter_mut() {
             *w = next() as u8;
@@ -552,13 +556,7 @@ mod tests {
     /// fast path must hand back to the scalar one (a left shift, `i32::MIN`, a shift past 31).
     #[test]
     fn requantize_all_equals_the_scalar_reference_on_every_kernel() {
-        let mut s = 0x9E37_79B9_7F4A_7C15u64;
-        let mut next = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            s
-        };
+        let mut next = xorshift(0x9E37_79B9_7F4A_7C15u64);
         for round in 0..400 {
             let n = 1 + (next() % 40) as usize;
             let mut acc = [0i32; 40];
