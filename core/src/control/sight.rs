@@ -249,16 +249,22 @@ impl LineRule {
     }
 }
 
+/// The rows of `grid` as bits: bit `x` of entry `y` is cell `(x, y)`.
+fn bit_rows(grid: &Grid) -> [u64; MAX_GRID_SIDE] {
+    let mut rows = [0u64; MAX_GRID_SIDE];
+    for (y, row) in rows.iter_mut().enumerate().take(grid.height()) {
+        for x in 0..grid.width() {
+            *row |= u64::from(grid.get(x, y)) << x;
+        }
+    }
+    rows
+}
+
 /// The rows of `grid` as bits, each set cell grown by `d` cells in every direction.
 fn dilate(grid: &Grid, d: usize) -> [u64; MAX_GRID_SIDE] {
     let (w, h) = (grid.width(), grid.height());
     let row_mask = if w == 64 { u64::MAX } else { (1u64 << w) - 1 };
-    let mut rows = [0u64; MAX_GRID_SIDE];
-    for (y, row) in rows.iter_mut().enumerate().take(h) {
-        for x in 0..w {
-            *row |= u64::from(grid.get(x, y)) << x;
-        }
-    }
+    let rows = bit_rows(grid);
     let mut wide = [0u64; MAX_GRID_SIDE];
     for (out, &r) in wide.iter_mut().zip(&rows).take(h) {
         let mut v = r;
@@ -291,12 +297,7 @@ fn set_rows(grid: &mut Grid, rows: &[u64]) {
 pub fn for_each_group(grid: &Grid, mut f: impl FnMut(&Group, &[u64]) -> bool) -> bool {
     let (w, h) = (grid.width(), grid.height());
     let row_mask = if w == 64 { u64::MAX } else { (1u64 << w) - 1 };
-    let mut rest = [0u64; MAX_GRID_SIDE];
-    for (y, row) in rest.iter_mut().enumerate().take(h) {
-        for x in 0..w {
-            *row |= u64::from(grid.get(x, y)) << x;
-        }
-    }
+    let mut rest = bit_rows(grid);
     while let Some(y0) = rest[..h].iter().position(|&r| r != 0) {
         let mut rows = [0u64; MAX_GRID_SIDE];
         rows[y0] = rest[y0] & rest[y0].wrapping_neg();
