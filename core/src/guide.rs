@@ -8,7 +8,7 @@ use embedded_hal::digital::InputPin;
 use crate::control::baseline::Baseline;
 use crate::control::law::{Shaper, wheel_targets, wheel_targets_at};
 use crate::control::safety::{Action, Inputs, Reason, Safety, State, Transition};
-use crate::control::{RobotConfig, Sight};
+use crate::control::{LineTracker, RobotConfig, Sight};
 use crate::hal::{Camera, Drive, Error as _, Instant, WheelSpeeds};
 use crate::preprocess::{Config, Grid, PreprocessError, Preprocessor};
 use crate::tree::{ColorSelector, Follow, TreeSet};
@@ -128,8 +128,8 @@ pub struct Guide<S, const MAX_W: usize = 640, const MAX_COLORS: usize = 1, const
     /// has stopped the motors meanwhile.
     watchdog_s: Option<f32>,
     line_visible: bool,
-    /// The line kept from the last frame in which it was seen ([`LineRule::track_from`]).
-    last_line: Option<Grid>,
+    /// The line rule's memory of the last line seen.
+    tracker: LineTracker,
     /// The speed factor for the curve in the last tracked grid ([`RobotConfig::ahead_factor`]).
     ahead: f32,
     /// +1 when the line was last steered towards on the left, -1 on the right.
@@ -163,7 +163,7 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             last_command: None,
             watchdog_s: None,
             line_visible: false,
-            last_line: None,
+            tracker: LineTracker::new(),
             ahead: 1.0,
             last_side: 1.0,
             target: WheelSpeeds::ZERO,
@@ -249,12 +249,8 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
                         };
                         if let Some(grid) = out.grid(pick) {
                             let following = self.safety.state() == State::Following;
-                            let (seen, grid) = self.robot.line.track_from(
-                                grid,
-                                following,
-                                self.last_line.as_ref(),
-                            );
-                            self.last_line = seen.is_seen().then_some(grid);
+                            let (seen, grid) =
+                                self.tracker.track(&self.robot.line, grid, following);
                             sight = Some(seen);
                             if seen.is_seen() {
                                 direction = self.steer.steer(&grid, captured.timestamp);

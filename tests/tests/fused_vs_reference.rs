@@ -160,6 +160,39 @@ proptest! {
         }
     }
 
+    /// A preprocessor with rows narrower than the region works in strips of whole cells, and
+    /// its grid is still the reference's bit for bit; it refuses only a cell that does not fit.
+    #[test]
+    fn strips_equal_reference(s in setup_strategy(), tree in tree_strategy()) {
+        let row = s.width * s.format.bytes_per_pixel();
+        let data = pixels(row * s.height, row, s.seed, s.coarse);
+        let frame = Frame::new(&data, s.width, s.height, s.format).unwrap();
+        let cfg = config(&s);
+        let want = stages::run(&frame, &tree, &cfg);
+        let line = want.mask.data.iter().filter(|&&m| m == 255).count() as u32;
+        let region = s.roi.map_or(s.width, |r| r.2);
+        // A cell reads at most ceil(region / grid) + 1 pixels (two fractional edges).
+        let cell = region.div_ceil(s.grid.0) + 1 + 2 * s.blur.radius();
+        let mut narrow: Box<Preprocessor<12, 1>> = Box::default();
+        let mut mid: Box<Preprocessor<40, 1>> = Box::default();
+        let outs = [
+            (12, narrow.process(&frame, std::slice::from_ref(&tree), &cfg).map(|o| (*o.grid(0).unwrap(), o.line_pixels(0)))),
+            (40, mid.process(&frame, std::slice::from_ref(&tree), &cfg).map(|o| (*o.grid(0).unwrap(), o.line_pixels(0)))),
+        ];
+        for (capacity, out) in outs {
+            match out {
+                Ok((grid, pixels)) => {
+                    prop_assert_eq!(&grid, &want.grid, "rows of {}", capacity);
+                    prop_assert_eq!(pixels, line, "rows of {}", capacity);
+                }
+                Err(e) => {
+                    prop_assert!(matches!(e, PreprocessError::TooWide { .. }), "{}", e);
+                    prop_assert!(region > capacity && cell > capacity, "{} refused: {}", capacity, e);
+                }
+            }
+        }
+    }
+
     #[test]
     fn several_colours_at_once_equal_each_alone(
         s in setup_strategy(),
@@ -231,10 +264,17 @@ fn errors_name_the_problem() {
     let tree = Tree::new("t", &[Node::Leaf(true)]).unwrap();
     let trees = std::slice::from_ref(&tree);
     let mut pre: Box<Preprocessor<64, 1>> = Box::default();
+    // 100 pixels in 2 cells: a cell of 50 and the 5x5 blur's border of 2 on each side fit in
+    // 64; in one cell they do not.
+    assert!(
+        pre.process(&frame, trees, &Config::new().with_grid(2, 2))
+            .is_ok()
+    );
     assert_eq!(
-        pre.process(&frame, trees, &Config::new()).err(),
+        pre.process(&frame, trees, &Config::new().with_grid(1, 1))
+            .err(),
         Some(PreprocessError::TooWide {
-            width: 100,
+            width: 104,
             max: 64
         })
     );

@@ -10,9 +10,30 @@ use trajguide_tools::stages;
 fn fused_pass_is_bit_identical_to_opencv() {
     let cases = golden_cases();
     assert!(cases.len() > 100, "only {} golden cases", cases.len());
-    let mut pre: Box<Preprocessor<1024, 1>> = Box::default();
     let mut failures = Vec::new();
-    // Each build of the row pass this CPU runs: the baseline one, then AVX2 where it has it.
+    let mut whole: Box<Preprocessor<1024, 1>> = Box::default();
+    assert_eq!(compare(&mut *whole, "whole rows", &cases, &mut failures), 0);
+    // Rows of 64 pixels: every frame wider than that is processed in strips of whole cells.
+    let mut strips: Box<Preprocessor<64, 1>> = Box::default();
+    let refused = compare(&mut *strips, "64-pixel strips", &cases, &mut failures);
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+    assert!(
+        refused * 10 < cases.len(),
+        "{refused} of {} cases have a cell too wide for 64-pixel rows",
+        cases.len()
+    );
+}
+
+/// Runs every case through `pre`, in each build of the row pass this CPU runs (the baseline one,
+/// then AVX2 where it has it), adding mismatches to `failures`; returns the cases refused
+/// because a grid cell does not fit the preprocessor's rows.
+fn compare<const W: usize>(
+    pre: &mut Preprocessor<W, 1>,
+    label: &str,
+    cases: &[trajguide_tests::Case],
+    failures: &mut Vec<String>,
+) -> usize {
+    let mut refused = 0;
     let builds = [(false, "baseline"), (true, "avx2")];
     for (c, &(avx2, build)) in cases
         .iter()
@@ -23,14 +44,19 @@ fn fused_pass_is_bit_identical_to_opencv() {
             continue;
         }
         let frame = c.frame.frame().unwrap();
-        let out = pre
-            .process(&frame, std::slice::from_ref(&c.tree), &c.config)
-            .unwrap_or_else(|e| panic!("{}: {e}", c.name));
+        let out = match pre.process(&frame, std::slice::from_ref(&c.tree), &c.config) {
+            Ok(out) => out,
+            Err(trajguide_core::PreprocessError::TooWide { .. }) if W < frame.width() => {
+                refused += !avx2 as usize;
+                continue;
+            }
+            Err(e) => panic!("{} ({label}): {e}", c.name),
+        };
         let grid = out.grid(0).unwrap();
         let bits: Vec<bool> = grid.iter().collect();
         if bits != c.grid_bits || out.line_pixels(0) != c.line_pixels {
             failures.push(format!(
-                "{} ({build} build): {} of {} cells differ, line pixels {} vs OpenCV {}",
+                "{} ({label}, {build} build): {} of {} cells differ, line pixels {} vs OpenCV {}",
                 c.name,
                 bits.iter()
                     .zip(&c.grid_bits)
@@ -42,7 +68,7 @@ fn fused_pass_is_bit_identical_to_opencv() {
             ));
         }
     }
-    assert!(failures.is_empty(), "{}", failures.join("\n"));
+    refused
 }
 
 #[test]

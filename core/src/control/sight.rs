@@ -260,6 +260,30 @@ fn bit_rows(grid: &Grid) -> [u64; MAX_GRID_SIDE] {
     rows
 }
 
+/// The line rule with its memory: the line kept from the last frame that showed one, which
+/// [`LineTracker::track`] passes to [`LineRule::track_from`]. The guide reads every grid
+/// through one. (`dataset synth` and `dataset dagger` still use [`LineRule::track`] without
+/// the memory: a model trained on grids made with it drove worse, `BENCHMARKS.md`.)
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LineTracker {
+    last: Option<Grid>,
+}
+
+impl LineTracker {
+    /// A tracker that has seen no line yet.
+    pub const fn new() -> LineTracker {
+        LineTracker { last: None }
+    }
+
+    /// [`LineRule::track_from`] with the line kept last; keeps this frame's line when it
+    /// shows one and forgets it when it does not, so after a loss the rule starts afresh.
+    pub fn track(&mut self, rule: &LineRule, grid: &Grid, following: bool) -> (Sight, Grid) {
+        let (sight, kept) = rule.track_from(grid, following, self.last.as_ref());
+        self.last = sight.is_seen().then_some(kept);
+        (sight, kept)
+    }
+}
+
 /// The rows of `grid` as bits, each set cell grown by `d` cells in every direction.
 fn dilate(grid: &Grid, d: usize) -> [u64; MAX_GRID_SIDE] {
     let (w, h) = (grid.width(), grid.height());

@@ -22,14 +22,12 @@ pub(crate) struct Span {
     pub start: u16,
     /// One past the last pixel with weight `mid`.
     pub end: u16,
-    /// Weight of pixel `start - 1`, present when `has_left`.
+    /// Weight of pixel `start - 1`; 0 when the cell does not read it.
     pub left: f32,
     /// Weight of each pixel in `start..end`.
     pub mid: f32,
-    /// Weight of pixel `end`, present when `has_right`.
+    /// Weight of pixel `end`; 0 when the cell does not read it.
     pub right: f32,
-    pub has_left: bool,
-    pub has_right: bool,
 }
 
 impl Span {
@@ -40,19 +38,26 @@ impl Span {
         left: 0.0,
         mid: 0.0,
         right: 0.0,
-        has_left: false,
-        has_right: false,
     };
 
+    /// Whether the cell reads pixel `start - 1` (a fractional left edge).
+    pub fn has_left(&self) -> bool {
+        self.left > 0.0
+    }
+
+    /// Whether the cell reads pixel `end` (a fractional right edge).
+    pub fn has_right(&self) -> bool {
+        self.right > 0.0
+    }
+
     /// First pixel index this cell reads.
-    #[cfg(test)]
     pub fn first(&self) -> usize {
-        self.start as usize - self.has_left as usize
+        self.start as usize - self.has_left() as usize
     }
 
     /// Last pixel index this cell reads.
     pub fn last(&self) -> usize {
-        if self.has_right {
+        if self.has_right() {
             self.end as usize
         } else {
             self.end as usize - 1
@@ -61,11 +66,11 @@ impl Span {
 
     /// The weight of pixel `i` in this cell, if it reads it.
     pub fn weight(&self, i: usize) -> Option<f32> {
-        if self.has_left && i + 1 == self.start as usize {
+        if self.has_left() && i + 1 == self.start as usize {
             Some(self.left)
         } else if i >= self.start as usize && i < self.end as usize {
             Some(self.mid)
-        } else if self.has_right && i == self.end as usize {
+        } else if self.has_right() && i == self.end as usize {
             Some(self.right)
         } else {
             None
@@ -122,8 +127,6 @@ pub(crate) fn spans(src: usize, dst: usize, spans: &mut [Span; MAX_GRID_SIDE]) {
             } else {
                 0.0
             },
-            has_left,
-            has_right,
         };
     }
 }
@@ -146,14 +149,14 @@ pub(crate) fn round_to_u8(x: f32) -> u8 {
 #[inline]
 pub(crate) fn row_sum(span: &Span, left_on: bool, interior: u32, right_on: bool) -> f32 {
     let mut b = 0.0f32;
-    if span.has_left && left_on {
+    if span.has_left() && left_on {
         b += 255.0 * span.left;
     }
     let step = 255.0 * span.mid;
     for _ in 0..interior {
         b += step;
     }
-    if span.has_right && right_on {
+    if span.has_right() && right_on {
         b += 255.0 * span.right;
     }
     b

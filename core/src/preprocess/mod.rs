@@ -119,12 +119,20 @@ pub enum PreprocessError {
         /// `MAX_K` of this preprocessor.
         max: usize,
     },
-    /// The (region's) width exceeds the preprocessor's compile-time capacity.
+    /// One grid cell of the region, with the blur's border, is wider than the preprocessor's
+    /// rows (`MAX_W`); a region up to `MAX_W` wide always fits.
     TooWide {
-        /// Width asked for.
+        /// Pixels the widest cell needs, border included.
         width: usize,
         /// `MAX_W` of this preprocessor.
         max: usize,
+    },
+    /// The region is more than 65,535 pixels wide or high.
+    TooLarge {
+        /// Region width.
+        width: usize,
+        /// Region height.
+        height: usize,
     },
     /// The region is no larger than the blur radius in one dimension.
     TooSmallForBlur {
@@ -174,7 +182,12 @@ impl fmt::Display for PreprocessError {
         match *self {
             PreprocessError::TooWide { width, max } => write!(
                 f,
-                "frame width {width} exceeds this preprocessor's maximum of {max}"
+                "a grid cell needs {width} pixels with the blur's border, more than this \
+                 preprocessor's rows of {max}"
+            ),
+            PreprocessError::TooLarge { width, height } => write!(
+                f,
+                "a {width}x{height} region exceeds 65535 pixels on a side"
             ),
             PreprocessError::TooSmallForBlur {
                 width,
@@ -246,14 +259,76 @@ struct Plan {
     integer: Option<(usize, usize, f32)>,
     xs: [Span; MAX_GRID_SIDE],
     ys: [Span; MAX_GRID_SIDE],
+    /// Pixels the widest cell reads along a row.
+    widest_cell: usize,
 }
 
-/// Streaming preprocessor with room for regions up to `MAX_W` pixels wide, up to `MAX_COLORS`
-/// colour trees evaluated per pixel, and blur kernels up to `MAX_K` (1, 3, 5 or 7; the ring
-/// holds `MAX_K` rows, so firmware that only blurs with k = 5 saves `6 * MAX_W` bytes).
+impl Plan {
+    /// The strip that starts at cell `c0`: as many cells as fit in `capacity` pixels with the
+    /// blur's border of `r`; `own` is the first pixel not counted by the strips before it.
+    /// At least one cell, which `process` has checked fits.
+    ///
+    /// A strip of a region wider than `capacity` loads exactly `capacity` pixels, moving its
+    /// window inwards at the region's right edge: the row kernels then always run over the same
+    /// full width, which their vector loops divide without a scalar remainder when `capacity`
+    /// is a multiple of 32 (ragged strips of 60 pixels took 3x the instructions of whole rows).
+    fn strip(&self, c0: usize, r: usize, capacity: usize, own: usize) -> Strip {
+        let x0 = self.xs[c0].first();
+        let lo = x0.saturating_sub(r);
+        let hi = |c1: usize| (self.xs[c1 - 1].last() + 1 + r).min(self.width);
+        let mut c1 = c0 + 1;
+        while c1 < self.grid_w && hi(c1 + 1) - lo <= capacity {
+            c1 += 1;
+        }
+        let (from, to) = if self.width <= capacity {
+            (0, self.width)
+        } else {
+            let from = lo.min(self.width - capacity);
+            (from, from + capacity)
+        };
+        Strip {
+            cells: (c0, c1),
+            x0,
+            x1: self.xs[c1 - 1].last() + 1,
+            from,
+            to,
+            own: own.max(x0),
+        }
+    }
+}
+
+/// One vertical strip of the region (`Preprocessor`'s "strips"), in region pixels.
+#[derive(Clone, Copy)]
+struct Strip {
+    /// Grid columns `c0..c1`.
+    cells: (usize, usize),
+    /// The pixels those cells read: `x0..x1`.
+    x0: usize,
+    x1: usize,
+    /// The pixels loaded, blurred and classified: `x0..x1`, the blur's border within the
+    /// region, and more up to the preprocessor's capacity.
+    from: usize,
+    to: usize,
+    /// The first pixel whose line pixels this strip counts (a cell boundary inside a pixel is
+    /// read by the strips on both sides).
+    own: usize,
+}
+
+/// Streaming preprocessor whose row buffers hold `MAX_W` pixels, with up to `MAX_COLORS` colour
+/// trees evaluated per pixel and blur kernels up to `MAX_K` (1, 3, 5 or 7; the ring holds
+/// `MAX_K` rows, so firmware that only blurs with k = 5 saves `6 * MAX_W` bytes).
 ///
-/// Memory: about `(18 + 3 * MAX_K + MAX_COLORS) * MAX_W + 1.4 KiB * MAX_COLORS + 2.6 KiB` bytes, all inside the value
-/// (no allocation), so it can live in a `static`. `Preprocessor::<640, 1>` is about 29 KiB.
+/// A region up to `MAX_W` wide is processed in one pass over its rows. A wider one is processed
+/// in vertical strips of whole grid cells, each with the blur's border of `k / 2` pixels on
+/// both sides, one after the other; the grid is the same bit for bit, since every cell still
+/// sees exactly its own pixels, blurred from the same neighbours, summed in the same order. The
+/// strips re-read the border pixels (4 of every `MAX_W - 4` with k = 5) and the frame once per
+/// strip. So `MAX_W` only has to hold one grid cell and its border: 24 pixels for a 640x480
+/// frame on a 32x32 grid. [`PreprocessError::TooWide`] says when it does not.
+///
+/// Memory: about `(16 + 3 * MAX_K + MAX_COLORS) * MAX_W + 1.1 KiB * MAX_COLORS + 2.1 KiB`
+/// bytes, all inside the value (no allocation), so it can live in a `static`.
+/// `Preprocessor::<640, 1>` is about 27 KiB, `Preprocessor::<64, 1, 5>` 5,224 bytes.
 pub struct Preprocessor<
     const MAX_W: usize = 640,
     const MAX_COLORS: usize = 4,
@@ -368,6 +443,7 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
                 integer: None,
                 xs: [Span::ZERO; MAX_GRID_SIDE],
                 ys: [Span::ZERO; MAX_GRID_SIDE],
+                widest_cell: 0,
             },
             acc: [Accumulator::new(); MAX_COLORS],
             columns: [[0; MAX_W]; MAX_COLORS],
@@ -397,6 +473,13 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
     ) -> Result<Processed<'_>, PreprocessError> {
         let roi = self.check(frame, trees, config)?;
         self.plan_frame(roi.width, roi.height, config);
+        let need = self.plan.widest_cell + 2 * config.blur.radius();
+        if roi.width > MAX_W && need > MAX_W {
+            return Err(PreprocessError::TooWide {
+                width: need,
+                max: MAX_W,
+            });
+        }
         self.colors = trees.len();
         for cols in &mut self.columns[..trees.len()] {
             cols.fill(0);
@@ -418,26 +501,32 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         })
     }
 
-    /// Every row of the region through load, blur, classification and downsampling. Always
-    /// inlined, with everything it calls, so that `avx2::row_pass` compiles all of it for
-    /// AVX2; the baseline build is the same code.
+    /// Every row of the region through load, blur, classification and downsampling, strip by
+    /// strip. Always inlined, with everything it calls, so that `avx2::row_pass` compiles all
+    /// of it for AVX2; the baseline build is the same code.
     #[inline(always)]
     fn row_pass(&mut self, frame: &Frame<'_>, roi: Roi, trees: &[Tree], config: &Config) {
         let k = config.blur.size();
         let r = config.blur.radius();
-        let (w, h) = (roi.width, roi.height);
-        let mut loaded = 0;
-        let mut cursor = [0usize; MAX_COLORS];
-        for y in 0..h {
-            while loaded <= (y + r).min(h - 1) {
-                self.load_row(frame, roi, loaded, loaded % k);
-                loaded += 1;
+        let h = roi.height;
+        let (mut c0, mut counted) = (0, 0);
+        while c0 < self.plan.grid_w {
+            let strip = self.plan.strip(c0, r, MAX_W, counted);
+            let edges = [strip.from == 0, strip.to == roi.width];
+            let mut loaded = 0;
+            let mut cursor = [0usize; MAX_COLORS];
+            for y in 0..h {
+                while loaded <= (y + r).min(h - 1) {
+                    self.load_row(frame, roi, loaded, loaded % k, &strip);
+                    loaded += 1;
+                }
+                self.blur_row(y, h, strip.to - strip.from, edges, config.blur);
+                self.classify_row(strip.to - strip.from, trees);
+                for (c, cur) in cursor.iter_mut().enumerate().take(trees.len()) {
+                    self.downsample_row(c, y, cur, config.threshold, &strip);
+                }
             }
-            self.blur_row(y, h, w, config.blur);
-            self.classify_row(w, trees);
-            for (c, cur) in cursor.iter_mut().enumerate().take(trees.len()) {
-                self.downsample_row(c, y, cur, config.threshold);
-            }
+            (c0, counted) = (strip.cells.1, strip.x1);
         }
     }
 
@@ -470,10 +559,10 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
                 height: frame.height(),
             });
         }
-        if roi.width > MAX_W {
-            return Err(PreprocessError::TooWide {
+        if roi.width > u16::MAX as usize || roi.height > u16::MAX as usize {
+            return Err(PreprocessError::TooLarge {
                 width: roi.width,
-                max: MAX_W,
+                height: roi.height,
             });
         }
         if config.blur.size() > MAX_K {
@@ -533,39 +622,41 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         };
         area::spans(width, gw, &mut p.xs);
         area::spans(height, gh, &mut p.ys);
+        p.widest_cell = p.xs[..gw]
+            .iter()
+            .map(|s| s.last() + 1 - s.first())
+            .max()
+            .unwrap_or(0);
     }
 
-    /// Converts region row `y` into ring slot `slot` as planar RGB.
+    /// Converts the strip's pixels of region row `y` into ring slot `slot` as planar RGB.
     #[inline(always)]
-    fn load_row(&mut self, frame: &Frame<'_>, roi: Roi, y: usize, slot: usize) {
+    fn load_row(&mut self, frame: &Frame<'_>, roi: Roi, y: usize, slot: usize, strip: &Strip) {
         let Some(src) = frame.row(roi.y + y) else {
             return;
         };
-        let w = roi.width;
+        let (x, w) = (roi.x + strip.from, strip.to - strip.from);
         // The slot's three planes are packed at stride `w` (see `blur_row`).
         let (r, rest) = self.ring[slot].as_flattened_mut().split_at_mut(w);
         let (g, rest) = rest.split_at_mut(w);
         let planes = [r, g, &mut rest[..w]];
         match frame.format() {
-            PixelFormat::Rgb888 => {
-                rows::interleaved_to_planar(&src[roi.x * 3..], [0, 1, 2], planes)
-            }
-            PixelFormat::Bgr888 => {
-                rows::interleaved_to_planar(&src[roi.x * 3..], [2, 1, 0], planes)
-            }
+            PixelFormat::Rgb888 => rows::interleaved_to_planar(&src[x * 3..], [0, 1, 2], planes),
+            PixelFormat::Bgr888 => rows::interleaved_to_planar(&src[x * 3..], [2, 1, 0], planes),
             PixelFormat::Yuyv422 => {
                 // The HSV planes are free until the row is classified: use them as scratch.
                 let [s0, s1, s2] = &mut self.hsv;
                 let scratch = [&mut s0[..w], &mut s1[..w], &mut s2[..w]];
-                let src = &src[(roi.x / 2) * 4..];
-                rows::yuyv_to_planar(src, roi.x % 2 == 1, planes, scratch)
+                rows::yuyv_to_planar(&src[(x / 2) * 4..], x % 2 == 1, planes, scratch)
             }
         }
     }
 
-    /// Blurs region row `y` from the ring into `self.rgb`.
+    /// Blurs region row `y` of the `w` loaded pixels from the ring into `self.rgb`; `edges`
+    /// says which ends of the loaded pixels are the region's (the `r` pixels next to the other
+    /// ends are not blurred, and not used).
     #[inline(always)]
-    fn blur_row(&mut self, y: usize, h: usize, w: usize, blur: Blur) {
+    fn blur_row(&mut self, y: usize, h: usize, w: usize, edges: [bool; 2], blur: Blur) {
         let k = blur.size();
         let r = blur.radius();
         if k == 1 {
@@ -597,17 +688,21 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         for (vsum, out) in vsum.chunks_exact(w).zip(&mut self.rgb) {
             let out = &mut out[..w];
             match blur {
-                Blur::K3 => rows::horizontal_blur::<u16, 3>(vsum, [1, 2, 1], 4, out),
-                Blur::K5 => rows::horizontal_blur::<u16, 5>(vsum, [1, 4, 6, 4, 1], 8, out),
-                Blur::K7 => {
-                    rows::horizontal_blur::<u32, 7>(vsum, [4, 14, 28, 36, 28, 14, 4], 14, out)
-                }
+                Blur::K3 => rows::horizontal_blur::<u16, 3>(vsum, [1, 2, 1], 4, edges, out),
+                Blur::K5 => rows::horizontal_blur::<u16, 5>(vsum, [1, 4, 6, 4, 1], 8, edges, out),
+                Blur::K7 => rows::horizontal_blur::<u32, 7>(
+                    vsum,
+                    [4, 14, 28, 36, 28, 14, 4],
+                    14,
+                    edges,
+                    out,
+                ),
                 Blur::None => {}
             }
         }
     }
 
-    /// Runs every tree on the blurred row; bit `c` of `mask[x]` is colour `c`'s verdict.
+    /// Runs every tree on the `w` blurred pixels; bit `c` of `mask[x]` is colour `c`'s verdict.
     /// Hue and saturation are only computed when some tree reads them.
     #[inline(always)]
     fn classify_row(&mut self, w: usize, trees: &[Tree]) {
@@ -634,52 +729,72 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
         }
     }
 
-    /// Adds mask row `y` to colour `c`'s accumulator, emitting finished grid rows.
+    /// Adds the strip's mask row `y` to colour `c`'s accumulator, emitting finished cells.
     #[inline(always)]
-    fn downsample_row(&mut self, c: usize, y: usize, cursor: &mut usize, threshold: u8) {
+    fn downsample_row(
+        &mut self,
+        c: usize,
+        y: usize,
+        cursor: &mut usize,
+        threshold: u8,
+        strip: &Strip,
+    ) {
         let p = &self.plan;
         let bit = 1u8 << c;
-        let row = &self.mask[..p.width];
+        let (c0, c1) = strip.cells;
+        let x0 = strip.x0;
+        // `row[i]` is region pixel `x0 + i`.
+        let row = &self.mask[x0 - strip.from..strip.x1 - strip.from];
         let acc = &mut self.acc[c];
-        let on = |x: usize| row.get(x).is_some_and(|&m| m & bit != 0);
-        let count =
-            |a: usize, b: usize| -> u32 { row[a..b].iter().map(|&m| ((m >> c) & 1) as u32).sum() };
+        let on = |x: usize| row.get(x - x0).is_some_and(|&m| m & bit != 0);
+        let count = |a: usize, b: usize| -> u32 {
+            row[a - x0..b - x0]
+                .iter()
+                .map(|&m| ((m >> c) & 1) as u32)
+                .sum()
+        };
         if let Some((bw, bh, inv_area)) = p.integer {
-            let columns = &mut self.columns[c][..p.width];
+            // Cells partition the pixels here: the strip is `c0 * bw..c1 * bw`.
+            let columns = &mut self.columns[c][..row.len()];
             if bh <= u8::MAX as usize {
                 for (n, &m) in columns.iter_mut().zip(row) {
                     *n += (m >> c) & 1;
                 }
             } else {
-                for (dx, n) in acc.counts[..p.grid_w].iter_mut().enumerate() {
+                for (dx, n) in acc.counts.iter_mut().enumerate().take(c1).skip(c0) {
                     *n += count(dx * bw, dx * bw + bw);
                 }
             }
             if (y + 1).is_multiple_of(bh) {
+                let counts = &mut acc.counts[c0..c1];
                 if bh <= u8::MAX as usize {
-                    for (n, block) in acc.counts.iter_mut().zip(columns.chunks_exact(bw)) {
+                    for (n, block) in counts.iter_mut().zip(columns.chunks_exact(bw)) {
                         *n = block.iter().map(|&k| k as u32).sum();
                     }
                     columns.fill(0);
                 }
-                acc.line_pixels += acc.counts[..p.grid_w].iter().sum::<u32>();
+                acc.line_pixels += counts.iter().sum::<u32>();
                 let dy = y / bh;
-                for dx in 0..p.grid_w {
-                    let v = area::round_to_u8((255 * acc.counts[dx]) as f32 * inv_area);
-                    acc.grid.set_bit(dy * p.grid_w + dx, v > threshold);
+                for (dx, &n) in counts.iter().enumerate() {
+                    let v = area::round_to_u8((255 * n) as f32 * inv_area);
+                    acc.grid.set_bit(dy * p.grid_w + c0 + dx, v > threshold);
                 }
-                acc.counts = [0; MAX_GRID_SIDE];
+                counts.fill(0);
             }
             return;
         }
         // Float path: OpenCV's row sum per cell, then `sum += beta * buf` per (cell row, weight).
-        let line = count(0, p.width);
-        acc.line_pixels += line;
+        let any = count(x0, strip.x1);
+        acc.line_pixels += if strip.own == x0 {
+            any
+        } else {
+            count(strip.own, strip.x1)
+        };
         let mut buf = [0.0f32; MAX_GRID_SIDE];
-        if line > 0 {
-            for (b, s) in buf.iter_mut().zip(&p.xs[..p.grid_w]) {
-                let left = s.has_left && on(s.start as usize - 1);
-                let right = s.has_right && on(s.end as usize);
+        if any > 0 {
+            for (b, s) in buf[c0..c1].iter_mut().zip(&p.xs[c0..c1]) {
+                let left = s.has_left() && on(s.start as usize - 1);
+                let right = s.has_right() && on(s.end as usize);
                 *b = area::row_sum(s, left, count(s.start as usize, s.end as usize), right);
             }
         }
@@ -687,17 +802,17 @@ impl<const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
             let dy = *cursor;
             let span = &p.ys[dy];
             let Some(beta) = span.weight(y) else { break };
-            for (s, &b) in acc.sums[..p.grid_w].iter_mut().zip(&buf) {
+            for (s, &b) in acc.sums[c0..c1].iter_mut().zip(&buf[c0..c1]) {
                 *s += beta * b;
             }
             if y < span.last() {
                 break;
             }
-            for dx in 0..p.grid_w {
+            for dx in c0..c1 {
                 let v = area::round_to_u8(acc.sums[dx]);
                 acc.grid.set_bit(dy * p.grid_w + dx, v > threshold);
             }
-            acc.sums = [0.0; MAX_GRID_SIDE];
+            acc.sums[c0..c1].fill(0.0);
             *cursor += 1;
         }
     }

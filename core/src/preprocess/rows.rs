@@ -84,11 +84,14 @@ pub(crate) fn vertical_sum<const K: usize>(rows: [&[u8]; K], weights: [u16; K], 
 
 /// The horizontal pass: `out[x] = (Σ_j weights[j] * vsum[x + j - r] + half) >> shift` with
 /// `BORDER_REFLECT_101`, accumulated in `A`, which must hold `255 * (Σ weights)^2 + half`.
+/// `edges` says which ends of the row are the image's: the `r` outputs at an end that is not
+/// (a strip's inner border) would need pixels beyond it, and are left as they were.
 #[inline(always)]
 pub(crate) fn horizontal_blur<A, const K: usize>(
     vsum: &[u16],
     weights: [u16; K],
     shift: u32,
+    edges: [bool; 2],
     out: &mut [u8],
 ) where
     A: Copy
@@ -104,7 +107,13 @@ pub(crate) fn horizontal_blur<A, const K: usize>(
     let weights = weights.map(A::from);
     let finish = |acc: A| -> u8 { ((acc + half) >> shift).try_into().unwrap_or(u8::MAX) };
     let edge = r.min(n);
-    for x in (0..edge).chain(n.saturating_sub(r).max(edge)..n) {
+    let left = if edges[0] { 0..edge } else { 0..0 };
+    let right = if edges[1] {
+        n.saturating_sub(r).max(edge)..n
+    } else {
+        n..n
+    };
+    for x in left.chain(right) {
         let mut acc = A::from(0);
         for (j, &w) in weights.iter().enumerate() {
             acc =

@@ -23,6 +23,11 @@ use trajguide_core::{Config, Frame, PixelFormat, Preprocessor, TreeSet};
 
 const WIDTH: usize = 640;
 const HEIGHT: usize = 480;
+/// The preprocessor's rows: three of the 640x480 frame's 20-pixel grid cells and the 5x5
+/// blur's border of 2 on each side, so the frame is processed in 11 strips.
+const ROW: usize = 64;
+/// The whole loop's RAM (guide, parsed model, scratch and a step's stack) may not exceed 24 KB.
+const WHOLE_LOOP_BUDGET: usize = 24 * 1024;
 static FRAME: &[u8; WIDTH * HEIGHT * 2] = include_bytes!("../fixtures/frame_640x480.yuyv");
 static TREE: &[u8] = include_bytes!("../fixtures/tree.json");
 static EXPECTED_GRID: &[u8; 1024] = include_bytes!("../fixtures/expected_grid.txt");
@@ -40,8 +45,8 @@ const TOLERANCE: f32 = 0.02;
 static mut NN_SCRATCH: [i32; 2048] = [0; 2048];
 static mut GRID: Option<trajguide_core::Grid> = None;
 
-/// The preprocessor lives in static memory: 640-pixel rows, one colour, blur up to 5x5.
-static mut PRE: Preprocessor<WIDTH, 1, 5> = Preprocessor::new();
+/// The preprocessor lives in static memory: 64-pixel rows, one colour, blur up to 5x5.
+static mut PRE: Preprocessor<ROW, 1, 5> = Preprocessor::new();
 
 #[link(name = "c")]
 unsafe extern "C" {
@@ -235,7 +240,7 @@ impl embedded_hal::digital::InputPin for Released {
 }
 
 type StaticGuide =
-    trajguide_core::guide::Guide<trajguide_core::nn::Network<'static, 'static>, WIDTH, 1, 5>;
+    trajguide_core::guide::Guide<trajguide_core::nn::Network<'static, 'static>, ROW, 1, 5>;
 
 /// The whole loop's state, placed statically as a firmware would: the parsed MLP and the guide
 /// (its preprocessor, trees, network engine, shaper and safety). The engine's scratch is
@@ -350,7 +355,7 @@ pub extern "C" fn main(_argc: i32, _argv: *const *const u8) -> i32 {
         } else {
             "no AVX2 here"
         },
-        core::mem::size_of::<Preprocessor<WIDTH, 1, 5>>()
+        core::mem::size_of::<Preprocessor<ROW, 1, 5>>()
     );
     print(&out);
     let mut code = code;
@@ -416,6 +421,14 @@ pub extern "C" fn main(_argc: i32, _argv: *const *const u8) -> i32 {
                 w.right_rpm,
                 state + model + scratch + stack
             );
+            // Issue 17's budget for the whole loop: a change that outgrows it fails CI.
+            if state + model + scratch + stack > WHOLE_LOOP_BUDGET {
+                let _ = writeln!(
+                    line,
+                    "firmware: the whole loop exceeds its budget of {WHOLE_LOOP_BUDGET} B"
+                );
+                code = 8;
+            }
         }
         Ok((w, _)) => {
             let _ = writeln!(line, "firmware: Guide::step: unexpected wheels {w:?}");
