@@ -60,7 +60,11 @@ def test_bad_frames(pre, rr):
     raises("format `hsv` is not rgb, bgr or yuyv", pre.grid, rr, "hsv")
     raises("(H, W, 2) or (H, 2W); got (3, 5)", pre.grid, np.zeros((3, 5), np.uint8), "yuyv")
     raises("frame:", pre.grid, np.zeros((0, 4, 3), np.uint8))
-    raises("frame width 5000 exceeds", pre.grid, np.zeros((2, 5000, 3), np.uint8))
+    # A frame wider than the 4096-pixel rows is worked in strips of grid cells...
+    assert pre.grid(np.zeros((40, 5000, 3), np.uint8)).shape == (32, 32)
+    # ...unless one cell does not fit.
+    wide = trajguide.Preprocessor(grid=(1, 1))
+    raises("a grid cell needs 5004 pixels", wide.grid, np.zeros((8, 5000, 3), np.uint8))
 
 
 def test_bad_settings(tmp_path):

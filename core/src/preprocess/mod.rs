@@ -183,7 +183,7 @@ impl fmt::Display for PreprocessError {
             PreprocessError::TooWide { width, max } => write!(
                 f,
                 "a grid cell needs {width} pixels with the blur's border, more than this \
-                 preprocessor's rows of {max}"
+                 preprocessor's rows of {max} (use more grid columns or a narrower region)"
             ),
             PreprocessError::TooLarge { width, height } => write!(
                 f,

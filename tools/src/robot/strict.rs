@@ -63,16 +63,33 @@ impl<'de> de::Deserializer<'de> for FieldNames<'_> {
 }
 
 /// Checks the robot.json object `top` (without its `motor` section, which its own
-/// deserializer checks): known fields only, each of the right type.
+/// deserializer checks): known fields only, each of the right type, and each value one the
+/// core's parser takes on its own (so "Invalid number" for a `u8` of 300 gets its field's name).
 pub fn check(top: &serde_json::Map<String, Value>) -> Result<()> {
     check_object(top, fields_of::<RobotConfig>(), "")?;
+    for (key, value) in top.iter().filter(|(k, _)| *k != "line") {
+        parses_alone(&serde_json::json!({ key: value }), key, value)?;
+    }
     if let Some(line) = top.get("line") {
         let Some(line) = line.as_object() else {
             bail!("`line`: expected an object, got {}", kind(line));
         };
         check_object(line, fields_of::<LineRule>(), "line.")?;
+        for (key, value) in line {
+            let name = format!("line.{key}");
+            parses_alone(&serde_json::json!({ "line": { key: value } }), &name, value)?;
+        }
     }
     Ok(())
+}
+
+/// Whether the core's parser takes `object`, a robot.json holding only field `name`. (Every
+/// range the core checks is of one field, so a field fine alone is fine with the others.)
+fn parses_alone(object: &Value, name: &str, value: &Value) -> Result<()> {
+    match RobotConfig::from_json(object.to_string().as_bytes()) {
+        Ok(_) => Ok(()),
+        Err(e) => bail!("`{name}`: {value} is not accepted: {e}"),
+    }
 }
 
 fn check_object(
@@ -175,6 +192,14 @@ mod tests {
                 "did you mean `line.max_fill`?",
             ),
             (r#"{"line": 3}"#, "`line`: expected an object"),
+            (
+                r#"{"line": {"follow_cells": 300}}"#,
+                "`line.follow_cells`: 300 is not accepted",
+            ),
+            (
+                r#"{"hold_s": 1, "v_max": -1}"#,
+                "`v_max`: -1 is not accepted",
+            ),
             (r#"{"zzzzzzzz": 1}"#, "the fields are: "),
         ] {
             let e = check_text(json).unwrap_err();
