@@ -4,7 +4,7 @@
 use proptest::prelude::*;
 use trajguide_core::preprocess::{Blur, Config, Roi};
 use trajguide_core::tree::{Channel, Node};
-use trajguide_core::{Frame, PixelFormat, PreprocessError, Preprocessor, Tree};
+use trajguide_core::{Frame, Grid, PixelFormat, PreprocessError, Preprocessor, Tree};
 use trajguide_tools::stages;
 
 /// A random tree: a full binary tree of the given depth with random splits and leaves.
@@ -136,17 +136,24 @@ fn config(s: &Setup) -> Config {
         }))
 }
 
+/// The setup's frame bytes, settings, and the stage-by-stage reference's grid and line pixels.
+fn reference(s: &Setup, tree: &Tree) -> (Vec<u8>, Config, Grid, u32) {
+    let row = s.width * s.format.bytes_per_pixel();
+    let data = pixels(row * s.height, row, s.seed, s.coarse);
+    let frame = Frame::new(&data, s.width, s.height, s.format).unwrap();
+    let cfg = config(s);
+    let want = stages::run(&frame, tree, &cfg);
+    let line = want.mask.data.iter().filter(|&&m| m == 255).count() as u32;
+    (data, cfg, want.grid, line)
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(400))]
 
     #[test]
     fn fused_equals_reference(s in setup_strategy(), tree in tree_strategy()) {
-        let row = s.width * s.format.bytes_per_pixel();
-        let data = pixels(row * s.height, row, s.seed, s.coarse);
+        let (data, cfg, want, line) = reference(&s, &tree);
         let frame = Frame::new(&data, s.width, s.height, s.format).unwrap();
-        let cfg = config(&s);
-        let want = stages::run(&frame, &tree, &cfg);
-        let line = want.mask.data.iter().filter(|&&m| m == 255).count() as u32;
         // The baseline build of the row pass, and the AVX2 one where this CPU has it.
         let mut pre: Box<Preprocessor<160, 1>> = Box::default();
         for avx2 in [false, true] {
@@ -156,7 +163,7 @@ proptest! {
             }
             let out = pre.process(&frame, std::slice::from_ref(&tree), &cfg).unwrap();
             prop_assert_eq!(out.line_pixels(0), line, "avx2 {}", avx2);
-            prop_assert_eq!(out.grid(0).unwrap(), &want.grid, "avx2 {}", avx2);
+            prop_assert_eq!(out.grid(0).unwrap(), &want, "avx2 {}", avx2);
         }
     }
 
@@ -164,12 +171,8 @@ proptest! {
     /// its grid is still the reference's bit for bit; it refuses only a cell that does not fit.
     #[test]
     fn strips_equal_reference(s in setup_strategy(), tree in tree_strategy()) {
-        let row = s.width * s.format.bytes_per_pixel();
-        let data = pixels(row * s.height, row, s.seed, s.coarse);
+        let (data, cfg, want, line) = reference(&s, &tree);
         let frame = Frame::new(&data, s.width, s.height, s.format).unwrap();
-        let cfg = config(&s);
-        let want = stages::run(&frame, &tree, &cfg);
-        let line = want.mask.data.iter().filter(|&&m| m == 255).count() as u32;
         let region = s.roi.map_or(s.width, |r| r.2);
         // A cell reads at most ceil(region / grid) + 1 pixels (two fractional edges).
         let cell = region.div_ceil(s.grid.0) + 1 + 2 * s.blur.radius();
@@ -182,7 +185,7 @@ proptest! {
         for (capacity, out) in outs {
             match out {
                 Ok((grid, pixels)) => {
-                    prop_assert_eq!(&grid, &want.grid, "rows of {}", capacity);
+                    prop_assert_eq!(&grid, &want, "rows of {}", capacity);
                     prop_assert_eq!(pixels, line, "rows of {}", capacity);
                 }
                 Err(e) => {
