@@ -35,7 +35,7 @@ step $T dataset synth --vary --tracks 60 --frames 40000 --tree "$W/yellow_plain.
 cp "$W/vary.csv" "$W/mlp.csv"
 cp "$W/vary.csv" "$W/cnn.csv"
 # 3. Networks (candle, CPU), with the paper's settings and mirroring.
-step $T train --arch mlp --data "$W/vary.csv" --mirror --lr 3e-4 --epochs 20 --patience 4 \
+step $T train --arch mlp --data "$W/vary.csv" --mirror --lr 3e-4 --epochs 45 --patience 8 \
     --output "$W/mlp.safetensors"
 step $T train --arch cnn --data "$W/vary.csv" --mirror --lr 3e-4 --epochs 15 --patience 3 \
     --output "$W/cnn.safetensors"
