@@ -449,7 +449,7 @@ fn one_garbled_reply_in_fifty_is_survived() {
 }
 
 #[test]
-fn a_controller_fault_stops_the_motors_within_300_ms() {
+fn a_controller_fault_stops_the_motors_at_the_next_step() {
     let _serial = serial();
     let (d, left, _, config) = setup("pty-fault-latency");
     let (emu, port) = emulate();
@@ -476,9 +476,23 @@ fn a_controller_fault_stops_the_motors_within_300_ms() {
         assert!(Instant::now() < give_up, "no further ?FF");
         std::thread::sleep(Duration::from_millis(1));
     };
-    let stopped_after = loop {
-        if emu.with(|e| e.speeds() == [0, 0]) {
-            break set_at.elapsed();
+    // The next `?FF` is answered with the fault: count the wheel commands from then on.
+    let commands_at_answer = loop {
+        let n = emu
+            .with(|e| (e.commands_received("?FF") > asked + 1).then(|| e.commands_received("!S")));
+        if let Some(n) = n {
+            break n;
+        }
+        assert!(
+            set_at.elapsed() < Duration::from_secs(5),
+            "no ?FF after the fault"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    assert!(commands_at_answer > 0, "the wheels were not driven with !S");
+    let (stopped_after, commands_after) = loop {
+        if let Some(n) = emu.with(|e| (e.speeds() == [0, 0]).then(|| e.commands_received("!S"))) {
+            break (set_at.elapsed(), n - commands_at_answer);
         }
         assert!(set_at.elapsed() < Duration::from_secs(5), "never stopped");
         std::thread::sleep(Duration::from_millis(1));
@@ -489,11 +503,22 @@ fn a_controller_fault_stops_the_motors_within_300_ms() {
         err.contains("stopped on a fault") && err.contains("overheat"),
         "{err}"
     );
+    // The mechanism, whatever the machine's load: the stop comes at the step that reads the
+    // answer, so at most the wheel command of the step under way when it arrived (and one
+    // more, if it arrived just after that step's read) goes out before it.
     assert!(
-        stopped_after <= Duration::from_millis(300),
+        commands_after <= 2,
+        "{commands_after} wheel commands after the fault's ?FF answer before the stop"
+    );
+    // The time, which a loaded CI machine stretches: 142-206 ms when measured alone
+    // (docs/roboteq.md); a second is the bound this test can hold on 2 busy cores.
+    assert!(
+        stopped_after <= Duration::from_secs(1),
         "stopped {stopped_after:?} after the fault"
     );
-    eprintln!("fault to stopped motors: {stopped_after:?}");
+    eprintln!(
+        "fault to stopped motors: {stopped_after:?}, {commands_after} wheel commands after the answer"
+    );
     // ?A and ?T are asked and logged.
     emu.with(|e| assert!(e.commands_received("?A") >= 1 && e.commands_received("?T") >= 1));
     let logged = std::fs::read_to_string(&log).unwrap();
