@@ -65,8 +65,33 @@ impl Sim {
             .map_or(String::new(), |t| format!("?token={t}"))
     }
 
+    /// What the process printed on stdout, after it ended by itself within `limit` (it is
+    /// killed and the test fails otherwise).
+    fn finish_within(mut self, limit: Duration) -> String {
+        let pid = self.child.id();
+        let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = done.clone();
+        std::thread::spawn(move || {
+            let give_up = Instant::now() + limit;
+            while Instant::now() < give_up {
+                if flag.load(std::sync::atomic::Ordering::Relaxed) {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            let _ = Command::new("kill").arg(pid.to_string()).status();
+        });
+        let out = self.finish_inner();
+        done.store(true, std::sync::atomic::Ordering::Relaxed);
+        out
+    }
+
     /// What the process printed on stdout, after it ended by itself.
-    fn finish(mut self) -> String {
+    fn finish(self) -> String {
+        self.finish_within(Duration::from_secs(300))
+    }
+
+    fn finish_inner(&mut self) -> String {
         let mut out = String::new();
         self.child
             .stdout
@@ -250,32 +275,119 @@ fn bad_addresses_and_a_port_in_use_are_one_error_line() {
     );
 }
 
-/// The loop's step time with no page and with a page open, in one run: a page must not
-/// slow the loop (the encoder and the sockets run on their own threads). The numbers are
-/// printed; the bound is loose because tests share the machine's two cores.
+/// What a page costs the loop, by mechanism rather than by wall-clock step times (those are
+/// measured in docs/live-view.md; on two shared cores a timed bound fails by chance): the
+/// loop copies a frame only when [`Viewer::wants_frame`] says the encoder will take it, and
+/// the encoder takes at most `MAX_VIEW_FPS` (10) a second. Here a loop far faster than the
+/// camera asks every 2 ms for 3 s, with one page reading and one that never reads.
 #[test]
-fn a_page_does_not_slow_the_loop() {
-    let sim = Sim::start("127.0.0.1:0", &["--seconds", "12", "--fps", "15"]);
-    std::thread::sleep(Duration::from_secs(5));
-    let mut ws = socket(&sim, "").unwrap();
-    let mut frames = 0;
-    while let Ok(m) = ws.read() {
-        frames += matches!(m, Message::Binary(_)) as u32;
+fn the_loop_copies_at_most_ten_frames_a_second_for_the_pages() {
+    use trajguide_tools::web::{MAX_VIEW_FPS, Picture, Snapshot, View, Viewer};
+    let tree = trajguide_tools::assets::default_tree("red")
+        .unwrap()
+        .trees()[0]
+        .clone();
+    let view = View {
+        config: trajguide_core::Config::default(),
+        tree,
+        teleop: false,
+    };
+    let viewer = Viewer::start("127.0.0.1:0".parse().unwrap(), view).unwrap();
+    let url = viewer
+        .url()
+        .trim_start_matches("http://")
+        .trim_end_matches('/');
+    let (code, page) = get(url, "/", url, None);
+    assert_eq!(code, 200);
+    let ws_url = format!("ws://127.0.0.1:{}/ws", ws_port(&page));
+    let _stalled = tungstenite::connect(&ws_url).unwrap();
+    let (mut ws, _) = tungstenite::connect(&ws_url).unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut pictures = 0u32;
+        while let Ok(m) = ws.read() {
+            pictures += matches!(m, Message::Binary(_)) as u32;
+        }
+        pictures
+    });
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while viewer.viewers() < 2 {
+        assert!(Instant::now() < deadline, "the pages never counted");
+        std::thread::sleep(Duration::from_millis(10));
     }
-    assert!(frames > 20, "{frames} frames");
-    let out = sim.finish();
-    println!("{out}");
+    let (w, h) = (64, 48);
+    let started = Instant::now();
+    let (mut asked, mut copied) = (0u32, 0u32);
+    while started.elapsed() < Duration::from_secs(3) {
+        asked += 1;
+        let picture = viewer.wants_frame().then(|| {
+            copied += 1;
+            Picture {
+                data: vec![128; w * h * 3],
+                width: w,
+                height: h,
+                format: trajguide_core::PixelFormat::Rgb888,
+            }
+        });
+        viewer.publish(Snapshot {
+            picture,
+            ..Snapshot::default()
+        });
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let took = started.elapsed().as_secs_f32();
+    drop(viewer);
+    let pictures = reader.join().unwrap();
+    println!("{copied} frames copied of {asked} steps in {took:.2} s; the page got {pictures}");
+    assert!(
+        copied >= 3 && pictures >= 1,
+        "{copied} copied, {pictures} shown"
+    );
+    assert!(
+        copied as f32 <= MAX_VIEW_FPS * took + 2.0,
+        "{copied} frames copied in {took:.2} s"
+    );
+    assert!(pictures <= copied, "{pictures} shown of {copied}");
+    assert!(asked > 10 * copied, "{asked} steps, {copied} copies");
+}
+
+/// A page that never reads its socket must not hold the simulated run up: the run ends by
+/// itself, with every frame taken and timed, while a second page keeps being served.
+#[test]
+fn a_stalled_page_holds_the_loop_up_nowhere() {
+    let sim = Sim::start("127.0.0.1:0", &["--seconds", "10", "--fps", "15"]);
+    let _stalled = socket(&sim, "").unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    let mut ws = socket(&sim, "").unwrap();
+    let mut pictures = 0;
+    while let Ok(m) = ws.read() {
+        pictures += matches!(m, Message::Binary(_)) as u32;
+    }
+    let out = sim.finish_within(Duration::from_secs(120));
+    println!("{out}\n{pictures} pictures");
+    assert!(pictures > 10, "{pictures} pictures");
+    let number_before = |text: &str, word: &str| -> u32 {
+        let i = text
+            .find(word)
+            .unwrap_or_else(|| panic!("no {word:?} in {text}"));
+        text[..i]
+            .split_whitespace()
+            .last()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let frames = number_before(&out, " frames)");
     let line = out
         .lines()
         .find(|l| l.starts_with("loop step with a frame"))
         .unwrap();
-    let p99: Vec<f32> = line
-        .split("p99 ")
+    let timed: u32 = line
+        .split(" over ")
         .skip(1)
-        .map(|s| s.split(' ').next().unwrap().parse().unwrap())
-        .collect();
-    assert_eq!(p99.len(), 2, "{line}");
-    assert!(p99[1] < 1.5 * p99[0] + 10.0, "{line}");
+        .map(|s| s.split(' ').next().unwrap().parse::<u32>().unwrap())
+        .sum();
+    assert!(frames >= 140, "{out}");
+    assert_eq!(timed, frames, "{out}");
 }
 
 /// Waits for a status that satisfies `want`; the status and when it came.

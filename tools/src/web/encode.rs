@@ -48,10 +48,16 @@ pub(super) fn run(shared: &Shared) {
         shared
             .encoded
             .publish(encode(&snap, &shared.view, &mut pre, n, viewers));
-        // The snapshots that come meanwhile are skipped: the next encoded is the newest then.
+        // The snapshots that come meanwhile are skipped, and so is the newest of them: it was
+        // made while `ready` was false, so it has no picture unless it came with the one just
+        // encoded. The next one encoded is the first made after `ready`, which the loop gave a
+        // frame. (Taking the newest here left the loops that publish a status every frame,
+        // `record` and `capture`, showing almost no pictures: the encoder took a status-only
+        // snapshot as soon as it woke and went back to its pause.)
         let next = Duration::from_secs_f32(1.0 / MAX_VIEW_FPS);
         std::thread::sleep(next.saturating_sub(started.elapsed()));
-        shared.ready.store(true, Ordering::Relaxed);
+        shared.ready.store(true, Ordering::SeqCst);
+        seen = seen.max(shared.snapshots.number());
     }
 }
 

@@ -26,6 +26,7 @@ use std::sync::atomic::Ordering;
 use anyhow::Result;
 use trajguide_core::{Config, Tree};
 
+pub use encode::MAX_VIEW_FPS;
 pub use snapshot::{Picture, Snapshot, Status};
 pub use teleop::{DEADMAN, Input, Teleop};
 

@@ -113,6 +113,11 @@ impl<T> Slot<T> {
         drop(old);
     }
 
+    /// The number of the newest value (0 before the first).
+    pub fn number(&self) -> u64 {
+        self.cell.lock().unwrap_or_else(|e| e.into_inner()).0
+    }
+
     /// The value if it is newer than number `seen`, with its number.
     pub fn newer(&self, seen: u64) -> Option<(u64, Arc<T>)> {
         let cell = self.cell.lock().unwrap_or_else(|e| e.into_inner());
