@@ -124,15 +124,15 @@ mod tests {
 
     #[test]
     fn pair_conversion_equals_per_pixel_conversion() {
-        for m in [
-            [16u8, 128, 235, 128],
-            [100, 30, 7, 200],
-            [255, 0, 0, 255],
-            [3, 250, 240, 9],
-        ] {
-            let [a, b] = yuyv_pair_to_rgb(m);
-            assert_eq!(a, yuv_to_rgb(m[0], m[1], m[3]));
-            assert_eq!(b, yuv_to_rgb(m[2], m[1], m[3]));
+        // Every luma with every chroma (the YUYV row kernel runs the pair form).
+        for u in 0..=255u8 {
+            for v in 0..=255u8 {
+                for y in 0..=255u8 {
+                    let [a, b] = yuyv_pair_to_rgb([y, u, 255 - y, v]);
+                    assert_eq!(a, yuv_to_rgb(y, u, v), "{y} {u} {v}");
+                    assert_eq!(b, yuv_to_rgb(255 - y, u, v), "{} {u} {v}", 255 - y);
+                }
+            }
         }
         for c in [[1u8, 2, 3], [200, 10, 90], [0, 0, 0], [255, 255, 0]] {
             assert_eq!(rgb_to_sv(c)[1..], rgb_to_hsv(c)[1..]);
