@@ -119,6 +119,9 @@ pub struct Motor {
     ticked: Option<(Instant, std::time::Instant)>,
 }
 
+/// How many times [`Motor::stop_and_settle`] tries to stop the motors before it fails.
+pub const STOP_ATTEMPTS: usize = 3;
+
 impl Motor {
     /// `none` or a serial port path; with `dry_run` the port is never opened.
     pub fn open(spec: &str, dry_run: bool, settings: &MotorSettings) -> Result<Motor> {
@@ -265,22 +268,26 @@ impl Motor {
         std::mem::take(&mut self.notices)
     }
 
-    /// Stops both motors (`!MS 1`, `!MS 2`) and waits for the answers. A failure (which may
-    /// be a late reply to an earlier query) is retried once, from a clean queue.
+    /// Stops both motors (`!MS 1`, `!MS 2`) and waits for the answers. A failure (a late
+    /// reply to an earlier command, a garbled answer) is retried from a clean queue, up to
+    /// [`STOP_ATTEMPTS`] attempts in all; the error lists each distinct failure. (With one
+    /// retry, a reply made late by a loaded machine followed by one garbled answer failed the
+    /// stop of a run whose line was 1 garbled reply in 50.)
     pub fn stop_and_settle(&mut self, clock: &dyn Fn() -> Instant) -> Result<(), String> {
-        let once = |me: &mut Motor| {
-            me.driver.stop_all(clock()).map_err(|e| me.note(&e))?;
-            me.settle(clock)
-        };
-        once(self).or_else(|first| {
-            once(self).map_err(|again| {
-                if again == first {
-                    first
-                } else {
-                    format!("{first}; again: {again}")
-                }
-            })
-        })
+        let mut failures: Vec<String> = Vec::new();
+        for _ in 0..STOP_ATTEMPTS {
+            let attempt = self
+                .driver
+                .stop_all(clock())
+                .map_err(|e| self.note(&e))
+                .and_then(|()| self.settle(clock));
+            match attempt {
+                Ok(()) => return Ok(()),
+                Err(e) if !failures.contains(&e) => failures.push(e),
+                Err(_) => {}
+            }
+        }
+        Err(failures.join("; again: "))
     }
 
     /// Whether a wheel command for `now` comes too late to send: later, by the wall clock, than
@@ -466,6 +473,42 @@ mod tests {
         let log = log_fields(motor.telemetry());
         assert_eq!(log["temperatures_c"], serde_json::json!([31, 28, 29]));
         assert_eq!(log["amps_right"], serde_json::json!(0.0));
+    }
+
+    fn emulator(motor: &mut Motor) -> &mut Emulator {
+        match motor.driver.serial_mut() {
+            Link::Emulated(p) => &mut p.emulator,
+            Link::Serial(_) => unreachable!("a dry run"),
+        }
+    }
+
+    #[test]
+    fn the_final_stop_is_tried_three_times_and_its_failures_are_named() {
+        let mut motor = Motor::open("/dev/null", true, &MotorSettings::default()).unwrap();
+        motor.setup(&|| Instant(0)).unwrap();
+        // The first two attempts each get a garbled answer; the third gets through.
+        emulator(&mut motor).garble_next(2);
+        let before = emulator(&mut motor).commands_received("!MS");
+        assert_eq!(motor.stop_and_settle(&|| Instant(1_000)), Ok(()));
+        let sent = emulator(&mut motor).commands_received("!MS") - before;
+        assert!((4..=6).contains(&sent), "{sent} stop commands");
+        // Every answer garbled: three attempts, then one error telling each failure once.
+        emulator(&mut motor).garble_every(1);
+        let before = emulator(&mut motor).commands_received("!MS");
+        let e = motor.stop_and_settle(&|| Instant(2_000)).unwrap_err();
+        assert_eq!(
+            emulator(&mut motor).commands_received("!MS") - before,
+            2 * STOP_ATTEMPTS,
+            "{e}"
+        );
+        assert!(e.contains("unrecognised reply"), "{e}");
+        let parts: Vec<&str> = e.split("; again: ").collect();
+        let distinct: std::collections::HashSet<&str> = parts.iter().copied().collect();
+        assert_eq!(
+            distinct.len(),
+            parts.len(),
+            "each failure is told once: {e}"
+        );
     }
 
     #[test]
