@@ -249,17 +249,6 @@ impl LineRule {
     }
 }
 
-/// The rows of `grid` as bits: bit `x` of entry `y` is cell `(x, y)`.
-fn bit_rows(grid: &Grid) -> [u64; MAX_GRID_SIDE] {
-    let mut rows = [0u64; MAX_GRID_SIDE];
-    for (y, row) in rows.iter_mut().enumerate().take(grid.height()) {
-        for x in 0..grid.width() {
-            *row |= u64::from(grid.get(x, y)) << x;
-        }
-    }
-    rows
-}
-
 /// The line rule with its memory: the line kept from the last frame that showed one, which
 /// [`LineTracker::track`] passes to [`LineRule::track_from`]. The guide reads every grid
 /// through one. (`dataset synth` and `dataset dagger` still use [`LineRule::track`] without
@@ -282,6 +271,17 @@ impl LineTracker {
         self.last = sight.is_seen().then_some(kept);
         (sight, kept)
     }
+}
+
+/// The rows of `grid` as bits: bit `x` of entry `y` is cell `(x, y)`.
+fn bit_rows(grid: &Grid) -> [u64; MAX_GRID_SIDE] {
+    let mut rows = [0u64; MAX_GRID_SIDE];
+    for (y, row) in rows.iter_mut().enumerate().take(grid.height()) {
+        for x in 0..grid.width() {
+            *row |= u64::from(grid.get(x, y)) << x;
+        }
+    }
+    rows
 }
 
 /// The rows of `grid` as bits, each set cell grown by `d` cells in every direction.
