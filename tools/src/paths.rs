@@ -8,6 +8,7 @@
 //! - an output that is one of the command's inputs is refused;
 //! - an output that exists but is not a regular file (a directory, `/dev/null`, a device, a
 //!   fifo) is refused, since the rename that writes it would replace it;
+//! - two outputs of one command that name the same place are refused ([`distinct_outputs`]);
 //! - an output whose directory does not exist is refused; an output directory is created only
 //!   when its parent exists.
 
@@ -114,6 +115,34 @@ pub fn output(path: &Path) -> Result<()> {
     }
 }
 
+/// Where `path` would be written: its directory made canonical, and its name (the file need
+/// not exist yet).
+fn destination(path: &Path) -> PathBuf {
+    let dir = crate::atomic::parent_dir(path);
+    let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_owned());
+    match path.file_name() {
+        Some(name) => dir.join(name),
+        None => std::fs::canonicalize(path).unwrap_or_else(|_| path.to_owned()),
+    }
+}
+
+/// Refuses two outputs of one command (`(option, path)`: files or directories) that name
+/// the same place, by any spelling: the second written would replace the first, or a
+/// directory made for one would stop the other being written at the end of a long run.
+pub fn distinct_outputs(outputs: &[(&str, &Path)]) -> Result<()> {
+    for (i, (a, pa)) in outputs.iter().enumerate() {
+        for (b, pb) in &outputs[..i] {
+            if destination(pa) == destination(pb) {
+                bail!(
+                    "{} is given to both {b} and {a}; give each output its own name",
+                    pa.display()
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Checks that the directory `path` may receive outputs: an existing directory that is no
 /// input, or a new one whose parent exists. Creates nothing.
 pub fn output_dir(path: &Path) -> Result<()> {
@@ -155,6 +184,20 @@ pub fn create_output_dir(path: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn two_outputs_may_not_name_one_place() {
+        let dir = std::env::temp_dir().join(format!("tg-distinct-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (a, b) = (dir.join("r.json"), dir.join("r.gif"));
+        assert!(distinct_outputs(&[("--report", &a), ("--animation", &b)]).is_ok());
+        let again = dir.join(".").join("r.json");
+        let e = distinct_outputs(&[("--report", &a), ("--plot", &b), ("--animation", &again)])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("given to both --report and --animation"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn outputs_never_replace_inputs_or_non_files() {

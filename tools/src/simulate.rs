@@ -3,7 +3,7 @@
 
 use std::cell::RefCell;
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
 use image::{Rgb, RgbImage};
@@ -154,6 +154,17 @@ pub fn run(o: &SimOptions) -> Result<String> {
     for out in o.report.iter().chain(&o.plot).chain(&o.animation) {
         crate::paths::output(out)?;
     }
+    let named = [
+        ("--report", &o.report),
+        ("--plot", &o.plot),
+        ("--animation", &o.animation),
+        ("--frames", &o.frames),
+    ];
+    let named: Vec<(&str, &Path)> = named
+        .iter()
+        .filter_map(|(flag, p)| p.as_deref().map(|p| (*flag, p)))
+        .collect();
+    crate::paths::distinct_outputs(&named)?;
     if let Some(dir) = &o.frames {
         crate::paths::create_output_dir(dir)?;
     }

@@ -117,6 +117,10 @@ const TEMPLATES: &[(&str, &[(&str, Kind)])] = &[
     ),
     ("sim --config @robot --seconds 1 --plot @out.png", &[]),
     (
+        "sim --seconds 1 --report @out.json --animation @out.gif --frames @outdir",
+        &[],
+    ),
+    (
         "suite --tracks 1 --kinds s-curve --controllers @model --tree @tree --config @robot --report @out.json",
         &[
             ("--tracks", Kind::Count),
@@ -401,6 +405,27 @@ fn cases_of(template: &str, numeric: &[(&str, Kind)], dir: &Path) -> Vec<Case> {
                 }
             }
         }
+    }
+    // Two outputs of one command given the same name: the second would replace the first.
+    let outputs: Vec<usize> = inputs
+        .iter()
+        .filter(|(_, s)| matches!(s, Slot::Out(_) | Slot::OutDir))
+        .map(|&(i, _)| i)
+        .collect();
+    if let [a, b, ..] = outputs[..] {
+        let same = "twice.out".to_owned();
+        let args = tokens
+            .iter()
+            .enumerate()
+            .map(|(k, t)| {
+                if k == a || k == b {
+                    same.clone()
+                } else {
+                    expand(t)
+                }
+            })
+            .collect();
+        cases.push(Case { args, needle: same });
     }
     let base: Vec<String> = tokens.iter().map(|t| expand(t)).collect();
     for &(option, kind) in numeric {

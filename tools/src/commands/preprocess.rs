@@ -236,6 +236,9 @@ pub fn run(opts: &Options) -> Result<String> {
     }
     if let Some(dir) = &opts.stages {
         crate::paths::output_dir(dir)?;
+        if let Some(out) = &opts.output {
+            crate::paths::distinct_outputs(&[("--output", out), ("--stages", dir)])?;
+        }
     }
     if inputs.len() > 1 && output_kind == Some(OutputKind::Png) {
         bail!("a directory of frames needs a .csv output (one row per frame)");
