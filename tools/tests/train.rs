@@ -178,20 +178,18 @@ fn a_killed_run_resumes_to_the_same_model() {
     std::fs::create_dir_all(&dir).unwrap();
     let data =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/nn/data_small.csv");
+    // `--epochs 8` unless `extra` gives its own.
     let train = |out: &str, extra: &[&str]| {
+        let epochs = if extra.contains(&"--epochs") {
+            &[][..]
+        } else {
+            &["--epochs", "8"][..]
+        };
         let mut c = Command::new(env!("CARGO_BIN_EXE_trajguide"));
         c.args(["train", "--data"])
             .arg(&data)
-            .args([
-                "--epochs",
-                "8",
-                "--patience",
-                "100",
-                "--batch",
-                "4",
-                "--lr",
-                "3e-4",
-            ])
+            .args(epochs)
+            .args(["--patience", "100", "--batch", "4", "--lr", "3e-4"])
             .args(["--seed", "3"])
             .args(["--output", out])
             .args(extra)
@@ -233,6 +231,43 @@ fn a_killed_run_resumes_to_the_same_model() {
         !again.status.success(),
         "a second run over a checkpoint must ask for --resume"
     );
+    // Finished where it was cut: no more epochs, the best epoch's model is written (on a copy
+    // of the checkpoint, which a finished run removes; the whole resume below needs it).
+    let kept = dir.join("cut.checkpoint.kept");
+    std::fs::copy(&checkpoint, &kept).unwrap();
+    let early = train("cut.safetensors", &["--resume", "--epochs", "1"])
+        .output()
+        .unwrap();
+    assert!(early.status.success());
+    let early_metrics = std::fs::read_to_string(dir.join("cut.metrics.json")).unwrap();
+    let done: serde_json::Value = serde_json::from_str(&early_metrics).unwrap();
+    let epochs = done["epochs"].as_u64().unwrap();
+    assert!((1..8).contains(&epochs), "{early_metrics}");
+    assert!(
+        done["best_epoch"].as_u64().unwrap() <= epochs,
+        "{early_metrics}"
+    );
+    assert!(!checkpoint.exists(), "a finished run keeps its checkpoint");
+    // Its epochs are the whole run's, bit for bit.
+    let whole_metrics: serde_json::Value = serde_json::from_str(&metrics).unwrap();
+    let losses = |m: &str| std::fs::read_to_string(dir.join(m)).unwrap();
+    let (cut_losses, whole_losses) = (losses("cut.loss.csv"), losses("whole.loss.csv"));
+    let cut_lines: Vec<&str> = cut_losses
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit_once(',').unwrap().0)
+        .collect();
+    let whole_lines: Vec<&str> = whole_losses
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit_once(',').unwrap().0)
+        .collect();
+    assert_eq!(
+        cut_lines[..],
+        whole_lines[..cut_lines.len()],
+        "{whole_metrics}"
+    );
+    std::fs::rename(&kept, &checkpoint).unwrap();
     let resumed = train("cut.safetensors", &["--resume"]).status().unwrap();
     assert!(resumed.success());
     let (cut, whole) = (

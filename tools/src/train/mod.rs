@@ -105,7 +105,9 @@ pub struct Options {
     #[arg(long)]
     pub output: PathBuf,
     /// Continue a stopped run from OUTPUT.checkpoint (saved after every epoch), with the same
-    /// data and options; it ends with the same model as a run never stopped.
+    /// data and options; it ends with the same model as a run never stopped. `--epochs` and
+    /// `--patience` may change: with `--epochs` at most the epochs done, it trains no more and
+    /// writes the best epoch's model (finishing a run stopped early).
     #[arg(long)]
     pub resume: bool,
     /// Leave out rows whose grid has no line cell: the guide never hands such a grid to the
@@ -231,7 +233,7 @@ pub fn fit_with(
     );
     let mut history = Vec::new();
     let (mut best, mut best_loss, mut snapshot) = (0, f64::INFINITY, net.snapshot()?);
-    let mut first = 0;
+    let (mut first, mut last) = (0, o.epochs);
     if let Some(plan) = plan.filter(|p| p.resume) {
         let saved = checkpoint::load(&plan.path, &plan.fingerprint, &dev)?;
         net.restore(&saved.now)?;
@@ -245,10 +247,18 @@ pub fn fit_with(
         history = saved.history;
         first = saved.epochs;
         if first > best + o.patience || first >= o.epochs {
-            bail!(
-                "{}: the run had already ended after {first} epochs; nothing to resume",
-                plan.path.display()
-            );
+            // Nothing left to train: the run ends here with its best epoch's model, as one
+            // would have that was given these `--epochs` and `--patience` from the start.
+            // This is how a long run stopped early (Ctrl-C) is finished without more epochs.
+            crate::output::stderr(&format!(
+                "{}: {first} epochs done, best epoch {}; no more to train with --epochs {} \
+                 --patience {}: writing the best epoch's model\n",
+                plan.path.display(),
+                best + 1,
+                o.epochs,
+                o.patience
+            ));
+            last = first;
         }
     }
     let mut order: Vec<usize> = (0..train.len()).collect();
@@ -258,7 +268,7 @@ pub fn fit_with(
         data::shuffle(&mut order, o.seed.wrapping_add(epoch as u64 + 1));
     }
     let batches = train.len().div_ceil(o.batch);
-    for epoch in first..o.epochs {
+    for epoch in first..last {
         let started = Instant::now();
         opt.set_lr(lr_at(o, epoch));
         data::shuffle(&mut order, o.seed.wrapping_add(epoch as u64 + 1));
