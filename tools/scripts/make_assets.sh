@@ -37,7 +37,7 @@ cp "$W/vary.csv" "$W/cnn.csv"
 # 3. Networks (candle, CPU), with the paper's settings and mirroring.
 step $T train --arch mlp --data "$W/vary.csv" --mirror --lr 3e-4 --epochs 45 --patience 8 \
     --output "$W/mlp.safetensors"
-step $T train --arch cnn --data "$W/vary.csv" --mirror --lr 3e-4 --epochs 15 --patience 3 \
+step $T train --arch cnn --data "$W/vary.csv" --mirror --lr 3e-4 --epochs 30 --patience 8 \
     --output "$W/cnn.safetensors"
 # 4. Conversion: f32 and int8 (calibrated on the training data).
 for a in mlp cnn; do
