@@ -151,20 +151,19 @@ pub fn run(o: &SimOptions) -> Result<String> {
         crate::output::stderr(&format!("{note}\n"));
     }
     let mut world = World::new(track(&o.track)?, sim);
-    for out in o.report.iter().chain(&o.plot).chain(&o.animation) {
-        crate::paths::output(out)?;
-    }
-    let named = [
+    let files: Vec<(&str, &Path)> = [
         ("--report", &o.report),
         ("--plot", &o.plot),
         ("--animation", &o.animation),
-        ("--frames", &o.frames),
-    ];
-    let named: Vec<(&str, &Path)> = named
-        .iter()
-        .filter_map(|(flag, p)| p.as_deref().map(|p| (*flag, p)))
-        .collect();
-    crate::paths::distinct_outputs(&named)?;
+    ]
+    .into_iter()
+    .filter_map(|(flag, p)| Some((flag, p.as_deref()?)))
+    .collect();
+    for &(_, out) in &files {
+        crate::paths::output(out)?;
+    }
+    let frames = o.frames.as_deref().map(|dir| ("--frames", dir));
+    crate::paths::distinct_outputs(&[&files[..], frames.as_slice()].concat())?;
     if let Some(dir) = &o.frames {
         crate::paths::create_output_dir(dir)?;
     }

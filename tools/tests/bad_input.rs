@@ -413,19 +413,13 @@ fn cases_of(template: &str, numeric: &[(&str, Kind)], dir: &Path) -> Vec<Case> {
         .map(|&(i, _)| i)
         .collect();
     if let [a, b, ..] = outputs[..] {
-        let same = "twice.out".to_owned();
-        let args = tokens
-            .iter()
-            .enumerate()
-            .map(|(k, t)| {
-                if k == a || k == b {
-                    same.clone()
-                } else {
-                    expand(t)
-                }
-            })
-            .collect();
-        cases.push(Case { args, needle: same });
+        let same = "twice.out";
+        let mut args = fill(a, same);
+        args[b] = same.to_owned();
+        cases.push(Case {
+            args,
+            needle: same.to_owned(),
+        });
     }
     let base: Vec<String> = tokens.iter().map(|t| expand(t)).collect();
     for &(option, kind) in numeric {

@@ -250,18 +250,16 @@ fn a_killed_run_resumes_to_the_same_model() {
     assert!(!checkpoint.exists(), "a finished run keeps its checkpoint");
     // Its epochs are the whole run's, bit for bit.
     let whole_metrics: serde_json::Value = serde_json::from_str(&metrics).unwrap();
-    let losses = |m: &str| std::fs::read_to_string(dir.join(m)).unwrap();
-    let (cut_losses, whole_losses) = (losses("cut.loss.csv"), losses("whole.loss.csv"));
-    let cut_lines: Vec<&str> = cut_losses
-        .lines()
-        .skip(1)
-        .map(|l| l.rsplit_once(',').unwrap().0)
-        .collect();
-    let whole_lines: Vec<&str> = whole_losses
-        .lines()
-        .skip(1)
-        .map(|l| l.rsplit_once(',').unwrap().0)
-        .collect();
+    // Each epoch's row of the loss CSV without its last column.
+    let epochs_of = |m: &str| -> Vec<String> {
+        std::fs::read_to_string(dir.join(m))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.rsplit_once(',').unwrap().0.to_owned())
+            .collect()
+    };
+    let (cut_lines, whole_lines) = (epochs_of("cut.loss.csv"), epochs_of("whole.loss.csv"));
     assert_eq!(
         cut_lines[..],
         whole_lines[..cut_lines.len()],
