@@ -16,6 +16,7 @@ use trajguide_hal_mock::sim::{Expert, Report, World};
 
 use crate::animation::Animation;
 use crate::pipeline;
+use crate::trace::Trace;
 use crate::web::Viewer;
 use crate::web::sim::{Latency, LiveSim, WebSteer};
 
@@ -117,22 +118,22 @@ pub struct Watch<'a> {
     pub live: Option<&'a Viewer>,
     /// An animation being recorded.
     pub animation: Option<&'a RefCell<Animation>>,
+    /// A trace being recorded, a row per step (`sim --trace`).
+    pub trace: Option<&'a RefCell<Trace>>,
 }
 
-/// Drives `world` once steered from the page of `viewer` (`sim --controller teleop`, see
-/// [`WebSteer`]).
+/// Drives `world` once steered from the page of the live view of `watch` (`sim --controller
+/// teleop`, see [`WebSteer`]); refuses a `watch` without a live view.
 pub fn drive_teleop(
     world: &mut World,
     pipeline: (&Config, &TreeSet),
     robot: &RobotConfig,
     progress: impl FnMut(f32),
-    viewer: &Viewer,
-    animation: Option<&RefCell<Animation>>,
+    watch: Watch<'_>,
 ) -> Result<(Report, Latency)> {
-    let watch = Watch {
-        live: Some(viewer),
-        animation,
-    };
+    let viewer = watch
+        .live
+        .context("--controller teleop is steered from the page: give --web too")?;
     let run = Run::new(pipeline, robot, None, watch)?;
     Ok(run.drive(world, WebSteer::new(viewer.teleop()), progress))
 }
@@ -212,7 +213,8 @@ impl<'a> Run<'a> {
                     crate::pictures::save_png(&img, &dir.join(format!("frame_{n:04}_grid.png")));
             }
         };
-        if self.watch.live.is_none() && self.watch.animation.is_none() {
+        let watch = self.watch;
+        if watch.live.is_none() && watch.animation.is_none() && watch.trace.is_none() {
             return (
                 world.run(&mut guide, self.robot, progress, &mut save),
                 Latency::default(),
@@ -238,6 +240,9 @@ impl<'a> Run<'a> {
             &mut |v| {
                 progress(v.progress);
                 driven += 1;
+                if let Some(t) = watch.trace {
+                    t.borrow_mut().push(v);
+                }
                 let frame = rendered.borrow_mut().take();
                 if let (Some(a), Some((n, Some(rgb)))) = (self.watch.animation, &frame) {
                     a.borrow_mut().frame(*n, rgb, (w, h), driven);

@@ -10,6 +10,7 @@
 //! - [`controller`] — what steers a simulated run (baseline, expert, model) and one drive.
 //! - [`animation`] — the animated GIF of a simulated run (camera, grid, top view).
 //! - [`simulate`] — one closed-loop run with its report and picture (`sim`, `demo`).
+//! - [`trace`] — a simulated run's every step as CSV (`sim --trace`).
 //! - [`suite`] — many runs on all cores, grouped into the acceptance table.
 //! - [`synth`] — generated demonstrations and survey images.
 //! - [`colour_tree`] — colour trees learned from surveys and scored on them.
@@ -59,6 +60,7 @@ pub mod simulate;
 pub mod stages;
 pub mod suite;
 pub mod synth;
+pub mod trace;
 pub mod train;
 pub mod web;
 pub mod world;

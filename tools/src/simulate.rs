@@ -13,6 +13,7 @@ use crate::animation::Animation;
 use crate::bounds;
 use crate::controller::{Controller, Watch};
 use crate::pipeline::{self, PreprocessArgs};
+use crate::trace::Trace;
 use crate::web::sim::Latency;
 use crate::web::{View, Viewer};
 use crate::world::{Light, Tape, WorldArgs, track, track_json};
@@ -75,6 +76,10 @@ pub struct SimOptions {
     /// the top view, side by side, at 5x speed.
     #[arg(long)]
     pub animation: Option<PathBuf>,
+    /// Write every control step as a row of CSV: time, pose, distance from the line, safety
+    /// state, what the line rule saw, direction and wheel commands (docs/hard-worlds.md).
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
     /// The robot's preprocessing (must match the model's).
     #[command(flatten)]
     pub preprocess: PreprocessArgs,
@@ -107,6 +112,7 @@ impl Default for SimOptions {
             plot: None,
             frames: None,
             animation: None,
+            trace: None,
             preprocess: PreprocessArgs::default(),
             config: None,
             web: crate::web::WebArgs::default(),
@@ -155,6 +161,7 @@ pub fn run(o: &SimOptions) -> Result<String> {
         ("--report", &o.report),
         ("--plot", &o.plot),
         ("--animation", &o.animation),
+        ("--trace", &o.trace),
     ]
     .into_iter()
     .filter_map(|(flag, p)| Some((flag, p.as_deref()?)))
@@ -187,34 +194,34 @@ pub fn run(o: &SimOptions) -> Result<String> {
         .animation
         .as_ref()
         .map(|_| RefCell::new(Animation::new(config, trees.trees()[0].clone(), o.fps)));
+    let trace = o.trace.as_ref().map(|_| RefCell::new(Trace::new()));
     let bar = crate::progress::bar(1000, "sim");
     let progress = |f: f32| bar.set_position((f * 1000.0) as u64);
-    let (report, latency) = match (&controller, &viewer) {
-        (Some(c), v) => c.drive_live(
+    let watch = Watch {
+        live: viewer.as_ref(),
+        animation: animation.as_ref(),
+        trace: trace.as_ref(),
+    };
+    let (report, latency) = match &controller {
+        Some(c) => c.drive_live(
             &mut world,
             (&config, &trees),
             &robot,
             progress,
             o.frames.as_deref(),
-            Watch {
-                live: v.as_ref(),
-                animation: animation.as_ref(),
-            },
+            watch,
         )?,
-        (None, Some(v)) => crate::controller::drive_teleop(
-            &mut world,
-            (&config, &trees),
-            &robot,
-            progress,
-            v,
-            animation.as_ref(),
-        )?,
-        (None, None) => bail!("--controller teleop needs --web"),
+        None => {
+            crate::controller::drive_teleop(&mut world, (&config, &trees), &robot, progress, watch)?
+        }
     };
     bar.finish_and_clear();
     drop(viewer);
     if let Some(p) = &o.report {
         crate::atomic::write(p, report_json(&report, o, &world).as_bytes())?;
+    }
+    if let (Some(p), Some(t)) = (&o.trace, &trace) {
+        t.borrow().write(p)?;
     }
     if let (Some(p), Some(a)) = (&o.animation, &animation) {
         a.borrow().write(p, &world, |w, n| {

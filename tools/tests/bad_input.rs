@@ -117,7 +117,7 @@ const TEMPLATES: &[(&str, &[(&str, Kind)])] = &[
     ),
     ("sim --config @robot --seconds 1 --plot @out.png", &[]),
     (
-        "sim --seconds 1 --report @out.json --animation @out.gif --frames @outdir",
+        "sim --seconds 1 --report @out.json --animation @out.gif --trace @out.csv --frames @outdir",
         &[],
     ),
     (

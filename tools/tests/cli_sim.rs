@@ -67,6 +67,65 @@ fn sim_writes_a_report_and_a_plot() {
 }
 
 #[test]
+fn sim_traces_every_step_as_the_report_counts_them() {
+    // Most of the tape gone: the baseline loses the line, holds and finds it again.
+    let d = scratch("sim_trace");
+    let o = trajguide(
+        &[
+            "sim",
+            "--track",
+            "oval",
+            "--gaps",
+            "0.6",
+            "--seconds",
+            "12",
+            "--report",
+            "r.json",
+            "--trace",
+            "t.csv",
+        ],
+        &d,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("r.json")).unwrap()).unwrap();
+    let text = std::fs::read_to_string(d.join("t.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    // 50 steps a second (the simulator's rate) for 12 s, each row as wide as the header
+    // (no quoted field holds a comma here).
+    assert_eq!(rows.len(), 600);
+    assert!(rows.iter().all(|row| row.len() == header.len()));
+    let frames = rows
+        .iter()
+        .filter(|row| row[col("new_frame")] == "1")
+        .count();
+    assert_eq!(frames as u64, r["frames"].as_u64().unwrap(), "{r}");
+    let cte = |row: &Vec<&str>| row[col("cte_m")].parse::<f64>().unwrap();
+    let max = rows.iter().map(cte).fold(0.0, f64::max);
+    assert!(
+        (max - r["max_cte_m"].as_f64().unwrap()).abs() < 1e-4,
+        "{max} {r}"
+    );
+    // Every loss the report counts is a step from following to "line lost" in the trace.
+    let state = |row: &Vec<&str>| row[col("state")].trim_matches('"').to_owned();
+    let losses = rows
+        .windows(2)
+        .filter(|w| state(&w[0]) == "following" && state(&w[1]) == "line lost")
+        .count();
+    let events = r["line_lost_events"].as_u64().unwrap();
+    assert!(events > 0, "{r}");
+    assert_eq!(losses as u64, events, "{r}");
+    // A frame's sight is quoted text; a step without a frame has none.
+    assert!(
+        rows.iter()
+            .all(|row| (row[col("new_frame")] == "1") == row[col("sight")].starts_with('"'))
+    );
+}
+
+#[test]
 fn dataset_synth_writes_unit_targets_and_mirrors() {
     let d = scratch("synth");
     let o = trajguide(
