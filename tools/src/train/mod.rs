@@ -522,8 +522,8 @@ pub fn run(o: &Options) -> Result<String> {
                 e.val_argmax,
                 e.seconds
             );
-            // A hidden bar (no terminal) prints nothing; the epoch lines still belong in logs.
-            if bar.is_hidden() {
+            // Off a terminal the bar writes only now and then; the epoch lines belong in logs.
+            if bar.is_hidden() || !crate::progress::on_terminal() {
                 crate::output::stderr(&format!("{line}\n"));
             } else {
                 bar.println(line);
