@@ -249,6 +249,10 @@ impl<S: Steer, const MAX_W: usize, const MAX_COLORS: usize, const MAX_K: usize>
                         };
                         if let Some(grid) = out.grid(pick) {
                             let following = self.safety.state() == State::Following;
+                            // A stopped robot takes the line wherever it comes back.
+                            if matches!(self.safety.state(), State::Stopped(_)) {
+                                self.tracker.forget_exit();
+                            }
                             let (seen, grid) =
                                 self.tracker.track(&self.robot.line, grid, following);
                             sight = Some(seen);

@@ -1,9 +1,9 @@
 //! The real `Guide::step` against scripted devices and a fake clock: following, steering
 //! towards the line, and stopping for a stale camera, an e-stop, a drive error and a lost line.
 
-use trajguide_core::control::RobotConfig;
 use trajguide_core::control::baseline::Baseline;
 use trajguide_core::control::safety::{Action, Reason, State};
+use trajguide_core::control::{Edge, RobotConfig, Sight};
 use trajguide_core::guide::Guide;
 use trajguide_core::hal::{ErrorKind, Instant};
 use trajguide_core::tree::Follow;
@@ -280,6 +280,27 @@ fn lost_line_search_turns_towards_the_last_side_and_is_bounded() {
     }
     // Off by default: the robot holds, then slows down, and never turns on its own.
     assert_eq!(RobotConfig::default().search_duration_s(), 0.0);
+}
+
+/// A line that left the view by a side edge must come back by that edge while the robot holds
+/// (`docs/line-rule.md`, "Where the line left"); a stopped robot takes a line anywhere.
+#[test]
+fn a_line_lost_by_the_left_edge_is_awaited_there_until_the_robot_stops() {
+    let mut r = Rig::new();
+    for _ in 0..20 {
+        r.step(Some(0));
+    }
+    assert_eq!(r.step(Some(W)).action, Action::Hold);
+    // A stripe in the middle while holding is not the line that left.
+    let s = r.step(Some(28));
+    assert_eq!(s.sight, Some(Sight::AwayFromExit { edge: Edge::Left }));
+    assert_eq!(s.action, Action::Hold);
+    for _ in 0..30 {
+        r.step(Some(W));
+    }
+    assert_eq!(r.guide.state(), State::Stopped(Reason::LineLostTimeout));
+    let s = r.step(Some(28));
+    assert_eq!((s.sight, s.action), (Some(Sight::Seen), Action::Follow));
 }
 
 /// The first non-zero left-wheel command of `commands`.

@@ -14,7 +14,7 @@ pub mod law;
 pub mod safety;
 pub mod sight;
 
-pub use sight::{LineRule, LineTracker, Sight};
+pub use sight::{Edge, LineRule, LineTracker, Sight};
 
 /// The robot's geometry, limits and safety timings. Units: metres, seconds, RPM.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Deserialize)]

@@ -74,6 +74,52 @@ pub enum Sight {
         /// Groups found.
         groups: u16,
     },
+    /// The line left the view by a side edge, and what passes for a line now lies neither at
+    /// that edge nor near the line last kept ([`LineTracker`]).
+    AwayFromExit {
+        /// The edge the line left by.
+        edge: Edge,
+    },
+}
+
+/// A side edge of the view.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Edge {
+    /// Column 0.
+    Left,
+    /// The last column.
+    Right,
+}
+
+impl Edge {
+    /// The edge `grid`'s cells touch, if they touch exactly one of the two.
+    fn touched_by(grid: &Grid) -> Option<Edge> {
+        match (
+            grid_touches(grid, Edge::Left),
+            grid_touches(grid, Edge::Right),
+        ) {
+            (true, false) => Some(Edge::Left),
+            (false, true) => Some(Edge::Right),
+            _ => None,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Edge::Left => "left",
+            Edge::Right => "right",
+        }
+    }
+}
+
+/// Whether some set cell of `grid` lies in the column of `edge`.
+fn grid_touches(grid: &Grid, edge: Edge) -> bool {
+    let column = match edge {
+        Edge::Left => 0,
+        Edge::Right => grid.width().saturating_sub(1),
+    };
+    (0..grid.height()).any(|y| grid.get(column, y))
 }
 
 impl Sight {
@@ -94,6 +140,11 @@ impl core::fmt::Display for Sight {
             Sight::NoLineShape { largest, groups } => write!(
                 f,
                 "grid implausible as a line: {groups} groups, the largest {largest} cells, none line-shaped"
+            ),
+            Sight::AwayFromExit { edge } => write!(
+                f,
+                "the line left the view by the {} edge, and nothing at that edge passes for it",
+                edge.name()
             ),
         }
     }
@@ -250,26 +301,63 @@ impl LineRule {
 }
 
 /// The line rule with its memory: the line kept from the last frame that showed one, which
-/// [`LineTracker::track`] passes to [`LineRule::track_from`]. The guide reads every grid
-/// through one. (`dataset synth` and `dataset dagger` still use [`LineRule::track`] without
-/// the memory: a model trained on grids made with it drove worse, `BENCHMARKS.md`.)
+/// [`LineTracker::track`] passes to [`LineRule::track_from`], and the side edge that line
+/// touched (`docs/line-rule.md`, "Where the line left"). The guide reads every grid through
+/// one. (`dataset synth` and `dataset dagger` still use [`LineRule::track`] without the
+/// memory: a model trained on grids made with it drove worse, `BENCHMARKS.md`.)
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct LineTracker {
     last: Option<Grid>,
+    exit: Option<Edge>,
 }
 
 impl LineTracker {
     /// A tracker that has seen no line yet.
     pub const fn new() -> LineTracker {
-        LineTracker { last: None }
+        LineTracker {
+            last: None,
+            exit: None,
+        }
     }
 
     /// [`LineRule::track_from`] with the line kept last; keeps this frame's line when it
     /// shows one and forgets it when it does not, so after a loss the rule starts afresh.
+    ///
+    /// Except for one thing it remembers through a loss: when the line kept last touched one
+    /// side edge of the view and no other, the line that comes back must touch that edge or lie
+    /// near the line kept last (within [`LineRule::follow_cells`]; 0 turns this off with the
+    /// rest of the memory). Anything else,
+    /// a piece of the tape's hue elsewhere, is [`Sight::AwayFromExit`]. A line slides out by the
+    /// side it curves to, and the hold and the search turn the robot that way, so it comes back
+    /// there. [`LineTracker::forget_exit`] ends that, for a robot that has stopped.
     pub fn track(&mut self, rule: &LineRule, grid: &Grid, following: bool) -> (Sight, Grid) {
-        let (sight, kept) = rule.track_from(grid, following, self.last.as_ref());
+        let (mut sight, mut kept) = rule.track_from(grid, following, self.last.as_ref());
+        if let Some(edge) = self.exit
+            && rule.follow_cells > 0
+            && sight.is_seen()
+            && !grid_touches(&kept, edge)
+            && !self.near_last(&kept, rule)
+        {
+            (sight, kept) = (Sight::AwayFromExit { edge }, *grid);
+        }
+        if sight.is_seen() {
+            self.exit = Edge::touched_by(&kept);
+        }
         self.last = sight.is_seen().then_some(kept);
         (sight, kept)
+    }
+
+    /// Forgets the edge the line left by: after this, a line anywhere in view counts again.
+    pub fn forget_exit(&mut self) {
+        self.exit = None;
+    }
+
+    fn near_last(&self, grid: &Grid, rule: &LineRule) -> bool {
+        let Some(last) = &self.last else {
+            return false;
+        };
+        let near = dilate(last, rule.follow_cells as usize);
+        bit_rows(grid).iter().zip(&near).any(|(r, n)| r & n != 0)
     }
 }
 
@@ -566,6 +654,65 @@ mod tests {
             ..rule
         };
         assert_eq!(off.track_from(&both, true, Some(&before)).1, both);
+    }
+
+    /// `figure8` among clutter at 1.0 m/s (`docs/line-rule.md`, "Where the line left"): the
+    /// line slides out by the left edge while a disc of the tape's hue sits in view. The rule
+    /// alone takes the disc for the line; the tracker holds out for the left edge.
+    #[test]
+    fn a_line_that_left_by_a_side_comes_back_there_and_not_as_a_disc_elsewhere() {
+        let rule = LineRule::default();
+        // The line, two cells wide, from the bottom towards the left edge; the disc, 5x3.
+        let line = |x0: usize| {
+            let mut g = Grid::new(32, 32);
+            for y in 20..32 {
+                let x = x0.saturating_sub((31 - y) / 2);
+                for dx in 0..2 {
+                    g.set_bit(y * 32 + (x + dx).min(31), true);
+                }
+            }
+            g
+        };
+        let disc = bars(&[(18, 23, 4, 7)]);
+        let with = |a: &Grid, b: &Grid| {
+            let mut g = *a;
+            for i in 0..a.len() {
+                g.set_bit(i, a.bit(i) || b.bit(i));
+            }
+            g
+        };
+        let leaving = line(4);
+        assert_eq!(Edge::touched_by(&leaving), Some(Edge::Left));
+        let mut t = LineTracker::new();
+        assert_eq!(t.track(&rule, &with(&leaving, &disc), true).1, leaving);
+        // The line is gone. Without the tracker the disc passes (it is line-shaped), with it
+        // not, nor in the hold that follows (not following).
+        assert!(rule.track(&disc, false).0.is_seen());
+        assert!(rule.track_from(&disc, true, Some(&leaving)).0.is_seen());
+        let away = Sight::AwayFromExit { edge: Edge::Left };
+        assert_eq!(t.track(&rule, &disc, true), (away, disc));
+        assert_eq!(t.track(&rule, &disc, false).0, away);
+        // The line comes back by the left edge: it is the line again, the disc is cleared.
+        let back = line(2);
+        assert_eq!(
+            t.track(&rule, &with(&back, &disc), false),
+            (Sight::Seen, back)
+        );
+        // A robot that stopped takes what it finds.
+        assert_eq!(t.track(&rule, &disc, true).0, away);
+        t.forget_exit();
+        assert_eq!(t.track(&rule, &disc, false), (Sight::Seen, disc));
+        // A line that touched no side edge (it ended at a gap in the tape) sets nothing: the
+        // next piece may be anywhere.
+        let mut t = LineTracker::new();
+        let ending = bars(&[(15, 17, 20, 32)]);
+        assert_eq!(Edge::touched_by(&ending), None);
+        assert!(t.track(&rule, &ending, true).0.is_seen());
+        assert!(t.track(&rule, &disc, true).0.is_seen());
+        assert_eq!(
+            away.to_string(),
+            "the line left the view by the left edge, and nothing at that edge passes for it"
+        );
     }
 
     #[test]
