@@ -324,12 +324,12 @@ impl LineTracker {
     /// shows one and forgets it when it does not, so after a loss the rule starts afresh.
     ///
     /// Except for one thing it remembers through a loss: when the line kept last touched one
-    /// side edge of the view and no other, the line that comes back must touch that edge or lie
-    /// near the line kept last (within [`LineRule::follow_cells`]; 0 turns this off with the
-    /// rest of the memory). Anything else,
-    /// a piece of the tape's hue elsewhere, is [`Sight::AwayFromExit`]. A line slides out by the
-    /// side it curves to, and the hold and the search turn the robot that way, so it comes back
-    /// there. [`LineTracker::forget_exit`] ends that, for a robot that has stopped.
+    /// side edge of the view and no other, the line that comes back must touch that edge or
+    /// lie near the line kept last (within [`LineRule::follow_cells`]; 0 turns this off with
+    /// the rest of the memory). Anything else, a piece of the tape's hue elsewhere, is
+    /// [`Sight::AwayFromExit`]. A line slides out by the side it curves to, and the hold and
+    /// the search turn the robot that way, so it comes back there.
+    /// [`LineTracker::forget_exit`] ends that, for a robot that has stopped.
     pub fn track(&mut self, rule: &LineRule, grid: &Grid, following: bool) -> (Sight, Grid) {
         let (mut sight, mut kept) = rule.track_from(grid, following, self.last.as_ref());
         if let Some(edge) = self.exit
