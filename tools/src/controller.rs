@@ -222,11 +222,11 @@ impl<'a> Run<'a> {
         }
         // The frame a step rendered: its number, and its RGB bytes when a watcher takes it.
         let rendered: RefCell<Option<(u32, Option<Vec<u8>>)>> = RefCell::new(None);
-        let live_view = self.watch.live;
+        let live_view = watch.live;
         let mut on_frame = |n: u32, rgb: &[u8]| {
             save(n, rgb);
             let wanted = live_view.is_some_and(|v| v.wants_frame())
-                || self.watch.animation.is_some_and(|a| a.borrow().wants(n));
+                || watch.animation.is_some_and(|a| a.borrow().wants(n));
             *rendered.borrow_mut() = Some((n, wanted.then(|| rgb.to_vec())));
         };
         let mut live = self
@@ -244,7 +244,7 @@ impl<'a> Run<'a> {
                     t.borrow_mut().push(v);
                 }
                 let frame = rendered.borrow_mut().take();
-                if let (Some(a), Some((n, Some(rgb)))) = (self.watch.animation, &frame) {
+                if let (Some(a), Some((n, Some(rgb)))) = (watch.animation, &frame) {
                     a.borrow_mut().frame(*n, rgb, (w, h), driven);
                 }
                 let (shown, frame) = match frame {

@@ -14,18 +14,21 @@ use trajguide_hal_mock::sim::StepView;
 pub const HEADER: &str = "t_s,x_m,y_m,heading_rad,cte_m,state,new_frame,sight,direction_l,direction_a,command_left_rpm,command_right_rpm,wheel_left_rpm,wheel_right_rpm";
 
 /// The rows of one run, kept in memory (about 100 bytes a step: 600 KB for 120 s at 50 Hz).
-#[derive(Default)]
 pub struct Trace {
     text: String,
-    rows: usize,
+}
+
+impl Default for Trace {
+    fn default() -> Trace {
+        Trace::new()
+    }
 }
 
 impl Trace {
-    /// An empty trace.
+    /// A trace of no step yet: the header row alone.
     pub fn new() -> Trace {
         Trace {
             text: format!("{HEADER}\n"),
-            rows: 0,
         }
     }
 
@@ -53,12 +56,6 @@ impl Trace {
             v.wheels.left_rpm,
             v.wheels.right_rpm,
         );
-        self.rows += 1;
-    }
-
-    /// The number of rows pushed.
-    pub fn rows(&self) -> usize {
-        self.rows
     }
 
     /// Writes the CSV to `path` (a temporary name, then renamed).
