@@ -281,3 +281,50 @@ fn the_line_rules_memory_keeps_the_mlp_on_figure8_among_clutter() {
         with.stops
     );
 }
+
+/// The lateral limit (`docs/hard-worlds.md`, "A lateral limit for every turn"): on a `hard:`
+/// track in full light at 1.0 m/s and 15 fps (seed 60001, a tuning seed), the shipped MLP
+/// without it takes the curves at full speed, lags them and runs 25 cm wide; with it, the
+/// default, it stays within about 7 cm. Both runs are the same world, so the limit alone
+/// decides.
+#[test]
+fn the_lateral_limit_keeps_the_mlp_close_to_a_hard_track_at_speed() {
+    let dir = std::env::temp_dir().join(format!("trajguide-lateral-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |config: &str| {
+        let path = dir.join("robot.json");
+        std::fs::write(&path, config).unwrap();
+        let o = suite::SuiteOptions {
+            tracks: 1,
+            first_seed: 60_001,
+            kinds: vec!["hard".into()],
+            speeds: vec![world::Speed {
+                v_max: 1.0,
+                fps: 15.0,
+            }],
+            controllers: vec!["mlp".into()],
+            conditions: vec!["full".into()],
+            config: Some(path),
+            ..suite::SuiteOptions::default()
+        };
+        let (mut runs, _) = suite::runs(&o).unwrap();
+        runs.remove(0)
+    };
+    let without = run(r#"{ "search_s": 3, "lateral_accel": 0 }"#);
+    let with = run(r#"{ "search_s": 3 }"#);
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(
+        without.max_cte_m > 0.15,
+        "without the limit: largest error {:.3} m",
+        without.max_cte_m
+    );
+    assert!(
+        with.completed && with.mean_cte_m <= 0.035 && with.max_cte_m < without.max_cte_m / 2.0,
+        "with the limit: completed {}, mean error {:.3} m, largest {:.3} m (without: {:.3} m), stops {:?}",
+        with.completed,
+        with.mean_cte_m,
+        with.max_cte_m,
+        without.max_cte_m,
+        with.stops
+    );
+}

@@ -5,7 +5,8 @@ use crate::hal::WheelSpeeds;
 
 /// Wheel RPM for a direction `(linear, angular)`: `v = l * v_max`, `w = a * w_max`,
 /// `v_left = v - w b / 2`, `v_right = v + w b / 2`, `rpm = v / (π d) * 60`, clamped to
-/// `±max_rpm` (both wheels scaled together, so the curvature is kept).
+/// `±max_rpm` (both wheels scaled together, so the curvature is kept). A turn past
+/// `lateral_accel` is slowed first ([`lateral_factor`]).
 pub fn wheel_targets(linear: f32, angular: f32, c: &RobotConfig) -> WheelSpeeds {
     let (l, a) = (finite_or_zero(linear), finite_or_zero(angular));
     wheels(l * c.v_max, a * c.w_max, c)
@@ -39,6 +40,8 @@ pub fn wheel_targets_at(
 }
 
 fn wheels(v: f32, w: f32, c: &RobotConfig) -> WheelSpeeds {
+    let k = lateral_factor(v, w, c);
+    let (v, w) = (v * k, w * k);
     let to_rpm = 60.0 / (core::f32::consts::PI * c.wheel_diameter);
     let left = (v - w * c.track_width / 2.0) * to_rpm;
     let right = (v + w * c.track_width / 2.0) * to_rpm;
@@ -51,6 +54,21 @@ fn wheels(v: f32, w: f32, c: &RobotConfig) -> WheelSpeeds {
     WheelSpeeds {
         left_rpm: left * scale,
         right_rpm: right * scale,
+    }
+}
+
+/// The factor (0..=1) that keeps a turn's lateral acceleration `|v·w|` within
+/// `lateral_accel`: both speeds scaled by `sqrt(lateral_accel / |v·w|)`, so the curvature is
+/// kept; 1 when the limit is off (0) or not reached.
+pub fn lateral_factor(v: f32, w: f32, c: &RobotConfig) -> f32 {
+    let accel = (v * w).abs();
+    if c.lateral_accel > 0.0 && accel > c.lateral_accel {
+        let x = c.lateral_accel / accel;
+        // micromath's square root is within about 1 %; one Newton step brings it within 1e-4.
+        let approx = micromath::F32Ext::sqrt(x);
+        0.5 * (approx + x / approx)
+    } else {
+        1.0
     }
 }
 
@@ -185,6 +203,48 @@ mod tests {
         let (v, w) = (0.2 * 1.2 / 1.5, 1.2);
         assert!(close(t.right_rpm, (v + w * 0.2) * rpm), "{t:?}");
         assert!(close(t.left_rpm, (v - w * 0.2) * rpm), "{t:?}");
+    }
+
+    #[test]
+    fn a_turn_past_the_lateral_limit_is_driven_slower_on_the_same_curvature() {
+        let rpm = 60.0 / (core::f32::consts::PI * 0.25);
+        let free = RobotConfig {
+            v_max: 1.0,
+            max_rpm: 500.0,
+            lateral_accel: 0.0,
+            ..RobotConfig::default()
+        };
+        let limited = RobotConfig {
+            lateral_accel: 0.8,
+            ..free
+        };
+        // v 0.9 m/s, w 1.2 rad/s: 1.08 m/s² > 0.8, so both are scaled by sqrt(0.8 / 1.08).
+        let k = (0.8f32 / 1.08).sqrt();
+        let near = |a: f32, b: f32| (a - b).abs() <= 2e-4 * b.abs();
+        let t = wheel_targets(0.9, 0.8, &limited);
+        assert!(near(t.left_rpm, k * (0.9 - 1.2 * 0.2) * rpm), "{t:?}");
+        assert!(near(t.right_rpm, k * (0.9 + 1.2 * 0.2) * rpm), "{t:?}");
+        // The turn now makes exactly the limit: (k v)(k w) = 0.8.
+        let (v, w) = (
+            (t.left_rpm + t.right_rpm) / 2.0 / rpm,
+            (t.right_rpm - t.left_rpm) / 0.4 / rpm,
+        );
+        assert!((v * w - 0.8).abs() < 1e-3, "{v} {w}");
+        // A gentler turn, a straight line and a turn in place are left as they are, and 0
+        // turns the limit off.
+        for (l, a) in [(0.9, 0.3), (1.0, 0.0), (0.0, 1.0)] {
+            assert_eq!(
+                wheel_targets(l, a, &limited),
+                wheel_targets(l, a, &free),
+                "{l} {a}"
+            );
+        }
+        // Directions at reference speeds go through the same limit.
+        let t = wheel_targets_at(0.95, 0.3, (0.5, 1.5), &limited);
+        let f = wheel_targets_at(0.95, 0.3, (0.5, 1.5), &free);
+        assert!(
+            t.right_rpm < f.right_rpm && close(t.left_rpm / t.right_rpm, f.left_rpm / f.right_rpm)
+        );
     }
 
     #[test]

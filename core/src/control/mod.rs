@@ -56,6 +56,9 @@ pub struct RobotConfig {
     pub ahead_gain: f32,
     /// ... but not below this speed (m/s); at a `v_max` this low or lower nothing slows.
     pub ahead_min_v: f32,
+    /// Largest lateral acceleration of a turn (m/s², [`law::lateral_factor`]): a sharper or
+    /// faster turn is driven slower on the same curvature; 0 turns the limit off.
+    pub lateral_accel: f32,
 }
 
 impl Default for RobotConfig {
@@ -78,12 +81,17 @@ impl Default for RobotConfig {
             line: LineRule::default(),
             ahead_gain: AHEAD_GAIN,
             ahead_min_v: AHEAD_MIN_V,
+            lateral_accel: LATERAL_ACCEL,
         }
     }
 }
 
 /// The default [`RobotConfig::ahead_gain`].
 pub const AHEAD_GAIN: f32 = 1.0;
+
+/// The default [`RobotConfig::lateral_accel`] (m/s²): the simulator's expert brakes for the
+/// same figure. At the default speeds (0.5 m/s, 1.5 rad/s) no turn reaches it.
+pub const LATERAL_ACCEL: f32 = 0.8;
 
 /// The default [`RobotConfig::ahead_min_v`] (m/s).
 pub const AHEAD_MIN_V: f32 = 0.35;
@@ -156,6 +164,7 @@ impl RobotConfig {
             ("search_s", self.search_s),
             ("ahead_gain", self.ahead_gain),
             ("ahead_min_v", self.ahead_min_v),
+            ("lateral_accel", self.lateral_accel),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(ConfigError::OutOfRange(name));
