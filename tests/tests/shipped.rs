@@ -242,36 +242,49 @@ fn shipped_models_pass_a_small_hard_worlds_table() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// The shipped MLP's suite lap on `kind` seed `seed` in `condition` at `speed`, with the robot
+/// configuration `config` (JSON), so two runs of one world differ only in the configuration.
+fn mlp_lap(
+    tag: &str,
+    config: &str,
+    (kind, seed): (&str, u64),
+    condition: &str,
+    speed: world::Speed,
+) -> suite::Run {
+    let dir = std::env::temp_dir().join(format!("trajguide-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("robot.json");
+    std::fs::write(&path, config).unwrap();
+    let o = suite::SuiteOptions {
+        tracks: 1,
+        first_seed: seed,
+        kinds: vec![kind.into()],
+        speeds: vec![speed],
+        controllers: vec!["mlp".into()],
+        conditions: vec![condition.into()],
+        config: Some(path),
+        ..suite::SuiteOptions::default()
+    };
+    let (mut runs, _) = suite::runs(&o).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    runs.remove(0)
+}
+
 /// The line rule's memory (`docs/line-rule.md`): on figure8 among clutter of the tape's hue
 /// (30 pieces, seed 60002, 0.5 m/s at 6 fps), the shipped MLP without it steers at a piece of
 /// clutter once the line runs out of view and does not finish the lap; with it, the default, it
 /// finishes within 3 cm. Both runs are the same world, so the memory alone decides.
 #[test]
 fn the_line_rules_memory_keeps_the_mlp_on_figure8_among_clutter() {
-    let dir = std::env::temp_dir().join(format!("trajguide-memory-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let run = |config: &str| {
-        let path = dir.join("robot.json");
-        std::fs::write(&path, config).unwrap();
-        let o = suite::SuiteOptions {
-            tracks: 1,
-            first_seed: 60_002,
-            kinds: vec!["figure8".into()],
-            speeds: vec![world::Speed {
-                v_max: 0.5,
-                fps: 6.0,
-            }],
-            controllers: vec!["mlp".into()],
-            conditions: vec!["clutter".into()],
-            config: Some(path),
-            ..suite::SuiteOptions::default()
+    let run = |config| {
+        let speed = world::Speed {
+            v_max: 0.5,
+            fps: 6.0,
         };
-        let (mut runs, _) = suite::runs(&o).unwrap();
-        runs.remove(0)
+        mlp_lap("memory", config, ("figure8", 60_002), "clutter", speed)
     };
     let without = run(r#"{ "search_s": 3, "line": { "follow_cells": 0 } }"#);
     let with = run(r#"{ "search_s": 3 }"#);
-    std::fs::remove_dir_all(&dir).unwrap();
     assert!(!without.completed, "without memory: {:?}", without.stops);
     assert!(
         with.completed && with.mean_cte_m <= 0.03,
@@ -289,30 +302,15 @@ fn the_line_rules_memory_keeps_the_mlp_on_figure8_among_clutter() {
 /// decides.
 #[test]
 fn the_lateral_limit_keeps_the_mlp_close_to_a_hard_track_at_speed() {
-    let dir = std::env::temp_dir().join(format!("trajguide-lateral-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let run = |config: &str| {
-        let path = dir.join("robot.json");
-        std::fs::write(&path, config).unwrap();
-        let o = suite::SuiteOptions {
-            tracks: 1,
-            first_seed: 60_001,
-            kinds: vec!["hard".into()],
-            speeds: vec![world::Speed {
-                v_max: 1.0,
-                fps: 15.0,
-            }],
-            controllers: vec!["mlp".into()],
-            conditions: vec!["full".into()],
-            config: Some(path),
-            ..suite::SuiteOptions::default()
+    let run = |config| {
+        let speed = world::Speed {
+            v_max: 1.0,
+            fps: 15.0,
         };
-        let (mut runs, _) = suite::runs(&o).unwrap();
-        runs.remove(0)
+        mlp_lap("lateral", config, ("hard", 60_001), "full", speed)
     };
     let without = run(r#"{ "search_s": 3, "lateral_accel": 0 }"#);
     let with = run(r#"{ "search_s": 3 }"#);
-    std::fs::remove_dir_all(&dir).unwrap();
     assert!(
         without.max_cte_m > 0.15,
         "without the limit: largest error {:.3} m",
