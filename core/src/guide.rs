@@ -55,8 +55,7 @@ pub fn unit_direction([l, a]: [f32; 2]) -> Option<(f32, f32)> {
     if !(sq.is_finite() && sq > 1e-12) {
         return None;
     }
-    let approx = micromath::F32Ext::sqrt(sq);
-    let n = 0.5 * (approx + sq / approx);
+    let n = crate::control::law::sqrt(sq);
     Some((l / n, a / n))
 }
 

@@ -104,10 +104,7 @@ impl Baseline {
         self.previous = Some((e, now));
         let turn = -(self.kp * e + self.ki * self.integral + self.kd * de).clamp(-1.0, 1.0);
         let linear = (1.0 - self.slow_down * e.abs()).max(self.min_linear);
-        let sq = linear * linear + turn * turn;
-        // micromath's fast square root, refined by one Newton step (relative error ~1e-6).
-        let approx = micromath::F32Ext::sqrt(sq);
-        let n = 0.5 * (approx + sq / approx);
+        let n = super::law::sqrt(linear * linear + turn * turn);
         Some((linear / n, turn / n))
     }
 }

@@ -63,13 +63,17 @@ fn wheels(v: f32, w: f32, c: &RobotConfig) -> WheelSpeeds {
 pub fn lateral_factor(v: f32, w: f32, c: &RobotConfig) -> f32 {
     let accel = (v * w).abs();
     if c.lateral_accel > 0.0 && accel > c.lateral_accel {
-        let x = c.lateral_accel / accel;
-        // micromath's square root is within about 1 %; one Newton step brings it within 1e-4.
-        let approx = micromath::F32Ext::sqrt(x);
-        0.5 * (approx + x / approx)
+        sqrt(c.lateral_accel / accel)
     } else {
         1.0
     }
+}
+
+/// Square root for the no_std core: micromath's fast approximation (up to about 5 % off),
+/// refined by one Newton step, which brings it within 0.2 % (`tests`, below).
+pub(crate) fn sqrt(x: f32) -> f32 {
+    let approx = micromath::F32Ext::sqrt(x);
+    0.5 * (approx + x / approx)
 }
 
 fn finite_or_zero(x: f32) -> f32 {
@@ -203,6 +207,16 @@ mod tests {
         let (v, w) = (0.2 * 1.2 / 1.5, 1.2);
         assert!(close(t.right_rpm, (v + w * 0.2) * rpm), "{t:?}");
         assert!(close(t.left_rpm, (v - w * 0.2) * rpm), "{t:?}");
+    }
+
+    #[test]
+    fn the_refined_square_root_is_within_0_2_percent() {
+        for i in 1..=100_000 {
+            let x = i as f32 * 1e-3;
+            let exact = (x as f64).sqrt();
+            let err = ((sqrt(x) as f64 - exact) / exact).abs();
+            assert!(err < 2e-3, "sqrt({x}): relative error {err}");
+        }
     }
 
     #[test]
