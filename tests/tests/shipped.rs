@@ -242,16 +242,19 @@ fn shipped_models_pass_a_small_hard_worlds_table() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// The shipped MLP's suite lap on `kind` seed `seed` in `condition` at `speed`, with the robot
-/// configuration `config` (JSON), so two runs of one world differ only in the configuration.
+/// The shipped MLP's suite lap on `kind` seed `seed` in `condition` at `(v_max, fps)`, with
+/// the robot configuration `config` (JSON), so two runs of one world differ only in it.
 fn mlp_lap(
-    tag: &str,
     config: &str,
     (kind, seed): (&str, u64),
     condition: &str,
-    speed: world::Speed,
+    (v_max, fps): (f32, f32),
 ) -> suite::Run {
-    let dir = std::env::temp_dir().join(format!("trajguide-{tag}-{}", std::process::id()));
+    let name = format!(
+        "trajguide-lap-{kind}-{seed}-{condition}-{}",
+        std::process::id()
+    );
+    let dir = std::env::temp_dir().join(name);
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("robot.json");
     std::fs::write(&path, config).unwrap();
@@ -259,7 +262,7 @@ fn mlp_lap(
         tracks: 1,
         first_seed: seed,
         kinds: vec![kind.into()],
-        speeds: vec![speed],
+        speeds: vec![world::Speed { v_max, fps }],
         controllers: vec!["mlp".into()],
         conditions: vec![condition.into()],
         config: Some(path),
@@ -276,13 +279,7 @@ fn mlp_lap(
 /// finishes within 3 cm. Both runs are the same world, so the memory alone decides.
 #[test]
 fn the_line_rules_memory_keeps_the_mlp_on_figure8_among_clutter() {
-    let run = |config| {
-        let speed = world::Speed {
-            v_max: 0.5,
-            fps: 6.0,
-        };
-        mlp_lap("memory", config, ("figure8", 60_002), "clutter", speed)
-    };
+    let run = |config| mlp_lap(config, ("figure8", 60_002), "clutter", (0.5, 6.0));
     let without = run(r#"{ "search_s": 3, "line": { "follow_cells": 0 } }"#);
     let with = run(r#"{ "search_s": 3 }"#);
     assert!(!without.completed, "without memory: {:?}", without.stops);
@@ -302,13 +299,7 @@ fn the_line_rules_memory_keeps_the_mlp_on_figure8_among_clutter() {
 /// decides.
 #[test]
 fn the_lateral_limit_keeps_the_mlp_close_to_a_hard_track_at_speed() {
-    let run = |config| {
-        let speed = world::Speed {
-            v_max: 1.0,
-            fps: 15.0,
-        };
-        mlp_lap("lateral", config, ("hard", 60_001), "full", speed)
-    };
+    let run = |config| mlp_lap(config, ("hard", 60_001), "full", (1.0, 15.0));
     let without = run(r#"{ "search_s": 3, "lateral_accel": 0 }"#);
     let with = run(r#"{ "search_s": 3 }"#);
     assert!(

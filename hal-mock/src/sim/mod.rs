@@ -343,7 +343,9 @@ impl Expert {
         Expert {
             curvature: track.curvatures(),
             track,
-            lateral_accel: 0.8,
+            // The guide's own limit for every turn (`RobotConfig::lateral_accel`), so the
+            // expert brakes for the curve ahead to the figure the law holds it to.
+            lateral_accel: trajguide_core::control::LATERAL_ACCEL,
             curve_ahead_m: 1.0,
             factor: Cell::new(1.0),
             pose,
