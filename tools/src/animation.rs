@@ -15,7 +15,7 @@ use crate::pictures;
 const PANEL: u32 = 150;
 /// One animation frame per this many camera frames.
 const EVERY: u32 = 3;
-/// At most this many animation frames (later ones are thinned evenly).
+/// At most this many animation frames in the GIF (the frames kept are thinned evenly).
 const MAX_FRAMES: usize = 120;
 
 /// The frames collected during a run.
@@ -25,8 +25,11 @@ pub struct Animation {
     pre: Box<Preprocessor<640, 1, 5>>,
     /// Camera and grid panel, and the number of path points driven by then.
     frames: Vec<(RgbImage, usize)>,
-    /// Milliseconds of simulated time between two animation frames.
-    frame_ms: u32,
+    /// One frame kept per this many camera frames: [`EVERY`], doubled each time twice
+    /// [`MAX_FRAMES`] are kept, so a run of any length keeps at most that many in memory.
+    stride: u32,
+    /// Camera frames per second.
+    fps: f32,
 }
 
 impl Animation {
@@ -37,13 +40,14 @@ impl Animation {
             tree,
             pre: Box::default(),
             frames: Vec::new(),
-            frame_ms: (1000.0 * EVERY as f32 / fps.max(0.1)) as u32,
+            stride: EVERY,
+            fps: fps.max(0.1),
         }
     }
 
     /// Whether camera frame number `n` goes into the animation.
     pub fn wants(&self, n: u32) -> bool {
-        n.is_multiple_of(EVERY)
+        n.is_multiple_of(self.stride)
     }
 
     /// Camera frame number `n` (RGB, `w` x `h`), rendered when `driven` path points were done.
@@ -68,6 +72,25 @@ impl Animation {
         tint(&mut cam, &self.tree);
         self.frames
             .push((pictures::side_by_side(&[cam, grid], PANEL), driven));
+        if self.frames.len() >= 2 * MAX_FRAMES {
+            // Frames 0, s, 2s, ... kept: the even ones are those of stride 2s.
+            let mut i = 0;
+            self.frames.retain(|_| {
+                i += 1;
+                i % 2 == 1
+            });
+            self.stride = self.stride.saturating_mul(2);
+        }
+    }
+
+    /// Frames kept so far.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Whether no frame is kept yet.
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
     }
 
     /// Writes the GIF: each frame's panels with the top view (`top` draws the path up to a
@@ -79,7 +102,8 @@ impl Animation {
         top: impl Fn(&World, usize) -> RgbImage,
     ) -> Result<()> {
         let step = self.frames.len().div_ceil(MAX_FRAMES).max(1);
-        let delay = Delay::from_numer_denom_ms(self.frame_ms * step as u32 / 5, 1);
+        let frame_ms = 1000.0 * self.stride as f32 * step as f32 / self.fps;
+        let delay = Delay::from_numer_denom_ms((frame_ms / 5.0) as u32, 1);
         let mut bytes = Vec::new();
         {
             let mut gif = GifEncoder::new_with_speed(&mut bytes, 20);
@@ -116,5 +140,33 @@ fn tint(img: &mut RgbImage, tree: &Tree) {
                 *c = ((*c as u16 * 2 + t * 3) / 5) as u8;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_long_run_keeps_a_bounded_number_of_evenly_spaced_frames() {
+        let tree = crate::assets::default_tree("yellow").unwrap().trees()[0].clone();
+        let mut a = Animation::new(Config::new(), tree, 30.0);
+        let (w, h) = (64, 48);
+        let rgb = vec![90u8; w * h * 3];
+        let mut kept_at = Vec::new();
+        for n in 0..3000u32 {
+            if a.wants(n) {
+                kept_at.push(n);
+            }
+            a.frame(n, &rgb, (w, h), n as usize);
+            assert!(a.len() < 2 * MAX_FRAMES, "frame {n}: {} kept", a.len());
+        }
+        // 3000 camera frames at one in 3 would be 1000 animation frames; the stride doubled
+        // twice (3 → 6 → 12 → 24) and the frames kept are every 24th from the start.
+        assert_eq!(a.stride, 24);
+        let driven: Vec<usize> = a.frames.iter().map(|(_, d)| *d).collect();
+        assert_eq!(driven.len(), 3000usize.div_ceil(24));
+        assert!(driven.iter().enumerate().all(|(i, &d)| d == 24 * i));
+        assert_eq!(kept_at.first(), Some(&0));
     }
 }

@@ -18,6 +18,7 @@ pub fn parent_dir(path: &Path) -> &Path {
 /// Writes `bytes` to `path` atomically, once [`crate::paths::output`] allows it.
 pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     crate::paths::output(path)?;
+    let path = &crate::paths::write_target(path)?;
     let dir = parent_dir(path);
     let name = path
         .file_name()
@@ -54,6 +55,26 @@ mod tests {
         assert_eq!(std::fs::read(&p).unwrap(), b"new");
         assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
         assert!(super::write(&dir.join("missing/x"), b"x").is_err());
+        // Through a symbolic link: the file it points to is written, the link stays.
+        #[cfg(unix)]
+        {
+            let link = dir.join("link.csv");
+            std::os::unix::fs::symlink(&p, &link).unwrap();
+            super::write(&link, b"through").unwrap();
+            assert_eq!(std::fs::read(&p).unwrap(), b"through");
+            assert!(
+                std::fs::symlink_metadata(&link)
+                    .unwrap()
+                    .file_type()
+                    .is_symlink()
+            );
+            let dangling = dir.join("dangling.csv");
+            std::os::unix::fs::symlink(dir.join("nothing"), &dangling).unwrap();
+            let e = super::write(&dangling, b"x").unwrap_err().to_string();
+            assert!(e.contains("a symbolic link to nothing"), "{e}");
+            std::fs::remove_file(&link).unwrap();
+            std::fs::remove_file(&dangling).unwrap();
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -94,6 +94,15 @@ pub fn convert(o: &ConvertOptions) -> Result<String> {
             o.input.display()
         ),
     };
+    let (gw, gh) = (o.preprocess.grid_width, o.preprocess.grid_height);
+    if gw as usize * gh as usize != source.inputs {
+        bail!(
+            "grid {gw}x{gh} has {} cells, but {} takes {} inputs; give the grid it was trained on",
+            gw as usize * gh as usize,
+            o.input.display(),
+            source.inputs
+        );
+    }
     let tree = &o.tree;
     let layers = lower::lower(&source).with_context(|| o.input.display().to_string())?;
     let name = o

@@ -5,7 +5,8 @@
 //! output is checked by [`output`] (files) or [`output_dir`] (directories) before it is
 //! written, and again by [`crate::atomic::write`] as it is written:
 //!
-//! - an output that is one of the command's inputs is refused;
+//! - an output that is one of the command's inputs, or lies inside an input directory (a
+//!   camera's frames, a survey), is refused;
 //! - an output that exists but is not a regular file (a directory, `/dev/null`, a device, a
 //!   fifo) is refused, since the rename that writes it would replace it;
 //! - two outputs of one command that name the same place are refused ([`distinct_outputs`]);
@@ -22,6 +23,7 @@ struct Input {
     id: Option<(u64, u64)>,
     canonical: Option<PathBuf>,
     shown: PathBuf,
+    dir: bool,
 }
 
 static INPUTS: Mutex<Option<Vec<Input>>> = Mutex::new(None);
@@ -54,17 +56,39 @@ pub fn input(path: &Path) {
         id: meta.as_ref().and_then(id),
         canonical: std::fs::canonicalize(path).ok(),
         shown: path.to_owned(),
+        dir: meta.as_ref().is_some_and(|m| m.is_dir()),
     };
     inputs.push(entry);
 }
 
+/// Most bytes read from an input that is not a regular file (a pipe, `<(...)`, a device),
+/// whose size is not known before it is read: `/dev/zero` must end in an error, not take
+/// all memory.
+pub const MAX_STREAM_INPUT: u64 = 1 << 30;
+
 /// Reads an input file whole; the error names it.
 pub fn read(path: &Path) -> Result<Vec<u8>> {
+    use std::io::Read as _;
     input(path);
     if path.is_dir() {
         bail!("{}: is a directory, not a file", path.display());
     }
-    std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
+    let cannot = || format!("cannot read {}", path.display());
+    if std::fs::metadata(path).is_ok_and(|m| m.is_file()) {
+        return std::fs::read(path).with_context(cannot);
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_STREAM_INPUT + 1).read_to_end(&mut bytes))
+        .with_context(cannot)?;
+    if bytes.len() as u64 > MAX_STREAM_INPUT {
+        bail!(
+            "{}: not a regular file, and more than {} MiB came from it; give a file",
+            path.display(),
+            MAX_STREAM_INPUT >> 20
+        );
+    }
+    Ok(bytes)
 }
 
 /// Reads an input text file whole; the error names it.
@@ -85,6 +109,17 @@ fn input_at(path: &Path) -> Option<PathBuf> {
         .map(|i| i.shown.clone())
 }
 
+/// The input directory that holds `path`, if any.
+fn input_dir_holding(path: &Path) -> Option<PathBuf> {
+    let at = destination(path);
+    let inputs = INPUTS.lock().unwrap_or_else(|e| e.into_inner());
+    inputs
+        .as_ref()?
+        .iter()
+        .find(|i| i.dir && i.canonical.as_ref().is_some_and(|c| at.starts_with(c)))
+        .map(|i| i.shown.clone())
+}
+
 /// Checks that the file `path` may be written (see the module docs).
 pub fn output(path: &Path) -> Result<()> {
     let dir = crate::atomic::parent_dir(path);
@@ -102,10 +137,21 @@ pub fn output(path: &Path) -> Result<()> {
             input.display()
         );
     }
+    if let Some(dir) = input_dir_holding(path) {
+        bail!(
+            "{}: is inside {}, a directory this command reads; write the output elsewhere",
+            path.display(),
+            dir.display()
+        );
+    }
     match std::fs::symlink_metadata(path) {
         Ok(m) if m.file_type().is_symlink() => match std::fs::metadata(path) {
             Ok(t) if !t.is_file() => bail!("{}: not a regular file", path.display()),
-            _ => Ok(()),
+            Ok(_) => Ok(()),
+            Err(_) => bail!(
+                "{}: a symbolic link to nothing; write to a file path",
+                path.display()
+            ),
         },
         Ok(m) if !m.is_file() => bail!(
             "{}: exists and is not a regular file; write to a file path",
@@ -113,6 +159,24 @@ pub fn output(path: &Path) -> Result<()> {
         ),
         _ => Ok(()),
     }
+}
+
+/// The file a write to `path` lands in: `path` itself, or the file a symbolic link there
+/// points to, which must then pass [`output`] too. The rename that writes an output would
+/// otherwise replace the link with a file and leave its target as it was.
+pub fn write_target(path: &Path) -> Result<PathBuf> {
+    let is_link = std::fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_symlink());
+    if !is_link {
+        return Ok(path.to_owned());
+    }
+    let target = std::fs::canonicalize(path).map_err(|_| {
+        anyhow::anyhow!(
+            "{}: a symbolic link to nothing; write to a file path",
+            path.display()
+        )
+    })?;
+    output(&target)?;
+    Ok(target)
 }
 
 /// Where `path` would be written: its directory made canonical, and its name (the file need
@@ -139,6 +203,19 @@ pub fn distinct_outputs(outputs: &[(&str, &Path)]) -> Result<()> {
                 );
             }
         }
+    }
+    Ok(())
+}
+
+/// Refuses the output file `path` inside `dir`, the output directory of `option`, whose
+/// pictures it could be named like.
+pub fn outside_dir(path: &Path, dir: &Path, option: &str) -> Result<()> {
+    let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| destination(dir));
+    if destination(path).starts_with(&dir) {
+        bail!(
+            "{}: is inside the {option} directory; write it elsewhere",
+            path.display()
+        );
     }
     Ok(())
 }
@@ -225,6 +302,13 @@ mod tests {
         assert!(output_dir(&dir.join("new")).is_ok());
         assert!(output_dir(&dir.join("missing/new")).is_err());
         assert!(output_dir(&a).is_err());
+        // Nothing is written into a directory of inputs.
+        let frames = dir.join("frames");
+        std::fs::create_dir_all(&frames).unwrap();
+        input(&frames);
+        let e = output(&frames.join("log.jsonl")).unwrap_err().to_string();
+        assert!(e.contains("a directory this command reads"), "{e}");
+        assert!(output(&dir.join("log.jsonl")).is_ok());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -244,6 +244,12 @@ impl Recorded {
         csv.with_extension("preprocess.json")
     }
 
+    /// Checks, before a long run, that the record of dataset `csv` may be written beside it
+    /// ([`crate::paths::output`]), so the run does not end in an error after its data.
+    pub fn check_beside(csv: &Path) -> Result<()> {
+        crate::paths::output(&Recorded::beside(csv))
+    }
+
     /// Writes the record of dataset `csv` beside it.
     pub fn write_beside(&self, csv: &Path) -> Result<PathBuf> {
         let path = Recorded::beside(csv);

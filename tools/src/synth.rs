@@ -190,6 +190,7 @@ pub fn synth(o: &SynthOptions) -> Result<String> {
     }
     o.world.apply(SimConfig::default())?;
     crate::paths::output(&o.output)?;
+    crate::pipeline::Recorded::check_beside(&o.output)?;
     let per_track = o.frames.div_ceil(o.tracks);
     let bar = crate::progress::bar(o.tracks as u64, "dataset");
     let jobs: Vec<usize> = (0..o.tracks).collect();

@@ -69,7 +69,7 @@ const TEMPLATES: &[(&str, &[(&str, Kind)])] = &[
     ("inspect --model @model", &[]),
     ("infer --model @model --input @csv --output @out.csv", &[]),
     (
-        "eval --model @model --data @csv --plot @out.png",
+        "eval --model @model --data @csv --plot @out.png --json @out.json",
         &[("--plot-rows", Kind::Count)],
     ),
     (
@@ -285,6 +285,8 @@ fn populate(dir: &Path) {
     // is not used: a regression would replace it on the test machine.)
     let made = Command::new("mkfifo").arg(dir.join("fifo")).status();
     assert!(made.is_ok_and(|s| s.success()), "mkfifo");
+    // A symbolic link to nothing: writing through it must not replace the link.
+    std::os::unix::fs::symlink("nothing-here", dir.join("dangling")).unwrap();
     copy("assets/sample/frame.png", "frames/frame_0000.png");
     copy("assets/sample/frame.png", "frames/frame_0001.png");
 }
@@ -389,6 +391,14 @@ fn cases_of(template: &str, numeric: &[(&str, Kind)], dir: &Path) -> Vec<Case> {
                 targets.push(format!("nowhere/out.{ext}"));
                 targets.push("images".to_owned());
                 targets.push("fifo".to_owned());
+                // Into a directory the command reads (a camera's frames, a survey), and
+                // through a symbolic link to nothing.
+                for (_, s) in &inputs {
+                    if let Slot::Dir(name) = s {
+                        targets.push(format!("{name}/out.{ext}"));
+                    }
+                }
+                targets.push("dangling".to_owned());
                 for t in targets {
                     cases.push(Case {
                         args: fill(i, &t),
@@ -610,6 +620,8 @@ fn copy_dir(from: &Path, to: &Path) {
         let kind = std::fs::symlink_metadata(&p).unwrap().file_type();
         if kind.is_dir() {
             copy_dir(&p, &target);
+        } else if kind.is_symlink() {
+            std::os::unix::fs::symlink(std::fs::read_link(&p).unwrap(), &target).unwrap();
         } else if !kind.is_file() {
             let made = Command::new("mkfifo").arg(&target).status();
             assert!(made.is_ok_and(|s| s.success()), "mkfifo");
@@ -650,4 +662,46 @@ fn the_templates_run_as_written() {
             String::from_utf8_lossy(&o.stderr)
         );
     }
+}
+
+/// Errors that once named the wrong cause: a tree file that cannot be read was said to hold
+/// several trees, and a grid of another size than the network's inputs converted silently
+/// into a model that never drove.
+#[test]
+fn errors_name_the_real_cause() {
+    let dir = scratch("real-cause");
+    populate(&dir);
+    std::fs::write(dir.join("junk.json"), b"not json").unwrap();
+    let score: &[&str] = &[
+        "threshold",
+        "score",
+        "--tree",
+        "junk.json",
+        "--images",
+        "images",
+        "--masks",
+        "masks",
+    ];
+    let convert: &[&str] = &[
+        "model",
+        "convert",
+        "--input",
+        "s.safetensors",
+        "--grid",
+        "16x16",
+        "--output",
+        "x.tgm",
+    ];
+    common::assert_one_error_line(
+        &[
+            (score, "junk.json: tree JSON"),
+            (
+                convert,
+                "grid 16x16 has 256 cells, but s.safetensors takes 1024 inputs",
+            ),
+        ],
+        &dir,
+    );
+    assert!(!dir.join("x.tgm").exists());
+    let _ = std::fs::remove_dir_all(&dir);
 }

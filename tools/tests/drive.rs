@@ -231,3 +231,63 @@ fn capture_writes_frames_as_opencv_converts_them_and_never_overwrites() {
     );
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// `drive ... | head -1`: the reader of the live lines goes away. That is a fault like any
+/// other: the run stops its motors and says why on stderr, instead of the quiet exit of a
+/// command that only prints.
+#[test]
+fn a_closed_stdout_stops_the_run_and_says_so() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let d = scratch("drive-pipe");
+    let (left, _) = curve_frames(&d, 3);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_trajguide"))
+        .args([
+            "drive",
+            "--camera",
+            left.to_str().unwrap(),
+            "--motor",
+            "none",
+        ])
+        .args([
+            "--model",
+            "mlp",
+            "--tree",
+            &tree(),
+            "--dry-run",
+            "--loop",
+            "--fps",
+            "100",
+        ])
+        .current_dir(&d)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    assert!(first.contains(" tx "), "{first}");
+    // The reader is dropped here: the next line the run prints fails.
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if start.elapsed() > std::time::Duration::from_secs(30) {
+            let _ = child.kill();
+            panic!("drive kept running with its stdout closed");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert_eq!(
+        err.lines().last(),
+        Some("error: stopped on a fault: stdout was closed"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -280,6 +280,11 @@ pub fn learn(o: &TrainOptions) -> Result<Learned> {
     for p in &held_paths {
         inputs.push(mask_for(&held_masks, p)?);
     }
+    // The survey directories too: the tree is not written among the images it learns from.
+    inputs.extend([o.images.clone(), o.masks.clone(), held_masks.clone()]);
+    if let Holdout::Dir(dir) = &o.holdout {
+        inputs.push(dir.clone());
+    }
     check_output(&o.output, &inputs)?;
     let train_set = load(&train_paths, &o.masks)?;
     let held_set = load(&held_paths, &held_masks)?;
@@ -530,16 +535,22 @@ pub struct ScoreOptions {
 /// Scores an existing tree on a survey it may never have seen: the same pixel and grid scores
 /// as `threshold train` reports per split. Writes nothing.
 pub fn score(o: &ScoreOptions) -> Result<(Scores, String)> {
-    let set =
-        crate::assets::tree_for(o.name.as_deref().unwrap_or(""), Some(&o.tree)).or_else(|e| {
-            match &o.name {
-                None => bail!(
-                    "{}: has several trees; name one with --name",
-                    o.tree.display()
-                ),
-                Some(_) => Err(e),
+    let set = match &o.name {
+        Some(name) => crate::assets::tree_for(name, Some(&o.tree))?,
+        None => {
+            // A file that cannot be read or parsed says so; only a readable set of several
+            // trees asks for a name.
+            let all = crate::assets::read_tree(&o.tree)?;
+            if all.trees().len() != 1 {
+                bail!(
+                    "{}: has {} trees; name one with --name",
+                    o.tree.display(),
+                    all.trees().len()
+                );
             }
-        })?;
+            all
+        }
+    };
     let tree = &set.trees()[0];
     let config = Config::new()
         .with_blur(o.blur)

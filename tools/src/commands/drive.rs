@@ -174,9 +174,17 @@ impl Run<'_> {
                 .with_drive_watchdog(self.motor.watchdog_s()),
         );
         let mut stats = Stats::default();
-        let ended = self
+        let ended = match self
             .start()
-            .and_then(|()| self.cycles(&mut guide, &mut stats));
+            .and_then(|()| self.cycles(&mut guide, &mut stats))
+        {
+            // The live lines' reader went away (`drive ... | head`): a fault like any other,
+            // said on stderr, not the quiet exit of a command that only prints.
+            Err(e) if crate::output::is_stdout_closed(&e) => {
+                Ok(End::Fault("stdout was closed".into()))
+            }
+            other => other,
+        };
         // Whatever happened, the motors stop before the command returns.
         let camera = &self.camera;
         let stopped = self.motor.stop_and_settle(&|| camera.now());

@@ -233,11 +233,15 @@ pub fn run(opts: &Options) -> Result<String> {
     let output_kind = opts.output.as_deref().map(output_kind).transpose()?;
     if let Some(out) = &opts.output {
         crate::paths::output(out)?;
+        if output_kind == Some(OutputKind::Csv) {
+            crate::pipeline::Recorded::check_beside(out)?;
+        }
     }
     if let Some(dir) = &opts.stages {
         crate::paths::output_dir(dir)?;
         if let Some(out) = &opts.output {
             crate::paths::distinct_outputs(&[("--output", out), ("--stages", dir)])?;
+            crate::paths::outside_dir(out, dir, "--stages")?;
         }
     }
     if inputs.len() > 1 && output_kind == Some(OutputKind::Png) {

@@ -77,7 +77,9 @@ pub fn run(o: &RecordOptions) -> Result<String> {
         None => crate::assets::default_tree("yellow")?,
     };
     let part = part_path(&o.output)?;
+    o.robot.camera_is_input();
     crate::paths::output(&o.output)?;
+    crate::pipeline::Recorded::check_beside(&o.output)?;
     for p in [&o.output, &part] {
         if p.exists() {
             bail!(

@@ -68,9 +68,19 @@ impl RobotArgs {
         config
     }
 
+    /// Remembers a camera that is a file or directory of frames as an input, so that no
+    /// output is written into it ([`crate::paths`]); call it before checking the outputs.
+    pub fn camera_is_input(&self) {
+        let path = std::path::Path::new(&self.camera);
+        if path.exists() {
+            crate::paths::input(path);
+        }
+    }
+
     /// Opens the camera; for a V4L2 device, prints what was opened and any note (a missing
     /// `exposure_auto_priority` control).
     pub fn open_camera(&self) -> Result<Source> {
+        self.camera_is_input();
         let camera = camera::open(&self.camera, self.camera_config())?;
         if let Source::Device(d) = &camera {
             crate::output::stdout(&format!(

@@ -93,6 +93,11 @@ pub fn run(o: &Args) -> Result<String> {
     for p in o.plot.iter().chain(&o.json) {
         crate::paths::output(p)?;
     }
+    let outputs: Vec<(&str, &std::path::Path)> = [("--plot", &o.plot), ("--json", &o.json)]
+        .into_iter()
+        .filter_map(|(flag, p)| Some((flag, p.as_deref()?)))
+        .collect();
+    crate::paths::distinct_outputs(&outputs)?;
     let pred = predict(&model, &rows)?;
     let m = metrics::compute(&pred, &rows.targets);
     let arch = arch_of(&model);
