@@ -322,7 +322,14 @@ fn open_port(path: &Path, config: &SerialConfig) -> Result<TTYPort, SerialError>
         .flow_control(serialport::FlowControl::None)
         .timeout(config.io_timeout)
         .open_native()
-        .map_err(|e| SerialError::new(path, SerialErrorKind::Open, e))
+        .map_err(|e| {
+            // A file or a device that is not a terminal: the system says "Not a typewriter".
+            if e.to_string().contains("Not a typewriter") {
+                SerialError::new(path, SerialErrorKind::Open, "not a serial port")
+            } else {
+                SerialError::new(path, SerialErrorKind::Open, e)
+            }
+        })
 }
 
 impl ErrorType for SerialDevice {

@@ -410,6 +410,8 @@ pub fn train_scored(o: &TrainOptions) -> Result<(Learned, String)> {
                     .and_then(|c| c.as_array())
                     .cloned()
                     .unwrap_or_else(|| vec![v])
+            } else if p.exists() {
+                bail!("--append {}: not a file", p.display());
             } else {
                 vec![]
             };

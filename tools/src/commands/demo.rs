@@ -28,7 +28,11 @@ pub struct Args {
 pub fn run(a: &Args) -> Result<String> {
     // Everything is checked before the directory is made.
     crate::paths::output_dir(&a.output)?;
-    Controller::parse(&a.controller)?;
+    // A model made for other preprocessing is refused here, not after the directory is made.
+    Controller::parse(&a.controller)?.check(
+        &trajguide_core::Config::new(),
+        &crate::assets::default_tree("yellow")?,
+    )?;
     crate::paths::create_output_dir(&a.output)?;
     let c = world::condition("low+occlusion")?;
     let (report, plot) = (a.output.join("report.json"), a.output.join("run.png"));

@@ -102,25 +102,34 @@ pub struct ScoreArgs {
 /// Runs a `threshold` subcommand.
 pub fn run(c: &ThresholdCommand) -> Result<String> {
     match c {
-        ThresholdCommand::Train(a) => colour_tree::train(&TrainOptions {
-            images: a.images.clone(),
-            masks: a.masks.clone(),
-            holdout: match &a.holdout {
-                Some(dir) => Holdout::Dir(dir.clone()),
-                None => Holdout::Random {
-                    fraction: a.holdout_fraction,
-                    seed: a.seed,
+        ThresholdCommand::Train(a) => {
+            if let Some(p) = a.append.as_ref().filter(|p| !p.exists()) {
+                // A typo must not pass for the set that was meant.
+                crate::output::stderr(&format!(
+                    "note: --append {} does not exist: the tree starts a new set\n",
+                    p.display()
+                ));
+            }
+            colour_tree::train(&TrainOptions {
+                images: a.images.clone(),
+                masks: a.masks.clone(),
+                holdout: match &a.holdout {
+                    Some(dir) => Holdout::Dir(dir.clone()),
+                    None => Holdout::Random {
+                        fraction: a.holdout_fraction,
+                        seed: a.seed,
+                    },
                 },
-            },
-            max_depth: a.max_depth,
-            name: a.name.clone(),
-            blur: parse_blur(a.blur)?,
-            binarize: a.binarize,
-            roi: a.roi.as_deref().map(parse_roi).transpose()?,
-            append: a.append.clone(),
-            output: a.output.clone(),
-            negatives_per_line: a.negatives_per_line,
-        }),
+                max_depth: a.max_depth,
+                name: a.name.clone(),
+                blur: parse_blur(a.blur)?,
+                binarize: a.binarize,
+                roi: a.roi.as_deref().map(parse_roi).transpose()?,
+                append: a.append.clone(),
+                output: a.output.clone(),
+                negatives_per_line: a.negatives_per_line,
+            })
+        }
         ThresholdCommand::Score(a) => colour_tree::score(&ScoreOptions {
             tree: a.tree.clone(),
             name: a.name.clone(),

@@ -262,6 +262,10 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
         Controller::Model(b) => b,
         _ => bail!("--model `{}` is not a network", o.model),
     };
+    let trees = crate::assets::default_tree("yellow")?;
+    // The rounds drive with the default preprocessing: a model made for other preprocessing
+    // is refused before the output directory is made.
+    Controller::Model(model_bytes.clone()).check(&trajguide_core::Config::new(), &trees)?;
     crate::paths::create_output_dir(&o.output)?;
     let data_dir = o.data.canonicalize()?.parent().map(Path::to_path_buf);
     if data_dir == Some(o.output.canonicalize()?) {
@@ -270,7 +274,6 @@ pub fn run(o: &DaggerOptions) -> Result<String> {
             o.output.display()
         );
     }
-    let trees = crate::assets::default_tree("yellow")?;
     let mut report = String::new();
     let mut rounds_json = Vec::new();
     let score_robot = o.output.join("score_robot.json");

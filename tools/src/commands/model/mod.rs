@@ -36,15 +36,20 @@ pub enum ModelCommand {
 pub fn run(c: &ModelCommand) -> Result<String> {
     match c {
         ModelCommand::Convert(a) => {
-            let (tree, preprocess) = a.preprocessing()?;
-            convert::convert(&ConvertOptions {
+            let (tree, preprocess, notes) = a.preprocessing()?;
+            let report = convert::convert(&ConvertOptions {
                 input: a.input.clone(),
                 output: a.output.clone(),
                 precision: a.precision,
                 calibration: a.calibration.clone(),
                 tree,
                 preprocess: preprocess.settings()?,
-            })
+            })?;
+            // Said once the model is written, so a refused conversion has one error line.
+            for note in notes {
+                crate::output::stderr(&format!("note: {note}\n"));
+            }
+            Ok(report)
         }
         ModelCommand::Inspect(a) => inspect(
             a.model
@@ -104,8 +109,8 @@ pub struct PreprocessOverrides {
 
 impl ConvertArgs {
     /// The tree name and preprocessing to record: the options given, over what the source
-    /// recorded, over the defaults. Notes on stderr say where they came from.
-    fn preprocessing(&self) -> Result<(String, PreprocessArgs)> {
+    /// recorded, over the defaults, and notes that say where they came from.
+    fn preprocessing(&self) -> Result<(String, PreprocessArgs, Vec<String>)> {
         let is_safetensors = self
             .input
             .extension()
@@ -117,10 +122,11 @@ impl ConvertArgs {
         } else {
             None
         };
+        let mut notes = Vec::new();
         let mut args = match &recorded {
             Some(r) => {
-                crate::output::stderr(&format!(
-                    "note: preprocessing as recorded in {}: {}\n",
+                notes.push(format!(
+                    "preprocessing as recorded in {}: {}",
                     self.input.display(),
                     r.describe()
                 ));
@@ -170,12 +176,12 @@ impl ConvertArgs {
             overridden.push(format!("--tree {tree} (was {})", r.tree));
         }
         if recorded.is_some() && !overridden.is_empty() {
-            crate::output::stderr(&format!(
-                "note: {} override what the model recorded\n",
+            notes.push(format!(
+                "{} override what the model recorded",
                 overridden.join(", ")
             ));
         }
-        Ok((tree, args))
+        Ok((tree, args, notes))
     }
 }
 
