@@ -63,7 +63,7 @@ pub struct SimOptions {
     /// Damaged tape, vignetting, camera mount and latency.
     #[command(flatten)]
     pub world: WorldArgs,
-    /// Write REPORT.json.
+    /// Write the run's report (JSON) to this file.
     #[arg(long)]
     pub report: Option<PathBuf>,
     /// Write a top view of the run (PNG).

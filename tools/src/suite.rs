@@ -41,7 +41,7 @@ pub struct SuiteOptions {
     #[arg(long, value_delimiter = ',', default_value = "mlp,cnn,baseline,expert")]
     pub controllers: Vec<String>,
     /// Conditions: full, low, clutter, occlusion, low+occlusion, gaps, vignette,
-    /// camera-high, camera-low, tilt-up, tilt-down, latency.
+    /// camera-high, camera-low, tilt-up, tilt-down, latency, motion-blur, exposure-drift.
     #[arg(long, value_delimiter = ',', default_value = "full,low,clutter,occlusion", value_parser = bounds::checked(condition))]
     pub conditions: Vec<String>,
     /// Damaged tape, vignetting, camera mount and latency, on top of every condition.
@@ -146,6 +146,29 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
         .collect::<Result<_>>()?;
     if o.tracks == 0 || controllers.is_empty() || conditions.is_empty() || o.colors.is_empty() {
         bail!("nothing to run: give --tracks, --controllers, --conditions and --colors");
+    }
+    // A list naming one thing twice would count its runs twice in every cell.
+    let twice = |names: Vec<String>, option: &str| -> Result<()> {
+        for (i, n) in names.iter().enumerate() {
+            if names[..i].contains(n) {
+                bail!("{option}: `{n}` is given twice");
+            }
+        }
+        Ok(())
+    };
+    twice(o.controllers.clone(), "--controllers")?;
+    twice(o.conditions.clone(), "--conditions")?;
+    twice(
+        o.colors.iter().map(|c| c.name().to_owned()).collect(),
+        "--colors",
+    )?;
+    twice(o.kinds.clone(), "--kinds")?;
+    if o.first_seed.checked_add(o.tracks as u64).is_none() {
+        bail!(
+            "--first-seed {} with --tracks {} passes the largest seed",
+            o.first_seed,
+            o.tracks
+        );
     }
     let config = o.preprocess.config()?;
     let (w, h) = SimConfig::default().image;
