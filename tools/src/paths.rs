@@ -91,10 +91,16 @@ pub fn read(path: &Path) -> Result<Vec<u8>> {
     Ok(bytes)
 }
 
-/// Reads an input text file whole; the error names it.
+/// Reads an input text file whole, without the byte-order mark some editors put first
+/// (a spreadsheet's CSV export); the error names it.
 pub fn read_to_string(path: &Path) -> Result<String> {
     let bytes = read(path)?;
-    String::from_utf8(bytes).map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", path.display()))
+    let mut text = String::from_utf8(bytes)
+        .map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", path.display()))?;
+    if text.starts_with('\u{feff}') {
+        text.drain(..'\u{feff}'.len_utf8());
+    }
+    Ok(text)
 }
 
 /// The input that `path` is, if any.
@@ -302,6 +308,10 @@ mod tests {
         assert!(output_dir(&dir.join("new")).is_ok());
         assert!(output_dir(&dir.join("missing/new")).is_err());
         assert!(output_dir(&a).is_err());
+        // A byte-order mark is not part of the text.
+        let bom = dir.join("bom.csv");
+        std::fs::write(&bom, "\u{feff}p0,p1\n").unwrap();
+        assert_eq!(read_to_string(&bom).unwrap(), "p0,p1\n");
         // Nothing is written into a directory of inputs.
         let frames = dir.join("frames");
         std::fs::create_dir_all(&frames).unwrap();

@@ -26,7 +26,7 @@ pub struct SynthOptions {
     /// Generated tracks.
     #[arg(long, allow_hyphen_values = true, default_value_t = 20, value_parser = bounds::count::<usize>(1, 100_000))]
     pub tracks: usize,
-    /// Frames in all (spread over the tracks).
+    /// Frames in all (spread over the tracks, at least one a track).
     #[arg(long, allow_hyphen_values = true, default_value_t = 2000, value_parser = bounds::count::<usize>(1, 10_000_000))]
     pub frames: usize,
     /// Light.

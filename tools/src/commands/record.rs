@@ -80,7 +80,11 @@ pub fn run(o: &RecordOptions) -> Result<String> {
     o.robot.camera_is_input();
     crate::paths::output(&o.output)?;
     crate::pipeline::Recorded::check_beside(&o.output)?;
-    for p in [&o.output, &part] {
+    for p in [
+        &o.output,
+        &part,
+        &crate::pipeline::Recorded::beside(&o.output),
+    ] {
         if p.exists() {
             bail!(
                 "{} exists; record to another name (nothing was overwritten)",
