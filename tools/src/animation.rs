@@ -83,16 +83,6 @@ impl Animation {
         }
     }
 
-    /// Frames kept so far.
-    pub fn len(&self) -> usize {
-        self.frames.len()
-    }
-
-    /// Whether no frame is kept yet.
-    pub fn is_empty(&self) -> bool {
-        self.frames.is_empty()
-    }
-
     /// Writes the GIF: each frame's panels with the top view (`top` draws the path up to a
     /// number of points) beside them, looping, at 5x the simulated speed.
     pub fn write(
@@ -159,7 +149,11 @@ mod tests {
                 kept_at.push(n);
             }
             a.frame(n, &rgb, (w, h), n as usize);
-            assert!(a.len() < 2 * MAX_FRAMES, "frame {n}: {} kept", a.len());
+            assert!(
+                a.frames.len() < 2 * MAX_FRAMES,
+                "frame {n}: {} kept",
+                a.frames.len()
+            );
         }
         // 3000 camera frames at one in 3 would be 1000 animation frames; the stride doubled
         // twice (3 → 6 → 12 → 24) and the frames kept are every 24th from the start.

@@ -70,11 +70,12 @@ pub const MAX_STREAM_INPUT: u64 = 1 << 30;
 pub fn read(path: &Path) -> Result<Vec<u8>> {
     use std::io::Read as _;
     input(path);
-    if path.is_dir() {
+    let meta = std::fs::metadata(path).ok();
+    if meta.as_ref().is_some_and(|m| m.is_dir()) {
         bail!("{}: is a directory, not a file", path.display());
     }
     let cannot = || format!("cannot read {}", path.display());
-    if std::fs::metadata(path).is_ok_and(|m| m.is_file()) {
+    if meta.is_some_and(|m| m.is_file()) {
         return std::fs::read(path).with_context(cannot);
     }
     let mut bytes = Vec::new();
@@ -167,20 +168,17 @@ pub fn output(path: &Path) -> Result<()> {
     }
 }
 
-/// The file a write to `path` lands in: `path` itself, or the file a symbolic link there
-/// points to, which must then pass [`output`] too. The rename that writes an output would
-/// otherwise replace the link with a file and leave its target as it was.
+/// The file a write to `path`, which passed [`output`] (so a link there points to a file),
+/// lands in: `path` itself, or the file a symbolic link there points to, which must then
+/// pass [`output`] too. The rename that writes an output would otherwise replace the link
+/// with a file and leave its target as it was.
 pub fn write_target(path: &Path) -> Result<PathBuf> {
     let is_link = std::fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_symlink());
     if !is_link {
         return Ok(path.to_owned());
     }
-    let target = std::fs::canonicalize(path).map_err(|_| {
-        anyhow::anyhow!(
-            "{}: a symbolic link to nothing; write to a file path",
-            path.display()
-        )
-    })?;
+    let target = std::fs::canonicalize(path)
+        .with_context(|| format!("cannot resolve the link {}", path.display()))?;
     output(&target)?;
     Ok(target)
 }

@@ -148,21 +148,22 @@ pub fn runs(o: &SuiteOptions) -> Result<(Vec<Run>, Vec<String>)> {
         bail!("nothing to run: give --tracks, --controllers, --conditions and --colors");
     }
     // A list naming one thing twice would count its runs twice in every cell.
-    let twice = |names: Vec<String>, option: &str| -> Result<()> {
-        for (i, n) in names.iter().enumerate() {
-            if names[..i].contains(n) {
-                bail!("{option}: `{n}` is given twice");
-            }
+    let twice = |names: &[&str], option: &str| -> Result<()> {
+        match (1..names.len()).find(|&i| names[..i].contains(&names[i])) {
+            Some(i) => bail!("{option}: `{}` is given twice", names[i]),
+            None => Ok(()),
         }
-        Ok(())
     };
-    twice(o.controllers.clone(), "--controllers")?;
-    twice(o.conditions.clone(), "--conditions")?;
+    fn strs(v: &[String]) -> Vec<&str> {
+        v.iter().map(String::as_str).collect()
+    }
+    twice(&strs(&o.controllers), "--controllers")?;
+    twice(&strs(&o.conditions), "--conditions")?;
     twice(
-        o.colors.iter().map(|c| c.name().to_owned()).collect(),
+        &o.colors.iter().map(|c| c.name()).collect::<Vec<_>>(),
         "--colors",
     )?;
-    twice(o.kinds.clone(), "--kinds")?;
+    twice(&strs(&o.kinds), "--kinds")?;
     if o.first_seed.checked_add(o.tracks as u64).is_none() {
         bail!(
             "--first-seed {} with --tracks {} passes the largest seed",
